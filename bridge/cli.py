@@ -193,9 +193,15 @@ def cmd_send(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from tools.demo_core import run
+    from tools.demo import DemoError, run
 
-    return run(args.robot, seconds=args.seconds, out_dir=args.out)
+    if not (math.isfinite(args.seconds) and 2.0 <= args.seconds <= 600.0):
+        raise CliError(f"--seconds must be within 2-600 s, got {args.seconds}")
+    try:
+        return run(args.robot, seconds=args.seconds, out_dir=args.out, profile=args.profile)
+    except DemoError as exc:
+        print(f"cablesim demo: {exc}", file=sys.stderr)
+        return 2
 
 
 # --------------------------------------------------------------------------- parser
@@ -274,8 +280,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="stop after S seconds")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
-    p = add("demo", cmd_demo, "the embedded default: a cabin motion through the whole core")
-    p.add_argument("--seconds", type=float, default=20.0, help="length of the motion, s")
+    p = add("demo", cmd_demo, "the embedded default: a synthetic drive over UDP through "
+            "cablesim live into the pybullet plant, recorded to MCAP, with its report")
+    p.add_argument("--seconds", type=float, default=20.0, help="length of the drive, s")
+    p.add_argument("--profile", default="default", help="washout profile name or .toml")
     p.add_argument("--out", default="out", help="folder for the files it writes")
     return parser
 
