@@ -16,6 +16,8 @@ rows premultiplied by E^T. Planar robots use rows (fx, fy, mz) of the same expre
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -61,6 +63,83 @@ def coriolis_wrench(mass: float, com_world: FloatArray, inertia_world: FloatArra
     return np.concatenate([mass * np.cross(w, np.cross(w, com_world)), np.cross(w, I_P @ w)])
 
 
+class WrenchModel:
+    """The required wrench of one robot (and mass) in scalar arithmetic, for the 1 kHz loop.
+
+    :meth:`wrench` is :func:`required_wrench` for one pose with the per-robot constants
+    (mass, com c_p, inertia I_G scaled to the mass, gravity) read once as floats; one pose
+    per call, where numpy's per-call overhead on 3-vectors would cost more than the maths.
+
+    Parameters
+    ----------
+    robot : Robot
+    mass : float, optional; the platform mass with payload, kg (default: the robot file's).
+        The inertia scales with it.
+    """
+
+    __slots__ = ("_c", "_g", "_i", "m")
+
+    def __init__(self, robot: Robot, mass: float | None = None) -> None:
+        self.m = robot.mass if mass is None else float(mass)
+        self._c = tuple(float(v) for v in robot.com)
+        scale = self.m / robot.mass
+        self._i = tuple(tuple(float(v) * scale for v in row) for row in robot.inertia)
+        self._g = tuple(float(v) for v in robot.gravity)
+
+    def wrench(self, R: Sequence[Sequence[float]], acceleration: Sequence[float],
+               angular_velocity: Sequence[float], angular_acceleration: Sequence[float],
+               ) -> tuple[float, float, float, float, float, float]:
+        """(fx, fy, fz, mx, my, mz), N and N m, of seed 001 paper 3 Eq. (19) written out
+        (see :func:`required_wrench`); R as 3 rows of 3 floats, the rest 3 floats each."""
+        m = self.m
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        bx, by, bz = self._c
+        cx = r00 * bx + r01 * by + r02 * bz  # c = R c_p
+        cy = r10 * bx + r11 * by + r12 * bz
+        cz = r20 * bx + r21 * by + r22 * bz
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._i
+        # T = R I_G, then R I_G R^T (symmetric)
+        t00 = r00 * j00 + r01 * j10 + r02 * j20
+        t01 = r00 * j01 + r01 * j11 + r02 * j21
+        t02 = r00 * j02 + r01 * j12 + r02 * j22
+        t10 = r10 * j00 + r11 * j10 + r12 * j20
+        t11 = r10 * j01 + r11 * j11 + r12 * j21
+        t12 = r10 * j02 + r11 * j12 + r12 * j22
+        t20 = r20 * j00 + r21 * j10 + r22 * j20
+        t21 = r20 * j01 + r21 * j11 + r22 * j21
+        t22 = r20 * j02 + r21 * j12 + r22 * j22
+        cc = cx * cx + cy * cy + cz * cz  # Huygens-Steiner, Eq. (13): + m (|c|^2 I - c c^T)
+        i00 = t00 * r00 + t01 * r01 + t02 * r02 + m * (cc - cx * cx)
+        i11 = t10 * r10 + t11 * r11 + t12 * r12 + m * (cc - cy * cy)
+        i22 = t20 * r20 + t21 * r21 + t22 * r22 + m * (cc - cz * cz)
+        i01 = t00 * r10 + t01 * r11 + t02 * r12 - m * cx * cy
+        i10 = t10 * r00 + t11 * r01 + t12 * r02 - m * cx * cy
+        i02 = t00 * r20 + t01 * r21 + t02 * r22 - m * cx * cz
+        i20 = t20 * r00 + t21 * r01 + t22 * r02 - m * cx * cz
+        i12 = t10 * r20 + t11 * r21 + t12 * r22 - m * cy * cz
+        i21 = t20 * r10 + t21 * r11 + t22 * r12 - m * cy * cz
+        gx, gy, gz = self._g
+        a0, a1, a2 = acceleration
+        ax, ay, az = a0 - gx, a1 - gy, a2 - gz
+        wx, wy, wz = angular_velocity
+        px, py, pz = angular_acceleration
+        # w x c, then w x (w x c)
+        ux, uy, uz = wy * cz - wz * cy, wz * cx - wx * cz, wx * cy - wy * cx
+        qx, qy, qz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
+        # alpha x c
+        sx, sy, sz = py * cz - pz * cy, pz * cx - px * cz, px * cy - py * cx
+        # I_P w
+        hx = i00 * wx + i01 * wy + i02 * wz
+        hy = i10 * wx + i11 * wy + i12 * wz
+        hz = i20 * wx + i21 * wy + i22 * wz
+        return (m * (ax + sx + qx),
+                m * (ay + sy + qy),
+                m * (az + sz + qz),
+                i00 * px + i01 * py + i02 * pz + (wy * hz - wz * hy) + m * (cy * az - cz * ay),
+                i10 * px + i11 * py + i12 * pz + (wz * hx - wx * hz) + m * (cz * ax - cx * az),
+                i20 * px + i21 * py + i22 * pz + (wx * hy - wy * hx) + m * (cx * ay - cy * ax))
+
+
 def required_wrench(
     robot: Robot,
     R: ArrayLike,
@@ -72,7 +151,7 @@ def required_wrench(
 ) -> FloatArray:
     """The wrench w the cables must produce, A tau = w (seed 001 paper 3 Eq. (19)).
 
-    Written out for one pose (the loop's use) as
+    Written out for one pose (the loop's use, :class:`WrenchModel`) as
 
         f = m (a - g + alpha x c + w x (w x c)),
         n = I_P alpha + w x I_P w + m c x (a - g),   I_P = I_G + m (|c|^2 I - c c^T),
@@ -94,45 +173,11 @@ def required_wrench(
     -------
     ndarray, shape (dof,): (fx, fy, fz, mx, my, mz), or (fx, fy, mz) for planar robots.
     """
-    R = np.asarray(R, dtype=float)
-    m = robot.mass if mass is None else float(mass)
-    # Scalar arithmetic on purpose: one pose per call on the 1 kHz path, where numpy's
-    # per-call overhead on 3-vectors would cost more than the tension solve.
-    cx, cy, cz = (R @ robot.com).tolist()
-    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = (
-        (R @ robot.inertia @ R.T) * (m / robot.mass)).tolist()
-    cc = cx * cx + cy * cy + cz * cz  # Huygens-Steiner, Eq. (13): + m (|c|^2 I - c c^T)
-    i00 += m * (cc - cx * cx)
-    i11 += m * (cc - cy * cy)
-    i22 += m * (cc - cz * cz)
-    i01 -= m * cx * cy
-    i10 -= m * cx * cy
-    i02 -= m * cx * cz
-    i20 -= m * cx * cz
-    i12 -= m * cy * cz
-    i21 -= m * cy * cz
-    gx, gy, gz = robot.gravity.tolist()
-    a0, a1, a2 = np.asarray(acceleration, dtype=float).tolist()
-    ax, ay, az = a0 - gx, a1 - gy, a2 - gz
-    wx, wy, wz = np.asarray(angular_velocity, dtype=float).tolist()
-    px, py, pz = np.asarray(angular_acceleration, dtype=float).tolist()
-    # w x c, then w x (w x c)
-    ux, uy, uz = wy * cz - wz * cy, wz * cx - wx * cz, wx * cy - wy * cx
-    qx, qy, qz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
-    # alpha x c
-    sx, sy, sz = py * cz - pz * cy, pz * cx - px * cz, px * cy - py * cx
-    # I_P w
-    hx = i00 * wx + i01 * wy + i02 * wz
-    hy = i10 * wx + i11 * wy + i12 * wz
-    hz = i20 * wx + i21 * wy + i22 * wz
-    out = np.array([
-        m * (ax + sx + qx),
-        m * (ay + sy + qy),
-        m * (az + sz + qz),
-        i00 * px + i01 * py + i02 * pz + (wy * hz - wz * hy) + m * (cy * az - cz * ay),
-        i10 * px + i11 * py + i12 * pz + (wz * hx - wx * hz) + m * (cz * ax - cx * az),
-        i20 * px + i21 * py + i22 * pz + (wx * hy - wy * hx) + m * (cx * ay - cy * ax),
-    ])
+    out = np.array(WrenchModel(robot, mass).wrench(
+        np.asarray(R, dtype=float).tolist(),
+        np.asarray(acceleration, dtype=float).reshape(3).tolist(),
+        np.asarray(angular_velocity, dtype=float).reshape(3).tolist(),
+        np.asarray(angular_acceleration, dtype=float).reshape(3).tolist()))
     if external is not None:
         out -= np.asarray(external, dtype=float)
     return robot.reduce_vector(out)

@@ -173,6 +173,46 @@ def _straight_single(
     return lengths, A, arms_t
 
 
+class PoseKinematics:
+    """Single-pose inverse kinematics of one robot for the 1 kHz loop.
+
+    The maths of :func:`inverse_kinematics_rotation` (seed 000 Eqs. (2)-(3) and (8)) with
+    the per-robot constants prepared once and the pose given as plain floats: a straight-
+    cable robot costs about ten numpy calls (the cross products ``(R b_i) x u_i`` as one
+    matmul with the Levi-Civita symbol); robots with pulleys or planar robots use
+    :func:`inverse_kinematics_rotation` itself.
+
+    Parameters
+    ----------
+    robot : Robot
+    """
+
+    def __init__(self, robot: Robot) -> None:
+        self.robot = robot
+        self._fast = robot.dof == 6 and not robot.has_pulleys
+        self._anchors_t = robot.anchors_t
+        self._attach_t = robot.attachments_t
+        self._wrap = np.zeros(robot.n_cables)
+        self._wrap.setflags(write=False)
+
+    def geometry(self, position: tuple[float, float, float],
+                 R: tuple[tuple[float, float, float], ...]) -> CableGeometry:
+        """IK at position (3 floats, m) and rotation R (3 rows of 3 floats)."""
+        if not self._fast:
+            return inverse_kinematics_rotation(self.robot, np.array(position), np.array(R))
+        Rm = np.array(R)
+        arms_t = Rm.dot(self._attach_t)
+        vec_t = self._anchors_t - np.array(((position[0],), (position[1],), (position[2],)))
+        vec_t -= arms_t
+        lengths = np.sqrt(_ONES_3.dot(vec_t * vec_t))
+        m = lengths.shape[0]
+        A = np.empty((6, m))
+        unit_t = np.divide(vec_t, lengths, out=A[:3])
+        np.matmul(_LEVI_CIVITA_9, (arms_t[:, None, :] * unit_t[None, :, :]).reshape(9, m),
+                  out=A[3:])
+        return CableGeometry(lengths, unit_t.T, arms_t.T, A, self.robot.anchors, self._wrap)
+
+
 def inverse_kinematics_rotation(
     robot: Robot, position: ArrayLike, R: ArrayLike
 ) -> CableGeometry:

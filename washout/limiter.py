@@ -45,19 +45,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from time import perf_counter
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cdpr.dynamics import required_wrench
-from cdpr.kinematics import CableGeometry, inverse_kinematics_rotation
+from cdpr.dynamics import WrenchModel
+from cdpr.kinematics import CableGeometry, PoseKinematics
 from cdpr.robot import Robot
-from cdpr.rotation import (
-    angular_rates_from_rpy_rates,
-    matrix_from_rpy,
-    quaternion_from_matrix,
-    rpy_rates_from_angular_rates,
-)
+from cdpr.rotation import _rates_from_rpy_rates, quaternion_from_rpy
 from cdpr.tension import TensionDistributor, TensionSolution
 from washout.messages import PlatformTarget
 
@@ -307,7 +303,11 @@ class SafetyLimiter:
         lo_t = np.asarray(robot.tension_min, dtype=float) + tension_margin
         hi_t = np.asarray(robot.tension_max, dtype=float) - tension_margin
         self._dist = TensionDistributor(lo_t, hi_t, method=feasibility_method)
-        self._cache: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        self._ik = PoseKinematics(robot)
+        self._wm = WrenchModel(robot)
+        self.kinematics_s = 0.0  # time spent in the gate's IK + wrench (s, accumulated)
+        self.tensions_s = 0.0  # time spent in the gate's tension solves (s, accumulated)
+        self._cache: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._geometry: CableGeometry | None = None
         self._gate_result: tuple[CableGeometry, TensionSolution] | None = None
         self.last_gate: tuple[CableGeometry, TensionSolution] | None = None
@@ -348,32 +348,45 @@ class SafetyLimiter:
 
     def _wrench_problem(self, x: Sequence[float], v: Sequence[float],
                         a: Sequence[float]) -> tuple[FloatArray, FloatArray]:
-        """Structure matrix A and required wrench w of a tracker state (and caches R, omega,
+        """Structure matrix A and required wrench w of a tracker state (and caches omega,
         alpha of that state for :meth:`_emit`).
 
-        The wrench is :func:`cdpr.dynamics.required_wrench` (seed 001 paper 3 Eq. (19)) for
-        the robot file's mass; omega and alpha follow from the tracker's roll/pitch/yaw rates
+        The wrench is :func:`cdpr.dynamics.required_wrench` (seed 001 paper 3 Eq. (19),
+        :class:`cdpr.dynamics.WrenchModel`) for the robot file's mass; omega and alpha
+        follow from the tracker's roll/pitch/yaw rates
         (:func:`cdpr.rotation.angular_rates_from_rpy_rates`).
         """
-        rpy = x[3:]
-        R = matrix_from_rpy(np.array(rpy))
-        omega, alpha = angular_rates_from_rpy_rates(rpy, v[3:], a[3:])
-        self._cache = (R, omega, alpha)
+        A, w = self._problem(x, v, a)
+        return A, np.array(w)
+
+    def _problem(self, x: Sequence[float], v: Sequence[float], a: Sequence[float],
+                 ) -> tuple[FloatArray, tuple[float, ...]]:
+        """:meth:`_wrench_problem` with the wrench as floats (the gate's hot path)."""
+        roll, pitch, yaw = x[3], x[4], x[5]
+        R = _rotation(roll, pitch, yaw)
+        omega, alpha = _rates_from_rpy_rates(pitch, yaw, v[3:], a[3:])
+        self._cache = (omega, alpha)
         self._cache_state = (list(x), list(v), list(a))
         self._gate_result = None
-        self._geometry = inverse_kinematics_rotation(self.robot, np.array(x[:3]), R)
-        A = self._geometry.structure_matrix
-        return A, required_wrench(self.robot, R, a[:3], omega, alpha)
+        self._geometry = self._ik.geometry((x[0], x[1], x[2]), R)
+        return self._geometry.structure_matrix, self._wm.wrench(R, a[:3], omega, alpha)
 
     def _admissible(self, x: Sequence[float], v: Sequence[float],
                     a: Sequence[float]) -> bool:
         """The gate: is (x, v, a) wrench-feasible (one tension solve)?"""
         self.gate_checks += 1
+        t0 = perf_counter()
         try:
-            A, w = self._wrench_problem(x, v, a)
-            if not (np.isfinite(A).all() and np.isfinite(w).all()):
+            A, w = self._problem(x, v, a)
+            # a sum is finite iff every (bounded) entry is: one call instead of isfinite.all
+            if not (math.isfinite(A.sum()) and math.isfinite(sum(w))):
                 return False
-            solution = self._dist.solve(A, w)
+            t1 = perf_counter()
+            self.kinematics_s += t1 - t0
+            try:
+                solution = self._dist.solve_prepared(A, np.array(w))
+            finally:
+                self.tensions_s += perf_counter() - t1
             self._gate_result = (self._geometry, solution)
             return bool(solution.feasible)
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
@@ -634,39 +647,60 @@ class SafetyLimiter:
                     value = 0.0
                 arr[i] = min(max(value, -RAW_RATE_LIMIT), RAW_RATE_LIMIT)
         # omega, alpha (base frame) -> rpy rates at the clipped orientation (|pitch| < 90 deg).
-        rpy_c = [min(max(raw[i], self._lo[i]), self._hi[i]) for i in range(3, 6)]
-        rates, accels = rpy_rates_from_angular_rates(rpy_c, vel[3:], acc[3:])
-        return raw, vel[:3] + rates.tolist(), acc[:3] + accels.tolist()
+        lo, hi = self._lo, self._hi
+        rates, accels = _rpy_rates(min(max(raw[4], lo[4]), hi[4]),
+                                   min(max(raw[5], lo[5]), hi[5]), vel[3:], acc[3:])
+        return raw, vel[:3] + rates, acc[:3] + accels
 
     def _emit(self, t: float, names: set[str], target: PlatformTarget) -> PlatformTarget:
         """The output message from the tracker state (R, omega, alpha from the gate)."""
         x, v, a = self._x, self._v, self._a
         cache = self._cache
         if cache is None or self._cache_state != (x, v, a):
-            self._wrench_problem(x, v, a)
+            self._problem(x, v, a)
             cache = self._cache
         # the gate's IK and tensions of exactly this output (None when it was not solved):
         # the setpoint stage reuses them instead of solving the same problem again
         self.last_gate = self._gate_result
         assert cache is not None
-        R, omega, alpha = cache
+        omega, alpha = cache
         incoming = getattr(target, "limited", ())
-        try:
-            ordered = [str(n) for n in incoming]
-        except TypeError:
-            ordered = []
-        ordered += [n for n in _NAMES_ORDER if n in names and n not in ordered]
-        return PlatformTarget(
-            t=t,
-            position=np.array(x[:3]),
-            rpy=np.array(x[3:]),
-            quaternion=quaternion_from_matrix(R),
-            velocity=np.array(v[:3]),
-            angular_velocity=np.array(omega),
-            acceleration=np.array(a[:3]),
-            angular_acceleration=np.array(alpha),
-            limited=tuple(ordered),
-        )
+        if type(incoming) is tuple and not names:
+            ordered = incoming if all(type(n) is str for n in incoming) else \
+                tuple(str(n) for n in incoming)
+        else:
+            try:
+                ordered_l = [str(n) for n in incoming]
+            except TypeError:
+                ordered_l = []
+            ordered_l += [n for n in _NAMES_ORDER if n in names and n not in ordered_l]
+            ordered = tuple(ordered_l)
+        return PlatformTarget(t, np.array(x[:3]), np.array(x[3:]),
+                              quaternion_from_rpy(x[3], x[4], x[5]), np.array(v[:3]),
+                              np.array(omega), np.array(a[:3]), np.array(alpha), ordered)
+
+
+def _rotation(roll: float, pitch: float, yaw: float) -> tuple[tuple[float, float, float], ...]:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) as 3 rows of floats (the scalar path of
+    :func:`cdpr.rotation.matrix_from_rpy`, seed 001 paper 3 Eq. (4))."""
+    ca, cb, cg = math.cos(roll), math.cos(pitch), math.cos(yaw)
+    sa, sb, sg = math.sin(roll), math.sin(pitch), math.sin(yaw)
+    return ((cb * cg, sa * sb * cg - ca * sg, ca * sb * cg + sa * sg),
+            (cb * sg, sa * sb * sg + ca * cg, ca * sb * sg - sa * cg),
+            (-sb, sa * cb, ca * cb))
+
+
+def _rpy_rates(pitch: float, yaw: float, omega: Sequence[float],
+               alpha: Sequence[float]) -> tuple[list[float], list[float]]:
+    """:func:`cdpr.rotation.rpy_rates_from_angular_rates` as floats: ``r = E^-1 omega``,
+    ``r_dot = E^-1 (alpha - E_dot r)`` (``|pitch| < pi/2``)."""
+    cb, sb, cg, sg = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+    ra = (cg * omega[0] + sg * omega[1]) / cb
+    r = (ra, -sg * omega[0] + cg * omega[1], omega[2] + sb * ra)
+    _, edot_r = _rates_from_rpy_rates(pitch, yaw, r, (0.0, 0.0, 0.0))
+    wx, wy, wz = alpha[0] - edot_r[0], alpha[1] - edot_r[1], alpha[2] - edot_r[2]
+    qa = (cg * wx + sg * wy) / cb
+    return list(r), [qa, -sg * wx + cg * wy, wz + sb * qa]
 
 
 def _is_finite_scalar(value: object) -> bool:
@@ -678,6 +712,8 @@ def _is_finite_scalar(value: object) -> bool:
 
 def _vec(value: object, n: int) -> list[float]:
     """``value`` as n floats; anything malformed becomes NaN (held or zeroed downstream)."""
+    if type(value) is np.ndarray and value.shape == (n,) and value.dtype == np.float64:
+        return value.tolist()
     try:
         return np.asarray(value, dtype=float).reshape(n).tolist()
     except (TypeError, ValueError, OverflowError):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 from pathlib import Path
+from time import perf_counter
 
 import numpy as np
 
@@ -40,7 +41,16 @@ class Washout:
     robot : Robot
     profile : Profile, shipped profile name or ``.toml`` path
     algorithm : ``"classical"`` (default) or ``"pose"``
+
+    Attributes
+    ----------
+    last_stage_s : tuple of float
+        Seconds spent in each of :attr:`STAGE_NAMES` during the last :meth:`step`
+        (``time.perf_counter``): "limiter" is the limiter without its feasibility gate's
+        IK and dynamics wrench ("kinematics") and tension solves ("tensions").
     """
+
+    STAGE_NAMES = ("sanitize", "cueing", "limiter", "kinematics", "tensions")
 
     def __init__(self, robot: Robot, profile: Profile | str | Path = DEFAULT_PROFILE,
                  algorithm: str = DEFAULT_ALGORITHM) -> None:
@@ -49,6 +59,7 @@ class Washout:
         self.sanitizer = InputSanitizer()
         self.limiter = SafetyLimiter(robot)
         self._t: float | None = None
+        self.last_stage_s: tuple[float, ...] = (0.0,) * len(self.STAGE_NAMES)
 
     @property
     def algorithm(self) -> str:
@@ -69,14 +80,22 @@ class Washout:
         safety supervisor's soft start, pause and park): target = home + gain (cue - home),
         its rates scaled alike.
         """
+        c0 = perf_counter()
         dt = DT_NOMINAL if self._t is None or not math.isfinite(t) else t - self._t
         if math.isfinite(t):
             self._t = t
         clean, acted = self.sanitizer.clean(state, t)
+        c1 = perf_counter()
         cue = self.cueing.step(clean, max(dt, 0.0))
         if gain < 1.0:
             cue = _blend(cue, self.robot.home_pose, max(gain, 0.0))
-        target = self.limiter.apply(cue, dt)
+        c2 = perf_counter()
+        limiter = self.limiter
+        k0, q0 = limiter.kinematics_s, limiter.tensions_s
+        target = limiter.apply(cue, dt)
         if acted:
             target = replace(target, limited=tuple(dict.fromkeys(target.limited + acted)))
+        c3 = perf_counter()
+        kin, ten = limiter.kinematics_s - k0, limiter.tensions_s - q0
+        self.last_stage_s = (c1 - c0, c2 - c1, c3 - c2 - kin - ten, kin, ten)
         return target

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike
 from cdpr.tension.closed_form import closed_form_prepared
 from cdpr.tension.improved_closed_form import improved_closed_form_prepared
 from cdpr.tension.lp import lp_prepared
-from cdpr.tension.qp import DEFAULT_CONTINUITY, qp_prepared
+from cdpr.tension.qp import DEFAULT_CONTINUITY, QpWorkspace, qp_prepared
 from cdpr.tension.solution import (
     DEFAULT_METHOD,
     Box,
@@ -51,7 +51,7 @@ class TensionDistributor:
         Unknown method, negative or non-finite continuity, or bad bounds.
     """
 
-    __slots__ = ("_box", "_previous", "continuity", "method", "tau_max", "tau_min")
+    __slots__ = ("_box", "_previous", "_workspace", "continuity", "method", "tau_max", "tau_min")
 
     def __init__(self, tau_min: ArrayLike, tau_max: ArrayLike, method: str = DEFAULT_METHOD,
                  continuity: float = DEFAULT_CONTINUITY) -> None:
@@ -68,6 +68,7 @@ class TensionDistributor:
         self.method = method
         self.continuity = float(continuity)
         self._previous: FloatArray | None = None
+        self._workspace: QpWorkspace | None = None
 
     @property
     def previous(self) -> FloatArray | None:
@@ -90,6 +91,20 @@ class TensionDistributor:
             sol = qp_prepared(A, w, box, self._previous, self.continuity)
         else:
             sol = _MEMORYLESS[self.method](A, w, box)
+        if sol.feasible:
+            self._previous = sol.tensions
+        return sol
+
+    def solve_prepared(self, A: FloatArray, w: FloatArray) -> TensionSolution:
+        """:meth:`solve` for a C-contiguous float64 ``A`` (n, m) and ``w`` (n,), finite
+        (the real-time loop's call: no conversion, QP inputs in preallocated buffers)."""
+        box = self._box
+        if self.method != "qp" or box is None or box.lo.shape[0] != A.shape[1]:
+            return self.solve(A, w)
+        ws = self._workspace
+        if ws is None or ws.box is not box or ws.n != A.shape[0]:
+            ws = self._workspace = QpWorkspace(box, A.shape[0])
+        sol = ws.solve(A, w, self._previous, self.continuity)
         if sol.feasible:
             self._previous = sol.tensions
         return sol

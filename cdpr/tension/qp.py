@@ -160,3 +160,53 @@ def qp_prepared(A: FloatArray, w: FloatArray, box: Box, previous: FloatArray | N
     else:  # pragma: no cover - depends on the environment
         tau = _solve_qpsolvers(A, w, box.lo, box.hi, target)
     return finish(A, w, box, tau, METHOD, t0)
+
+
+class QpWorkspace:
+    """Preallocated DAQP inputs for one problem size: the real-time loop's per-tick solve.
+
+    :meth:`solve` is :func:`qp_prepared` (the same objective, bounds and result) with the
+    bound vectors ``[tau_max; w]``, ``[tau_min; w]`` and the linear term written into
+    buffers kept between calls instead of concatenated anew.
+
+    Parameters
+    ----------
+    box : Box
+        Validated bounds of the m cables.
+    n : int
+        Rows of the structure matrix (wrench components).
+    """
+
+    __slots__ = ("_eye", "_f", "_lower", "_m", "_sense", "_upper", "box", "n")
+
+    def __init__(self, box: Box, n: int) -> None:
+        m = box.lo.shape[0]
+        self.box, self._m, self.n = box, m, n
+        self._upper = np.empty(m + n)
+        self._upper[:m] = box.hi
+        self._lower = np.empty(m + n)
+        self._lower[:m] = box.lo
+        self._f = np.empty(m)
+        self._eye, self._sense = _eye(m), _sense(m, n)
+
+    def solve(self, A: FloatArray, w: FloatArray, previous: FloatArray | None = None,
+              continuity: float = DEFAULT_CONTINUITY) -> TensionSolution:
+        """:func:`qp_prepared` for C-contiguous float64 ``A`` (n, m) and ``w`` (n,)."""
+        box = self.box
+        if _daqp is None:  # pragma: no cover - depends on the environment
+            return qp_prepared(A, w, box, previous, continuity)
+        t0 = perf_counter()
+        f = self._f
+        if previous is not None and continuity > 0.0:
+            np.multiply(previous, continuity, out=f)
+            f += box.mid
+            f /= 1.0 + continuity
+            np.negative(f, out=f)
+        else:
+            np.negative(box.mid, out=f)
+        m = self._m
+        self._upper[m:] = w
+        self._lower[m:] = w
+        x, _, exitflag, _ = _daqp.solve(self._eye, f, A, self._upper, self._lower, self._sense)
+        return finish(A, w, box, x if exitflag > 0 else None, METHOD, t0)
+
