@@ -204,6 +204,62 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 2
 
 
+def parse_speed(text: str) -> float:
+    """``--speed``: ``max`` (as fast as it goes, inf) or a positive number (1 = real time)."""
+    if text.strip().lower() == "max":
+        return math.inf
+    try:
+        speed = float(text)
+    except ValueError as exc:
+        raise CliError(f"--speed must be max or a positive number, got {text!r}") from exc
+    if not (math.isfinite(speed) and speed > 0.0):
+        raise CliError(f"--speed must be max or a positive number, got {text!r}")
+    return speed
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """``cablesim replay IN.mcap``: the session again through the pipeline into the plant;
+    ``--report DIR`` reports the replay (recorded to DIR/replay.mcap without ``--out``)."""
+    from pathlib import Path
+
+    from bridge.decoders import DecoderUnavailableError
+    from replays.recorder import RecordingError
+    from replays.replay import format_replay, progress_printer, replay_session
+    from replays.report import format_summary, json_ready, session_report
+
+    speed = parse_speed(args.speed)
+    out = args.out
+    if out is None and args.report:
+        out = str(Path(args.report) / "replay.mcap")
+    if out is not None:
+        if Path(out).resolve() == Path(args.input).resolve():
+            raise CliError(f"--out {out} is the input file: choose another name")
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+    progress = None if args.quiet else progress_printer()
+    try:
+        summary = replay_session(args.input, out=out, robot=args.robot, profile=args.profile,
+                                 algorithm=args.algorithm, source=args.source, speed=speed,
+                                 rate_hz=args.rate, drive=args.drive,
+                                 allow_truncated=args.allow_truncated, progress=progress)
+        if progress is not None:
+            sys.stderr.write("\n")
+        report = None
+        if args.report:
+            report = session_report(out, args.report, robot=args.robot,
+                                    wall_s=summary["wall_s"])
+    except (RecordingError, DecoderUnavailableError) as exc:
+        raise CliError(str(exc)) from exc
+    summary["report"] = report
+    if args.json:
+        emit_json(json_ready(summary))
+    else:
+        print(format_replay(summary))
+        if report is not None:
+            print(format_summary(report))
+    rec = summary.get("recorder")
+    return 1 if rec and (rec["dropped"] or rec["errors"]) else 0
+
+
 # --------------------------------------------------------------------------- parser
 
 
@@ -278,6 +334,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="wire format of the synthetic drive (a capture is sent as it is)")
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument("--duration", type=float, help="stop after S seconds")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+    p = add("replay", cmd_replay, "a recorded session again through the live pipeline, "
+            "into the pybullet plant (robot, profile... default to the recorded ones)")
+    p.set_defaults(robot=None)
+    p.add_argument("input", metavar="IN.mcap", help="a session file (live --record, replay)")
+    p.add_argument("--from", dest="source", choices=["raw", "vehicle"], default="raw",
+                   help="re-decode /game/raw (default) or use the recorded /vehicle/state")
+    p.add_argument("--profile", help="washout profile name or .toml (default: recorded)")
+    p.add_argument("--algorithm", choices=["classical", "pose"],
+                   help="cueing algorithm (default: recorded)")
+    p.add_argument("--speed", default="max", help="max (as fast as it goes, default), 1 "
+                   "(real time) or any positive factor")
+    p.add_argument("--rate", type=float, help="loop and plant rate, Hz (default: recorded)")
+    p.add_argument("--drive", help="winch drive model of the plant (replays.plant)")
+    p.add_argument("--out", metavar="OUT.mcap", help="record the replay to this MCAP file")
+    p.add_argument("--report", metavar="DIR", help="write plots, summary.json and a table "
+                   "of the replay into DIR")
+    p.add_argument("--allow-truncated", action="store_true",
+                   help="replay a file whose writer was killed up to its last chunk")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
     p = add("demo", cmd_demo, "the embedded default: a synthetic drive over UDP through "

@@ -1,0 +1,508 @@
+"""The report of a session file (live or replay): plots, ``summary.json`` and a table.
+
+:func:`session_report` reads any session MCAP (:mod:`replays.recorder`) and writes into a
+folder:
+
+* ``pose.png``: commanded (``/washout/target``) against plant (``/rig/state``: the plant's
+  true pose where recorded, ``true_position``/``true_rpy``, else the pose the rig reported)
+  per axis, m and deg;
+* ``tensions.png``: cable tensions (plant and feed-forward setpoint) with the robot's
+  tension limits;
+* ``lengths.png``: commanded (compensated) cable lengths and the rig's encoder lengths;
+* ``cueing.png``: perceived specific force and angular velocity, vehicle against platform
+  (:mod:`washout.evaluate`: otolith and canal models of :mod:`washout.vestibular`);
+* ``timing.png``: histogram of the loop's per-tick compute time (``/loop/timing``);
+* ``summary.json`` (:func:`summarize`) and returns the same dict.
+
+Tracking compares the plant pose with the commanded pose of the same tick (the messages
+of one tick share their log time), position error e_p = |p_plant - p_cmd| (m) and
+orientation error the angle of R_cmd^T R_plant (rad; DESIGN.md: rotation matrices, no
+Euler-angle arithmetic)::
+
+    theta = atan2(|vee(E - E^T)| / 2, (trace(E) - 1) / 2),   E = R_cmd^T R_plant.
+
+Slack: a tick counts as a slack event when some plant cable tension is at or below
+:data:`SLACK_THRESHOLD_N` (1 N: the plant's cables are unilateral, 0 N when slack, so 1 N
+separates slack from taut with margin for the damper term); ticks with a tension below
+the robot's ``tension.min`` (taut but outside the design range) are counted separately as
+``below_min_ticks``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.records import Channel, Message, Metadata
+
+from cdpr.robot import Robot
+from cdpr.rotation import matrix_from_rpy
+from replays.recorder import METADATA_NAME, RecordingError, iter_records
+from replays.replay import check_mcap, resolve_robot, target_from_json, vehicle_state_from_json
+
+SLACK_THRESHOLD_N = 1.0
+"""A plant tension at or below this (N) is a slack cable."""
+PLOTS = ("pose.png", "tensions.png", "lengths.png", "cueing.png", "timing.png")
+SUMMARY_FILE = "summary.json"
+MAX_PLOT_POINTS = 4000
+"""Samples per line at most in the time plots (longer series are thinned evenly)."""
+_TOPICS = ("/washout/target", "/rig/state", "/cdpr/setpoint", "/vehicle/state",
+           "/loop/timing")
+_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+
+
+# --------------------------------------------------------------------------- reading
+
+
+@dataclass
+class _Series:
+    """One topic's messages: log times (ns) and the decoded JSON messages, in file order."""
+
+    ns: list[int] = field(default_factory=list)
+    msgs: list[dict[str, Any]] = field(default_factory=list)
+
+    def t(self) -> np.ndarray:
+        return np.array(self.ns, dtype=np.int64) * 1e-9
+
+    def array(self, key: str, width: int) -> np.ndarray:
+        """Field ``key`` as an (N, width) float array (null -> NaN)."""
+        out = np.full((len(self.msgs), width), math.nan)
+        for i, m in enumerate(self.msgs):
+            v = m.get(key)
+            if v is not None:
+                out[i, : len(v)] = [math.nan if x is None else x for x in v][:width]
+        return out
+
+    def has(self, key: str) -> bool:
+        return any(m.get(key) is not None for m in self.msgs)
+
+
+@dataclass
+class SessionData:
+    """The topics a report needs, the metadata records and the span of log times."""
+
+    path: Path
+    metadata: dict[str, dict[str, str]]
+    series: dict[str, _Series]
+    t_first: float
+    t_last: float
+    topics: Counter[str]
+
+
+def read_for_report(path: str | Path, allow_truncated: bool = False) -> SessionData:
+    """One pass over a session file for :func:`session_report` (RecordingError names it)."""
+    path = check_mcap(path)
+    channels: dict[int, str] = {}
+    series = {topic: _Series() for topic in _TOPICS}
+    metadata: dict[str, dict[str, str]] = {}
+    topics: Counter[str] = Counter()
+    t_first, t_last = math.inf, -math.inf
+    for record in iter_records(path, allow_truncated):
+        if isinstance(record, Channel):
+            channels[record.id] = record.topic
+        elif isinstance(record, Metadata):
+            metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, Message):
+            topic = channels.get(record.channel_id)
+            if topic is None:
+                raise RecordingError(f"{path}: corrupt MCAP (message on unknown channel "
+                                     f"{record.channel_id})")
+            topics[topic] += 1
+            t = record.log_time * 1e-9
+            t_first, t_last = min(t_first, t), max(t_last, t)
+            s = series.get(topic)
+            if s is None:
+                continue
+            try:
+                msg = json.loads(record.data)
+            except ValueError as exc:
+                raise RecordingError(f"{path}: corrupt message on {topic} ({exc})") from exc
+            s.ns.append(record.log_time)
+            s.msgs.append(msg)
+    if not topics:
+        raise RecordingError(f"{path}: the session has no messages")
+    return SessionData(path, metadata, series, t_first, t_last, topics)
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
+    """Angle (rad) of E = R_a^T R_b per sample, (N, 3, 3) each (see the module docstring)."""
+    E = np.einsum("nji,njk->nik", R_a, R_b)
+    vee = np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0],
+                    E[:, 1, 0] - E[:, 0, 1]], axis=1)
+    return np.arctan2(0.5 * np.linalg.norm(vee, axis=1),
+                      0.5 * (np.trace(E, axis1=1, axis2=2) - 1.0))
+
+
+def _plant_pose(rig: _Series) -> tuple[np.ndarray, str]:
+    """(N, 6) plant pose: the true pose where recorded, else the reported one."""
+    if rig.has("true_position") and rig.has("true_rpy"):
+        pose = np.hstack([rig.array("true_position", 3), rig.array("true_rpy", 3)])
+        reported = np.hstack([rig.array("position", 3), rig.array("rpy", 3)])
+        missing = ~np.all(np.isfinite(pose), axis=1)
+        pose[missing] = reported[missing]
+        return pose, "true"
+    return np.hstack([rig.array("position", 3), rig.array("rpy", 3)]), "reported"
+
+
+def tracking(targets: _Series, rig: _Series) -> dict[str, Any]:
+    """Plant pose against the commanded pose of the same tick (same log time)."""
+    index = {ns: i for i, ns in enumerate(targets.ns)}
+    pairs = [(index[ns], j) for j, ns in enumerate(rig.ns) if ns in index]
+    out: dict[str, Any] = {"tracking_rms_m": None, "tracking_max_m": None,
+                           "tracking_rms_rad": None, "tracking_max_rad": None,
+                           "tracking_pose": None, "tracking_samples": len(pairs)}
+    if not pairs:
+        return out
+    ti, ri = np.array(pairs).T
+    cmd = np.hstack([targets.array("position", 3), targets.array("rpy", 3)])[ti]
+    plant, kind = _plant_pose(rig)
+    plant = plant[ri]
+    ok = np.all(np.isfinite(cmd), axis=1) & np.all(np.isfinite(plant), axis=1)
+    if not ok.any():
+        return out
+    cmd, plant = cmd[ok], plant[ok]
+    e_p = np.linalg.norm(plant[:, :3] - cmd[:, :3], axis=1)
+    e_r = rotation_angle(matrix_from_rpy(cmd[:, 3:]), matrix_from_rpy(plant[:, 3:]))
+    out.update({"tracking_rms_m": float(np.sqrt(np.mean(e_p ** 2))),
+                "tracking_max_m": float(e_p.max()),
+                "tracking_rms_rad": float(np.sqrt(np.mean(e_r ** 2))),
+                "tracking_max_rad": float(e_r.max()), "tracking_pose": kind,
+                "tracking_samples": int(ok.sum())})
+    return out
+
+
+def _head_offset(profile: str | None) -> np.ndarray:
+    from washout.profile import load_profile
+
+    try:
+        return np.asarray(load_profile(profile or "default").head.offset, dtype=float)
+    except Exception:  # a profile of another machine: evaluate at P
+        return np.zeros(3)
+
+
+def _cue_signals(states: Sequence[Any], targets: Sequence[Any], head: np.ndarray
+                 ) -> dict[str, np.ndarray]:
+    """Perceived vehicle and platform cues on the targets' time base (washout.evaluate)."""
+    from washout.evaluate import compare, hold, platform_cues, vehicle_cues
+
+    tv, fv, wv = vehicle_cues(states)
+    tp, fp, wp = platform_cues(targets, head)
+    fv, wv = hold(tv, fv, tp), hold(tv, wv, tp)
+    res = compare(tp, fv, wv, fp, wp)
+    return {"t": tp, "vehicle": res["vehicle_perceived"],
+            "platform": res["platform_perceived"]}
+
+
+def summarize(data: SessionData, robot: Robot, wall_s: float | None = None
+              ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The summary dict and the arrays the plots need."""
+    from washout.evaluate import evaluate
+
+    meta = data.metadata.get(METADATA_NAME, {})
+    s = data.series
+    targets, rig, setp, timing = (s["/washout/target"], s["/rig/state"], s["/cdpr/setpoint"],
+                                  s["/loop/timing"])
+    summary: dict[str, Any] = {
+        "file": str(data.path), "source": meta.get("source"), "input": meta.get("input"),
+        "robot": robot.name, "profile": meta.get("profile"),
+        "duration_s": data.t_last - data.t_first, "wall_s": wall_s,
+        "ticks": len(timing.msgs) or len(targets.msgs),
+        "topics": dict(sorted(data.topics.items())),
+    }
+    summary.update(tracking(targets, rig))
+    n = robot.n_cables
+    t_lo, t_hi = float(np.min(robot.tension_min)), float(np.max(robot.tension_max))
+    plant_t = rig.array("tensions", n) if rig.msgs else np.zeros((0, n))
+    sp_t = setp.array("tensions", n) if setp.msgs else np.zeros((0, n))
+    tensions, kind = (plant_t, "plant") if len(plant_t) else (sp_t, "setpoint")
+    finite = tensions[np.isfinite(tensions)]
+    summary.update({
+        "tension_source": kind if finite.size else None,
+        "tension_min_n": float(finite.min()) if finite.size else None,
+        "tension_max_n": float(finite.max()) if finite.size else None,
+        "tension_limits_n": [t_lo, t_hi],
+        "setpoint_tension_min_n": float(np.nanmin(sp_t)) if sp_t.size else None,
+        "setpoint_tension_max_n": float(np.nanmax(sp_t)) if sp_t.size else None,
+        "slack_threshold_n": SLACK_THRESHOLD_N,
+        "slack_events": int(np.sum(np.any(plant_t <= SLACK_THRESHOLD_N, axis=1))),
+        "below_min_ticks": int(np.sum(np.any(plant_t < robot.tension_min - 1e-9, axis=1))),
+        "above_max_ticks": int(np.sum(np.any(plant_t > robot.tension_max + 1e-9, axis=1))),
+        "infeasible_setpoints": sum(1 for m in setp.msgs if m.get("feasible") is False),
+    })
+    compute = np.array([m.get("compute_s") or 0.0 for m in timing.msgs], dtype=float)
+    summary["deadline_misses"] = sum(1 for m in timing.msgs if m.get("deadline_met") is False)
+    summary["compute_us"] = None if not compute.size else {
+        "p50": float(np.percentile(compute, 50)) * 1e6,
+        "p99": float(np.percentile(compute, 99)) * 1e6, "max": float(compute.max()) * 1e6}
+    limits: Counter[str] = Counter()
+    for m in targets.msgs:
+        limits.update(str(x) for x in m.get("limited") or ())
+    summary["limits"] = dict(limits.most_common())
+    target_objs = [target_from_json(m) for m in targets.msgs]
+    state_objs = [vehicle_state_from_json(m) for m in s["/vehicle/state"].msgs]
+    head = _head_offset(meta.get("profile"))
+    cues: dict[str, np.ndarray] | None = None
+    summary["cueing"] = None
+    if target_objs and state_objs:
+        metrics = evaluate(state_objs, target_objs, head_offset=head, robot=robot)
+        summary["cueing"] = json_ready(metrics.as_dict())
+        cues = _cue_signals(state_objs, target_objs, head)
+    arrays = {"targets": targets, "rig": rig, "setpoints": setp, "timing": timing,
+              "compute": compute, "cues": cues, "t0": data.t_first}
+    return summary, arrays
+
+
+def json_ready(value: Any) -> Any:
+    """NaN / inf -> None, numpy scalars -> float, recursively."""
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_ready(v) for v in value]
+    if isinstance(value, float | np.floating):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+# --------------------------------------------------------------------------- plots
+
+
+def _thin(series: _Series, points: int = MAX_PLOT_POINTS) -> _Series:
+    """Every k-th message, k = ceil(N / points): plots of long sessions stay quick."""
+    step = max(1, math.ceil(len(series.msgs) / points))
+    return series if step == 1 else _Series(series.ns[::step], series.msgs[::step])
+
+
+def _plots(arrays: dict[str, Any], robot: Robot, out_dir: Path, period_s: float | None
+           ) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t0 = arrays["t0"]
+    targets, rig, setp = (_thin(arrays[k]) for k in ("targets", "rig", "setpoints"))
+    n = robot.n_cables
+    written: list[Path] = []
+
+    def legend(ax: Any, **kwargs: Any) -> None:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(**kwargs)
+
+    def save(fig: Any, name: str) -> None:
+        fig.tight_layout()
+        path = out_dir / name
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        written.append(path)
+
+    # pose per axis
+    fig, axes = plt.subplots(6, 1, figsize=(10, 12), sharex=True)
+    scale = [1.0, 1.0, 1.0, 180.0 / math.pi, 180.0 / math.pi, 180.0 / math.pi]
+    units = ["m", "m", "m", "deg", "deg", "deg"]
+    cmd = np.hstack([targets.array("position", 3), targets.array("rpy", 3)]) \
+        if targets.msgs else np.zeros((0, 6))
+    plant, kind = _plant_pose(rig) if rig.msgs else (np.zeros((0, 6)), "")
+    for i, ax in enumerate(axes):
+        if len(cmd):
+            ax.plot(targets.t() - t0, cmd[:, i] * scale[i], label="commanded", lw=1.0)
+        if len(plant):
+            ax.plot(rig.t() - t0, plant[:, i] * scale[i], "--", label=f"plant ({kind})",
+                    lw=1.0)
+        ax.set_ylabel(f"{_AXES[i]} [{units[i]}]")
+        ax.grid(alpha=0.3)
+    legend(axes[0], loc="upper right")
+    axes[0].set_title("platform pose: commanded (/washout/target) vs plant (/rig/state)")
+    axes[-1].set_xlabel("time from the start [s]")
+    save(fig, "pose.png")
+
+    # tensions
+    fig, ax = plt.subplots(figsize=(10, 5))
+    colors = plt.cm.tab10(np.arange(n) % 10)
+    if rig.msgs:
+        tens = rig.array("tensions", n)
+        for i in range(n):
+            ax.plot(rig.t() - t0, tens[:, i], color=colors[i], lw=1.0, label=f"cable {i + 1}")
+    if setp.msgs:
+        tens = setp.array("tensions", n)
+        for i in range(n):
+            ax.plot(setp.t() - t0, tens[:, i], ":", color=colors[i], lw=0.8)
+    ax.axhline(float(np.min(robot.tension_min)), color="r", lw=1.0, label="tension limits")
+    ax.axhline(float(np.max(robot.tension_max)), color="r", lw=1.0)
+    ax.set_xlabel("time from the start [s]")
+    ax.set_ylabel("tension [N]")
+    ax.set_title("cable tensions: plant (solid), feed-forward setpoint (dotted)")
+    ax.grid(alpha=0.3)
+    legend(ax, loc="upper right", fontsize=7, ncol=3)
+    save(fig, "tensions.png")
+
+    # lengths
+    fig, ax = plt.subplots(figsize=(10, 5))
+    if setp.msgs:
+        lengths = setp.array("lengths", n)
+        for i in range(n):
+            ax.plot(setp.t() - t0, lengths[:, i], color=colors[i], lw=1.0,
+                    label=f"cable {i + 1}")
+    if rig.msgs:
+        lengths = rig.array("lengths", n)
+        for i in range(n):
+            ax.plot(rig.t() - t0, lengths[:, i], "--", color=colors[i], lw=0.8)
+    ax.set_xlabel("time from the start [s]")
+    ax.set_ylabel("length [m]")
+    ax.set_title("cable lengths: commanded (solid), rig encoders (dashed)")
+    ax.grid(alpha=0.3)
+    legend(ax, loc="upper right", fontsize=7, ncol=3)
+    save(fig, "lengths.png")
+
+    # cueing
+    fig, axes = plt.subplots(6, 1, figsize=(10, 12), sharex=True)
+    cues = arrays["cues"]
+    labels = ["f_x [m/s^2]", "f_y [m/s^2]", "f_z - g [m/s^2]", "w_x [deg/s]", "w_y [deg/s]",
+              "w_z [deg/s]"]
+    for i, ax in enumerate(axes):
+        if cues is not None:
+            k = 1.0 if i < 3 else 180.0 / math.pi
+            ax.plot(cues["t"] - t0, cues["vehicle"][:, i] * k, label="vehicle", lw=1.0)
+            ax.plot(cues["t"] - t0, cues["platform"][:, i] * k, label="platform", lw=1.0)
+        ax.set_ylabel(labels[i])
+        ax.grid(alpha=0.3)
+    legend(axes[0], loc="upper right")
+    axes[0].set_title("perceived specific force and angular velocity (vestibular models)"
+                      if cues is not None else "no /vehicle/state or /washout/target")
+    axes[-1].set_xlabel("time from the start [s]")
+    save(fig, "cueing.png")
+
+    # timing
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    compute = arrays["compute"] * 1e6
+    if compute.size:
+        ax.hist(compute, bins=80, color="tab:blue")
+        ax.set_yscale("log")
+    if period_s is not None:
+        ax.axvline(period_s * 1e6, color="r", lw=1.0, label="period")
+        legend(ax)
+    ax.set_xlabel("compute time per tick [us]")
+    ax.set_ylabel("ticks")
+    ax.set_title("loop timing (/loop/timing compute_s)")
+    save(fig, "timing.png")
+    return written
+
+
+# --------------------------------------------------------------------------- entry points
+
+
+def session_report(path: str | Path, out_dir: str | Path, robot: str | Path | Robot | None
+                   = None, *, wall_s: float | None = None, allow_truncated: bool = False
+                   ) -> dict[str, Any]:
+    """Plots and ``summary.json`` of a session file into ``out_dir``; returns the summary.
+
+    Parameters
+    ----------
+    path : str or Path
+        A session MCAP (``live --record`` or ``replay --out``).
+    out_dir : str or Path
+        Created if needed; gets :data:`PLOTS` and ``summary.json``.
+    robot : name, path or Robot, optional
+        Default: the recorded robot (metadata ``robot_toml``, else ``robot``).
+    wall_s : float, optional
+        Wall time the replay took, s (``summary["wall_s"]``; None when unknown).
+    allow_truncated : bool
+        Report a file whose writer was killed, up to its last complete chunk.
+
+    Returns
+    -------
+    dict
+        Keys (SI units): ``duration_s``, ``wall_s``, ``tracking_rms_m``,
+        ``tracking_max_m``, ``tracking_rms_rad``, ``tracking_max_rad``, ``tension_min_n``,
+        ``tension_max_n`` (plant, else setpoint), ``slack_events``, ``below_min_ticks``,
+        ``deadline_misses``, ``limits`` (ticks per limit name), ``cueing``
+        (:meth:`washout.evaluate.CueingMetrics.as_dict`), ``plots`` and more (see the
+        module docstring); tracking values are None without ``/rig/state``.
+
+    Raises
+    ------
+    RecordingError
+        The file cannot be read (names it).
+    """
+    data = read_for_report(path, allow_truncated)
+    meta = data.metadata.get(METADATA_NAME, {})
+    robot_obj, _, _ = resolve_robot(robot, meta)
+    summary, arrays = summarize(data, robot_obj, wall_s)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        period = 1.0 / float(meta["rate_hz"]) if meta.get("rate_hz") else None
+    except ValueError:
+        period = None
+    summary["plots"] = [str(p) for p in _plots(arrays, robot_obj, out, period)]
+    summary = json_ready(summary)
+    summary_path = out / SUMMARY_FILE
+    summary["summary_file"] = str(summary_path)
+    summary_path.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    return summary
+
+
+def _fmt(value: Any, scale: float = 1.0, spec: str = ".2f", unit: str = "") -> str:
+    if value is None:
+        return "-"
+    return f"{value * scale:{spec}}{unit}"
+
+
+def _wall(s: dict[str, Any]) -> str:
+    wall, span = s.get("wall_s"), s.get("duration_s")
+    if wall is None or not wall > 0 or span is None:
+        return ""
+    return f" simulated in {wall:.2f} s wall ({span / wall:.2f}x real time)"
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """The printed table of a report summary (mm, deg, N for people)."""
+    s = summary
+    deg = 180.0 / math.pi
+    rows = [
+        ("session", f"{s.get('file', '')} ({s.get('source') or 'unknown'}), robot "
+                    f"{s.get('robot')}, {s.get('ticks')} ticks"),
+        ("duration", _fmt(s.get("duration_s"), 1.0, ".2f", " s") + _wall(s)),
+        ("tracking", f"RMS {_fmt(s.get('tracking_rms_m'), 1e3, '.3f', ' mm')}, max "
+                     f"{_fmt(s.get('tracking_max_m'), 1e3, '.3f', ' mm')}; RMS "
+                     f"{_fmt(s.get('tracking_rms_rad'), deg, '.4f', ' deg')}, max "
+                     f"{_fmt(s.get('tracking_max_rad'), deg, '.4f', ' deg')}"
+                     f" ({s.get('tracking_pose') or 'no plant'} pose)"),
+        ("tensions", f"{_fmt(s.get('tension_min_n'), 1.0, '.1f')} .. "
+                     f"{_fmt(s.get('tension_max_n'), 1.0, '.1f', ' N')} "
+                     f"({s.get('tension_source') or '-'}; limits "
+                     f"{s['tension_limits_n'][0]:g} .. {s['tension_limits_n'][1]:g} N)"),
+        ("slack", f"{s.get('slack_events')} ticks with a tension <= "
+                  f"{s.get('slack_threshold_n'):g} N; {s.get('below_min_ticks')} below the "
+                  f"minimum, {s.get('above_max_ticks')} above the maximum"),
+        ("deadlines", f"{s.get('deadline_misses')} misses; compute "
+                      + ("-" if not s.get("compute_us") else
+                         f"p50 {s['compute_us']['p50']:.0f} us, p99 "
+                         f"{s['compute_us']['p99']:.0f} us")),
+        ("limits", ", ".join(f"{k} {v}" for k, v in (s.get("limits") or {}).items())
+         or "none"),
+    ]
+    cue = s.get("cueing")
+    if cue:
+        corr = cue.get("correlation") or {}
+        rows.append(("cue corr.", ", ".join(
+            f"{a} {'-' if corr.get(a) is None else format(corr[a], '+.2f')}"
+            for a in cue.get("axes", []))))
+        rms = cue.get("rms_error") or {}
+        rows.append(("cue RMS", ", ".join(
+            f"{a} {'-' if rms.get(a) is None else format(rms[a], '.3f')}"
+            for a in cue.get("axes", []))))
+    if s.get("summary_file"):
+        rows.append(("files", f"{s['summary_file']} and {len(s.get('plots', []))} PNGs"))
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
