@@ -20,13 +20,42 @@ miss, and the schedule skips ahead instead of bursting to catch up. The garbage
 collector is kept out of the ticks: everything alive at the start is frozen
 (``gc.freeze``), automatic collection is off, and a young-generation collection runs
 between ticks when at least half a period is left.
+
+``wake_on_input`` (opt-in, ``cablesim live --wake-on-input``): a fixed-rate tick makes a
+packet wait on average half a period (500 us at 1 kHz) before a tick uses it. With this
+option the loop waits on the listener (``select`` on the UDP socket, or on the ZeroMQ
+socket's ``ZMQ_FD`` with ``ZMQ_EVENTS``; microsecond timeouts) instead of sleeping, and
+a packet starts a tick at once; the schedule then restarts from that tick (the next
+timer tick is one period later), and ticks are never closer than ``wake_min_spacing``
+periods (default 0.25), so a flood raises the tick rate to at most 4x and the rest is
+superseded, never queued.
+
+The washout's filters are discretised per dt and cached per dt rounded to 1 us
+(``washout.filters``, 256 entries, ~200-350 us per new dt). Handing the washout the
+measured tick time makes every jittery dt a new key: on a loaded machine that was a
+cache miss nearly every tick (426 discretisations in 441 ticks), which made ticks later
+still. So :meth:`run` gives the washout the *scheduled* tick time (``start + k period``;
+dt is a whole number of periods, also after a skip-ahead), and in ``wake_on_input`` mode
+the tick time snapped to a grid of ``dt_quantum_s`` (default period / 20, 50 us at 1 kHz;
+error <= 25 us, no drift since absolute times are snapped), which keeps dt to a few
+dozen cached values. Everything else (supervisor, input age, records) uses the measured
+time.
+
+Per-stage times (s) of every tick are kept in bounded ring buffers for the summary:
+:data:`DETAIL_STAGES` (the washout's parts from ``Washout.last_stage_s`` when the
+washout reports it), the loop jitter (tick start - schedule) and the compute time.
+A rig driver with a ``note_input(seq, t_recv, t_sent)`` method is told which game
+packet the following setpoints use (the ``zmq+pub://`` rig puts it into every message:
+``docs/rig_protocol.md``, version 2), so end-to-end latency can be matched per packet.
 """
 
 from __future__ import annotations
 
 import gc
 import math
+import select
 import time
+from array import array
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -42,7 +71,13 @@ from washout.messages import PlatformTarget, VehicleState
 from washout.pipeline import Washout
 
 STAGES = ("decode", "washout", "cdpr", "rig", "record")
+WASHOUT_PARTS = ("sanitize", "cueing", "limiter", "kinematics", "tensions")
+DETAIL_STAGES = ("decode", *WASHOUT_PARTS, "washout", "setpoint", "publish", "record")
+"""The summary's stages: ``washout`` is the whole washout (supervisor gain included),
+``setpoint`` the cdpr stage, ``publish`` the rig driver's send and feedback."""
 HOLD_POLICY = "hold"
+WINDOW_TICKS = 120_000
+"""Ticks kept for percentiles: the last two minutes at 1 kHz (sessions run for hours)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,6 +102,42 @@ class Recorder(Protocol):
     """Takes the tick's objects without blocking (the MCAP writer runs off the loop)."""
 
     def record(self, topic: str, t: float, obj: object) -> None: ...
+
+
+class Ring:
+    """A bounded window of floats (s) without per-sample objects (``array('d')``)."""
+
+    __slots__ = ("_buf", "_i", "_n", "size")
+
+    def __init__(self, size: int = WINDOW_TICKS) -> None:
+        self.size = size
+        self._buf = array("d", bytes(8 * size))
+        self._i = 0
+        self._n = 0
+
+    def append(self, value: float) -> None:
+        i = self._i
+        self._buf[i] = value
+        self._i = 0 if i + 1 == self.size else i + 1
+        if self._n < self.size:
+            self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def values(self) -> np.ndarray:
+        """The samples held (order not kept)."""
+        return np.frombuffer(self._buf, dtype=np.float64, count=self._n).copy()
+
+
+def percentiles_us(ring: Ring, max_s: float | None = None) -> dict[str, float]:
+    """p50 / p99 / max (us) of a window; ``max`` is ``max_s`` if larger (the all-time max)."""
+    v = ring.values()
+    if v.size == 0:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0 if max_s is None else max_s * 1e6}
+    p50, p99 = np.percentile(v, [50, 99])
+    top = float(v.max()) if max_s is None else max(float(v.max()), max_s)
+    return {"p50": float(p50) * 1e6, "p99": float(p99) * 1e6, "max": top * 1e6}
 
 
 class NullRecorder:
@@ -98,9 +169,15 @@ class LoopStats:
     outside_box: int = 0
     limits: Counter[str] = field(default_factory=Counter)
     # the last two minutes at 1 kHz, for percentiles (bounded: sessions run for hours)
-    compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=120_000))
+    compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=WINDOW_TICKS))
     compute_max_s: float = 0.0
     last_error: str = ""
+    stage_s: dict[str, Ring] = field(default_factory=dict)
+    stage_max_s: dict[str, float] = field(default_factory=dict)
+    late_s: Ring = field(default_factory=Ring)
+    late_max_s: float = 0.0
+    input_ticks: int = 0
+    wake_on_input: bool = False
 
     def summary(self, events: list[Event]) -> dict[str, Any]:
         """JSON-ready summary (SI units)."""
@@ -123,6 +200,11 @@ class LoopStats:
                            "p99": float(np.percentile(compute, 99)) * 1e6,
                            "max": max(float(compute.max()), self.compute_max_s) * 1e6,
                            "window_ticks": len(self.compute_s)},
+            "stages_us": {name: percentiles_us(ring, self.stage_max_s.get(name))
+                          for name, ring in self.stage_s.items()},
+            "jitter_us": percentiles_us(self.late_s, self.late_max_s),
+            "wake_on_input": self.wake_on_input,
+            "input_ticks": self.input_ticks,
             "limits": dict(self.limits),
             "events": [{"t": e.t, "from": e.previous, "to": e.mode, "reason": e.reason}
                        for e in events],
@@ -152,6 +234,46 @@ class LoopStatus:
                 f"{self.deadline_misses}  limits {limits}")
 
 
+def make_waiter(listener: object) -> Callable[[float], bool] | None:
+    """``wait(timeout_s) -> bool``: block until the listener has input or the timeout
+    (s, microsecond resolution) passes; True if input is (probably) waiting.
+
+    Uses the listener's own ``wait`` if it has one, else ``select`` on ``fileno()`` (UDP),
+    else the ZeroMQ socket's ``ZMQ_FD`` (edge-triggered: ``ZMQ_EVENTS`` is checked
+    before and after the select). None for a listener that offers none of these.
+    """
+    own = getattr(listener, "wait", None)
+    if callable(own):
+        return own  # type: ignore[no-any-return]
+    sel = select.select
+    fileno = getattr(listener, "fileno", None)
+    if callable(fileno):
+        fd = fileno()
+        if isinstance(fd, int) and fd >= 0:
+            fds = [fd]
+
+            def wait_fd(timeout: float) -> bool:
+                return bool(sel(fds, [], [], timeout if timeout > 0.0 else 0.0)[0])
+
+            return wait_fd
+    sock = getattr(listener, "socket", None)
+    if sock is not None and hasattr(sock, "getsockopt"):
+        import zmq
+
+        zfd = [sock.getsockopt(zmq.FD)]
+        events, pollin = zmq.EVENTS, zmq.POLLIN
+
+        def wait_zmq(timeout: float) -> bool:
+            if sock.getsockopt(events) & pollin:
+                return True
+            if timeout > 0.0:
+                sel(zfd, [], [], timeout)
+            return bool(sock.getsockopt(events) & pollin)
+
+        return wait_zmq
+    return None
+
+
 class RealTimeLoop:
     """The loop; :meth:`tick` does one tick's work, :meth:`run` schedules ticks.
 
@@ -167,12 +289,24 @@ class RealTimeLoop:
     rate_hz : float
     spin_s : float
         How long before a deadline the loop stops sleeping and spins.
+    clock : callable
+        Monotonic clock (s).
+    wake_on_input : bool
+        Tick as soon as a packet arrives (see the module docstring); needs a listener
+        with ``wait(timeout)``, ``fileno()`` (UDP) or a ZeroMQ ``socket``.
+    wake_min_spacing : float
+        Least time between two tick starts in that mode, in periods.
+    dt_quantum_s : float, optional
+        Grid (s) the washout's time is snapped to; default period / 20 (rounded to 1 us)
+        with ``wake_on_input``, 0 (no snapping) otherwise.
     """
 
     def __init__(self, listener: PacketSource, decoder: Decoder, washout: Washout,
                  setpoints: SetpointGenerator, rig: RigDriver, supervisor: Supervisor,
                  recorder: Recorder | None = None, rate_hz: float = 1000.0,
-                 spin_s: float = 2e-4, clock: Callable[[], float] = time.monotonic) -> None:
+                 spin_s: float = 2e-4, clock: Callable[[], float] = time.monotonic, *,
+                 wake_on_input: bool = False, wake_min_spacing: float = 0.25,
+                 dt_quantum_s: float | None = None) -> None:
         if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 20_000.0):
             raise ValueError(f"--rate must be within 1-20000 Hz, got {rate_hz}")
         self.listener = listener
@@ -186,6 +320,19 @@ class RealTimeLoop:
         self.spin_s = spin_s
         self.clock = clock
         self.stats = LoopStats()
+        self.wake_on_input = False
+        self.wake_min_spacing = 0.0
+        self.dt_quantum_s = 0.0
+        self._waiter: Callable[[float], bool] | None = None
+        if wake_on_input:
+            self.enable_wake_on_input(wake_min_spacing, dt_quantum_s)
+        self._note_input = getattr(rig, "note_input", None)
+        self._noted: VehicleState | None = None
+        self._parts = getattr(washout, "last_stage_s", None) is not None
+        for name in DETAIL_STAGES if self._parts else \
+                tuple(s for s in DETAIL_STAGES if s not in WASHOUT_PARTS):
+            self.stats.stage_s[name] = Ring()
+            self.stats.stage_max_s[name] = 0.0
         self.state: VehicleState | None = None
         self.target: PlatformTarget | None = None
         self.setpoint: CableSetpoint | None = None
@@ -194,6 +341,27 @@ class RealTimeLoop:
         lo, hi = washout.robot.workspace.lower, washout.robot.workspace.upper
         self._lo, self._hi = lo, hi
         self._home = washout.robot.home_pose
+
+    def enable_wake_on_input(self, min_spacing: float = 0.25,
+                             dt_quantum_s: float | None = None) -> None:
+        """Switch :meth:`run` to waking on input (the constructor's ``wake_on_input``;
+        arguments as ``wake_min_spacing`` and ``dt_quantum_s``). Raises ValueError for a
+        listener that cannot be waited on or out-of-range arguments."""
+        if not (math.isfinite(min_spacing) and 0.0 <= min_spacing <= 1.0):
+            raise ValueError(f"wake_min_spacing must be within 0-1 periods, got {min_spacing}")
+        if dt_quantum_s is None:
+            dt_quantum_s = max(round(self.period / 20, 6), 1e-6)
+        if not (math.isfinite(dt_quantum_s) and 0.0 <= dt_quantum_s <= 0.5 * self.period):
+            raise ValueError(f"dt_quantum_s must be within 0 and half a period, "
+                             f"got {dt_quantum_s}")
+        waiter = make_waiter(self.listener)
+        if waiter is None:
+            raise ValueError(f"--wake-on-input needs a listener that can be waited on "
+                             f"(UDP or ZeroMQ), not {type(self.listener).__name__}")
+        self._waiter = waiter
+        self.wake_on_input = self.stats.wake_on_input = True
+        self.wake_min_spacing = min_spacing * self.period
+        self.dt_quantum_s = dt_quantum_s
 
     # ------------------------------------------------------------------ one tick
 
@@ -218,16 +386,22 @@ class RealTimeLoop:
         self.state = state
         self.recorder.record("/vehicle/state", t, state)
 
-    def tick(self, t: float, late_s: float = 0.0) -> LoopTiming:
-        """Do one tick's work at monotonic time ``t``."""
+    def tick(self, t: float, late_s: float = 0.0, t_washout: float | None = None
+             ) -> LoopTiming:
+        """Do one tick's work at monotonic time ``t``; the washout steps to ``t_washout``
+        (default ``t``; :meth:`run` gives it the scheduled time, see the module docstring)."""
         clock = self.clock
         c0 = clock()
         self._decode(t)
         c1 = clock()
-        gain = self.supervisor.update(t, self.state)
+        state = self.state
+        if state is not self._noted and state is not None and self._note_input is not None:
+            self._note_input(state.seq, state.t_recv, state.t_game)
+            self._noted = state
+        gain = self.supervisor.update(t, state)
         if self.supervisor.take_reset():
             self.washout.cueing.reset()
-        target = self.washout.step(self.state, t, gain)
+        target = self.washout.step(state, t if t_washout is None else t_washout, gain)
         c2 = clock()
         setpoint = self.setpoints.compute_target(target, self.washout.limiter.last_gate)
         c3 = clock()
@@ -260,6 +434,7 @@ class RealTimeLoop:
         s.ticks += 1
         s.compute_s.append(timing.compute_s)
         s.compute_max_s = max(s.compute_max_s, timing.compute_s)
+        self._account_stages(timing)
         if not timing.deadline_met:
             s.deadline_misses += 1
         if timing.late_s > 0.5 * self.period:
@@ -275,6 +450,24 @@ class RealTimeLoop:
         s.max_abs_pose_offset = max(s.max_abs_pose_offset,
                                     float(np.max(np.abs(pose - self._home))))
         s.limits.update(target.limited)
+
+    def _account_stages(self, timing: LoopTiming) -> None:
+        s = self.stats
+        rings, tops = s.stage_s, s.stage_max_s
+        decode, washout, cdpr, rig, record = timing.stages
+        values = [("decode", decode), ("washout", washout), ("setpoint", cdpr),
+                  ("publish", rig), ("record", record)]
+        if self._parts:
+            parts = getattr(self.washout, "last_stage_s", None)
+            if parts is not None and len(parts) == len(WASHOUT_PARTS):
+                values.extend(zip(WASHOUT_PARTS, parts, strict=True))
+        for name, value in values:
+            rings[name].append(value)
+            if value > tops[name]:
+                tops[name] = value
+        s.late_s.append(timing.late_s)
+        if timing.late_s > s.late_max_s:
+            s.late_max_s = timing.late_s
 
     # ------------------------------------------------------------------ scheduling
 
@@ -305,23 +498,36 @@ class RealTimeLoop:
         start = clock()
         next_t = start
         last_status = start
+        last_tick = -math.inf
         window: list[float] = []
         limits: Counter[str] = Counter()
+        wait, spin_s, spacing = self._waiter, self.spin_s, self.wake_min_spacing
+        quantum = self.dt_quantum_s
         try:
             while True:
-                remaining = next_t - clock()
-                if remaining > self.spin_s:
-                    time.sleep(remaining - self.spin_s)
-                while clock() < next_t:
-                    pass
+                woke = False
+                if wait is None:
+                    remaining = next_t - clock()
+                    if remaining > spin_s:
+                        time.sleep(remaining - spin_s)
+                    while clock() < next_t:
+                        pass
+                else:
+                    woke = self._wait_for_input(wait, next_t, last_tick + spacing)
                 now = clock()
-                timing = self.tick(now, now - next_t)
+                # the washout's dt on a grid: its filters are cached per dt (1 us keys)
+                t_washout = next_t if wait is None else \
+                    round(now / quantum) * quantum if quantum > 0.0 else now
+                timing = self.tick(now, 0.0 if woke else now - next_t, t_washout)
+                last_tick = now
+                if woke:
+                    self.stats.input_ticks += 1
                 window.append(now)
                 if len(window) > 1000:
                     del window[:500]
                 if self.target is not None:
                     limits.update(self.target.limited)
-                next_t += period
+                next_t = now + period if woke else next_t + period
                 after = clock()
                 if after > next_t:  # skip ahead rather than burst
                     next_t += math.ceil((after - next_t) / period) * period
@@ -344,3 +550,22 @@ class RealTimeLoop:
                 gc.enable()
             gc.unfreeze()
         return self.stats
+
+    def _wait_for_input(self, wait: Callable[[float], bool], next_t: float,
+                        earliest: float) -> bool:
+        """Until ``next_t``: True as soon as input waits and ``earliest`` has passed
+        (the tick starts at once), False at ``next_t`` (a timer tick). Blocks in
+        ``wait`` until ``spin_s`` before ``next_t``, then polls without blocking."""
+        clock, spin_s = self.clock, self.spin_s
+        while True:
+            now = clock()
+            if now >= next_t:
+                return False
+            if now < earliest:  # too soon after the last tick: input waits (superseded)
+                gap = min(earliest, next_t) - now
+                if gap > spin_s:
+                    time.sleep(gap - spin_s)
+                continue
+            left = next_t - now
+            if wait(left - spin_s if left > spin_s else 0.0):
+                return True

@@ -3,9 +3,18 @@
 Wire format (little-endian, one single-frame message per tick; also in
 ``docs/rig_protocol.md``):
 
-CableSetpoint (``SETPOINT``): ``<4sHHIdB3x`` header -- magic ``b"CSSP"``, version 1, cable
-count m, sequence number, t (s, the bridge's monotonic clock), feasible (0/1), 3 pad
-bytes -- then 4 m float64: lengths (m), velocities (m/s), tensions (N), motor angles (rad).
+CableSetpoint (``SETPOINT``), version 2: ``<4sHHIdBB2xI4xdd`` header (48 bytes) -- magic
+``b"CSSP"``, version 2, cable count m, sequence number, t (s, the bridge's monotonic
+clock), feasible (0/1), input_valid (0/1), 2 pad bytes, input_seq (the sequence number
+of the game packet whose VehicleState this setpoint was computed from; 0 when the packet
+format has none), 4 pad bytes, input_t_recv (s, the bridge's monotonic clock when that
+packet was read from the socket), input_t_sent (s, the timestamp the sender put into the
+packet -- the game's clock, NaN if the format carries none) -- then 4 m float64:
+lengths (m), velocities (m/s), tensions (N), motor angles (rad). ``input_valid`` is 0
+before the first game packet (the input fields are then 0, NaN, NaN). Between packets
+the bridge holds the last VehicleState, so successive setpoints repeat the same input;
+the first setpoint carrying an ``input_seq`` is the one that used that packet first.
+Version 1 (a 24-byte ``<4sHHIdB3x`` header without the input fields) is still decoded.
 
 RigState feedback (``RIGSTATE``), published by the controller on its own PUB socket that
 this driver subscribes to (CONFLATE: only the newest counts): ``<4sHHId`` header -- magic
@@ -17,7 +26,9 @@ Packing is one precompiled ``struct.Struct`` per cable count (no JSON in the 1 k
 
 from __future__ import annotations
 
+import math
 import struct
+from dataclasses import dataclass
 from urllib.parse import urlparse
 
 import numpy as np
@@ -28,8 +39,12 @@ from cdpr.setpoint import CableSetpoint
 
 SETPOINT_MAGIC = b"CSSP"
 RIGSTATE_MAGIC = b"CSRS"
-VERSION = 1
-_SETPOINT_HEADER = struct.Struct("<4sHHIdB3x")
+VERSION = 2
+"""Version of the setpoint messages this driver sends."""
+RIGSTATE_VERSION = 1
+_SETPOINT_HEADER_V1 = struct.Struct("<4sHHIdB3x")
+_SETPOINT_HEADER = struct.Struct("<4sHHIdBB2xI4xdd")
+_PREFIX = struct.Struct("<4sHH")
 _RIGSTATE_HEADER = struct.Struct("<4sHHId")
 
 
@@ -37,9 +52,31 @@ class RigProtocolError(ValueError):
     """A message that is not a valid setpoint or rig state."""
 
 
-def setpoint_struct(m: int) -> struct.Struct:
+@dataclass(frozen=True, slots=True)
+class InputStamp:
+    """Which game packet a setpoint used (the v2 header's input fields).
+
+    Attributes
+    ----------
+    valid : bool, False before the first packet.
+    seq : int, the packet's sequence number (0 when its format has none).
+    t_recv : float, s, the bridge's monotonic clock when the packet was received.
+    t_sent : float, s, the sender's own timestamp in the packet (NaN if none).
+    """
+
+    valid: bool
+    seq: int
+    t_recv: float
+    t_sent: float
+
+
+NO_INPUT = InputStamp(False, 0, math.nan, math.nan)
+
+
+def setpoint_struct(m: int, version: int = VERSION) -> struct.Struct:
     """The whole setpoint message for m cables."""
-    return struct.Struct(_SETPOINT_HEADER.format + f"{4 * m}d")
+    header = _SETPOINT_HEADER if version == VERSION else _SETPOINT_HEADER_V1
+    return struct.Struct(header.format + f"{4 * m}d")
 
 
 def rigstate_struct(m: int) -> struct.Struct:
@@ -47,34 +84,68 @@ def rigstate_struct(m: int) -> struct.Struct:
     return struct.Struct(_RIGSTATE_HEADER.format + f"{2 * m + 6}d")
 
 
-def pack_setpoint(sp: CableSetpoint, seq: int, fmt: struct.Struct | None = None) -> bytes:
-    """Encode a setpoint (see the module docstring)."""
+def pack_setpoint(sp: CableSetpoint, seq: int, fmt: struct.Struct | None = None,
+                  stamp: InputStamp = NO_INPUT) -> bytes:
+    """Encode a setpoint, version 2 (see the module docstring)."""
     m = len(sp.lengths)
     fmt = fmt or setpoint_struct(m)
     return fmt.pack(SETPOINT_MAGIC, VERSION, m, seq & 0xFFFFFFFF, sp.t, int(sp.feasible),
+                    int(stamp.valid), stamp.seq & 0xFFFFFFFF, stamp.t_recv, stamp.t_sent,
                     *sp.lengths, *sp.velocities, *sp.tensions, *sp.motor_angles)
 
 
+def unpack_setpoint_stamped(data: bytes) -> tuple[int, CableSetpoint, InputStamp]:
+    """Decode a setpoint message (version 2, or 1 with :data:`NO_INPUT`) ->
+    (sequence, setpoint, input stamp)."""
+    if len(data) < _SETPOINT_HEADER_V1.size:
+        raise RigProtocolError(f"setpoint message too short ({len(data)} bytes)")
+    magic, version, m = _PREFIX.unpack_from(data)
+    if magic != SETPOINT_MAGIC or version not in (1, VERSION):
+        raise RigProtocolError(f"not a version-1 or -{VERSION} setpoint (magic {magic!r}, "
+                               f"version {version})")
+    fmt = setpoint_struct(m, version)
+    if len(data) != fmt.size:
+        raise RigProtocolError(f"version-{version} setpoint for {m} cables must be "
+                               f"{fmt.size} bytes, got {len(data)}")
+    fields = fmt.unpack(data)
+    if version == VERSION:
+        _, _, _, seq, t, feasible, valid, in_seq, t_recv, t_sent = fields[:10]
+        stamp = InputStamp(bool(valid), in_seq, t_recv, t_sent) if valid else NO_INPUT
+        values = np.array(fields[10:])
+    else:
+        _, _, _, seq, t, feasible = fields[:6]
+        stamp = NO_INPUT
+        values = np.array(fields[6:])
+    lengths, velocities, tensions, angles = values.reshape(4, m)
+    sp = CableSetpoint(t, lengths, velocities, tensions, angles, bool(feasible), "wire")
+    return seq, sp, stamp
+
+
 def unpack_setpoint(data: bytes) -> tuple[int, CableSetpoint]:
-    """Decode a setpoint message -> (sequence, setpoint)."""
+    """Decode a setpoint message (version 1 or 2) -> (sequence, setpoint)."""
+    seq, sp, _ = unpack_setpoint_stamped(data)
+    return seq, sp
+
+
+def peek_input(data: bytes) -> InputStamp:
+    """Only the input stamp of a version-2 setpoint (a header read, ~1 us: what a
+    latency probe needs); :data:`NO_INPUT` for version 1."""
     if len(data) < _SETPOINT_HEADER.size:
         raise RigProtocolError(f"setpoint message too short ({len(data)} bytes)")
-    magic, version, m, seq, t, feasible = _SETPOINT_HEADER.unpack_from(data)
-    if magic != SETPOINT_MAGIC or version != VERSION:
-        raise RigProtocolError(f"not a version-{VERSION} setpoint (magic {magic!r})")
-    fmt = setpoint_struct(m)
-    if len(data) != fmt.size:
-        raise RigProtocolError(f"setpoint for {m} cables must be {fmt.size} bytes")
-    values = np.array(fmt.unpack(data)[6:])
-    lengths, velocities, tensions, angles = values.reshape(4, m)
-    return seq, CableSetpoint(t, lengths, velocities, tensions, angles, bool(feasible), "wire")
+    magic, version, _, _, _, _, valid, in_seq, t_recv, t_sent = \
+        _SETPOINT_HEADER.unpack_from(data)
+    if magic != SETPOINT_MAGIC or version not in (1, VERSION):
+        raise RigProtocolError(f"not a setpoint (magic {magic!r}, version {version})")
+    if version == 1 or not valid:
+        return NO_INPUT
+    return InputStamp(True, in_seq, t_recv, t_sent)
 
 
 def pack_rigstate(state: RigState, seq: int) -> bytes:
     """Encode a rig state (what a controller sends back)."""
     m = len(state.lengths)
-    return rigstate_struct(m).pack(RIGSTATE_MAGIC, VERSION, m, seq & 0xFFFFFFFF, state.t,
-                                   *state.lengths, *state.tensions, *state.position,
+    return rigstate_struct(m).pack(RIGSTATE_MAGIC, RIGSTATE_VERSION, m, seq & 0xFFFFFFFF,
+                                   state.t, *state.lengths, *state.tensions, *state.position,
                                    *state.rpy)
 
 
@@ -83,8 +154,9 @@ def unpack_rigstate(data: bytes) -> RigState:
     if len(data) < _RIGSTATE_HEADER.size:
         raise RigProtocolError(f"rig state message too short ({len(data)} bytes)")
     magic, version, m, _, t = _RIGSTATE_HEADER.unpack_from(data)
-    if magic != RIGSTATE_MAGIC or version != VERSION:
-        raise RigProtocolError(f"not a version-{VERSION} rig state (magic {magic!r})")
+    if magic != RIGSTATE_MAGIC or version != RIGSTATE_VERSION:
+        raise RigProtocolError(f"not a version-{RIGSTATE_VERSION} rig state "
+                               f"(magic {magic!r})")
     fmt = rigstate_struct(m)
     if len(data) != fmt.size:
         raise RigProtocolError(f"rig state for {m} cables must be {fmt.size} bytes")
@@ -128,15 +200,25 @@ class ZmqPubRig:
             self._sub.connect(_endpoint(feedback_url, "zmq+sub"))
         self._seq = 0
         self._fmt: struct.Struct | None = None
+        self._stamp = NO_INPUT
         self.sent = 0
         self.dropped = 0
         self.bad_feedback = 0
+
+    def note_input(self, seq: int | None, t_recv: float, t_sent: float | None) -> None:
+        """The game packet the next setpoints are computed from: its sequence number
+        (None: the format has none), receive time and sender's timestamp (s). The loop
+        calls this when its VehicleState changes; the stamp goes into every following
+        setpoint."""
+        self._stamp = InputStamp(True, 0 if seq is None else int(seq), float(t_recv),
+                                 math.nan if t_sent is None else float(t_sent))
 
     def send(self, setpoint: CableSetpoint) -> None:
         if self._fmt is None:
             self._fmt = setpoint_struct(len(setpoint.lengths))
         try:
-            self._pub.send(pack_setpoint(setpoint, self._seq, self._fmt), zmq.NOBLOCK)
+            self._pub.send(pack_setpoint(setpoint, self._seq, self._fmt, self._stamp),
+                           zmq.NOBLOCK)
             self.sent += 1
         except zmq.Again:
             self.dropped += 1
