@@ -46,19 +46,26 @@ DEFAULT_SPIKE_THRESHOLD: dict[str, float] = {"specific_force": 20.0,
 
 _CHANNELS = ("specific_force", "angular_velocity")
 _NEUTRAL = {"specific_force": AT_REST_SPECIFIC_FORCE, "angular_velocity": np.zeros(3)}
+_NEUTRAL_F = tuple(AT_REST_SPECIFIC_FORCE.tolist())
 
 
-def _hold_finite(value: object, last_good: FloatArray | None, names: set[str]) -> FloatArray:
+def _hold_finite(value: object, last_good: list[float] | None,
+                 names: set[str]) -> list[float]:
     """``value`` as 3 floats; non-finite (or unreadable) components take ``last_good``'s
     (0 when there is none yet) and add "nan" to ``names``."""
-    try:
-        x = np.asarray(value, dtype=float).reshape(3).copy()
-    except (TypeError, ValueError):
-        x = np.full(3, math.nan)
-    bad = ~np.isfinite(x)
-    if bad.any():
-        names.add("nan")
-        x[bad] = 0.0 if last_good is None else last_good[bad]
+    if type(value) is np.ndarray and value.shape == (3,) and value.dtype == np.float64:
+        x = value.tolist()
+        if math.isfinite(x[0] + x[1] + x[2]):  # the common case: all finite
+            return x
+    else:
+        try:
+            x = np.asarray(value, dtype=float).reshape(3).tolist()
+        except (TypeError, ValueError):
+            x = [math.nan] * 3
+    for k in range(3):
+        if not math.isfinite(x[k]):
+            names.add("nan")
+            x[k] = 0.0 if last_good is None else last_good[k]
     return x
 
 
@@ -138,43 +145,45 @@ class InputSanitizer:
         """Forget everything: the next sample starts from the neutral state."""
         self._gates = {ch: [_SpikeGate(self.spike_threshold[ch], float(v))
                             for v in _NEUTRAL[ch]] for ch in _CHANNELS}
-        self._good = {ch: _NEUTRAL[ch].astype(float).copy() for ch in _CHANNELS}
-        self._out = {ch: _NEUTRAL[ch].astype(float).copy() for ch in _CHANNELS}
-        self._rpy_good: FloatArray | None = None
+        self._good = {ch: _NEUTRAL[ch].tolist() for ch in _CHANNELS}
+        self._out = {ch: _NEUTRAL[ch].tolist() for ch in _CHANNELS}
+        self._rpy_good: list[float] | None = None
         self._yaw_raw: float | None = None
         self._yaw_unwrapped = 0.0
-        self._rpy_out: FloatArray | None = None
-        self._velocity: FloatArray | None = None
-        self._position: FloatArray | None = None
+        self._rpy_out: list[float] | None = None
+        self._velocity: list[float] | None = None
+        self._position: list[float] | None = None
         self._last: VehicleState | None = None
         self._last_key: tuple[float, int | None] | None = None
         self._t_last_new = -math.inf
         self._t_prev: float | None = None
         self._w = 1.0  # blend weight, 0 = neutral, 1 = live (before the smoothstep)
         self._names_new: tuple[str, ...] = ()
+        # the last output, returned again while neither the sample nor the blend changes
+        self._emitted: tuple[VehicleState, tuple[str, ...], float] | None = None
 
     # ------------------------------------------------------------------ stages
 
-    def _channel(self, ch: str, value: object, names: set[str]) -> FloatArray:
+    def _channel(self, ch: str, value: object, names: set[str]) -> list[float]:
         x = _hold_finite(value, self._good[ch], names)
-        self._good[ch] = x.copy()
+        self._good[ch] = list(x)
         lim = self.clamps[ch]
-        if np.any(np.abs(x) > lim):
+        if abs(x[0]) > lim or abs(x[1]) > lim or abs(x[2]) > lim:
             names.add("clamp")
-            x = np.clip(x, -lim, lim)
-        out = np.empty(3)
+            x = [min(max(v, -lim), lim) for v in x]
+        out = [0.0] * 3
         for k, gate in enumerate(self._gates[ch]):
-            out[k], acted = gate.step(float(x[k]))
+            out[k], acted = gate.step(x[k])
             if acted:
                 names.add("spike")
         return out
 
-    def _rpy(self, value: object, names: set[str]) -> FloatArray | None:
+    def _rpy(self, value: object, names: set[str]) -> list[float] | None:
         if value is None:
             return self._rpy_out
         x = _hold_finite(value, self._rpy_good, names)
-        self._rpy_good = x.copy()
-        yaw = float(x[2])
+        self._rpy_good = list(x)
+        yaw = x[2]
         if self._yaw_raw is None:
             self._yaw_unwrapped = yaw
         else:
@@ -184,8 +193,8 @@ class InputSanitizer:
         return x
 
     @staticmethod
-    def _optional(value: object, previous: FloatArray | None,
-                  names: set[str]) -> FloatArray | None:
+    def _optional(value: object, previous: list[float] | None,
+                  names: set[str]) -> list[float] | None:
         if value is None:
             return None
         return _hold_finite(value, previous, names)
@@ -245,14 +254,19 @@ class InputSanitizer:
         if s < 1.0:
             names.add("stale")
 
-        f = _NEUTRAL["specific_force"] + s * (self._out["specific_force"]
-                                             - _NEUTRAL["specific_force"])
-        w = s * self._out["angular_velocity"]
-        rpy = None
-        if self._rpy_out is not None:
-            rpy = self._rpy_out.copy()
-            rpy[:2] *= s  # level the vehicle; keep the heading
-        vel = None if self._velocity is None else s * self._velocity
+        acted = tuple(n for n in ("nan", "clamp", "spike", "stale") if n in names)
+        emitted = self._emitted
+        if not is_new and emitted is not None and emitted[2] == s and emitted[1] == acted:
+            return emitted[0], acted  # the same sample and blend: the same output
+        fo = self._out["specific_force"]
+        f = np.array([n + s * (o - n) for n, o in zip(_NEUTRAL_F, fo, strict=True)])
+        wo = self._out["angular_velocity"]
+        w = np.array((s * wo[0], s * wo[1], s * wo[2]))
+        ro = self._rpy_out
+        # level the vehicle (roll, pitch faded), keep the heading
+        rpy = None if ro is None else np.array((ro[0] * s, ro[1] * s, ro[2]))
+        vo = self._velocity
+        vel = None if vo is None else np.array((s * vo[0], s * vo[1], s * vo[2]))
         last = self._last
         out = VehicleState(
             t_recv=float(last.t_recv) if last is not None and _finite(last.t_recv) else t_now,
@@ -263,10 +277,11 @@ class InputSanitizer:
             seq=last.seq if last is not None else None,
             rpy=rpy,
             velocity=vel,
-            position=None if self._position is None else self._position.copy(),
+            position=None if self._position is None else np.array(self._position),
             extra=dict(last.extra) if last is not None else {},
         )
-        return out, tuple(n for n in ("nan", "clamp", "spike", "stale") if n in names)
+        self._emitted = (out, acted, s) if last is not None else None
+        return out, acted
 
 
 def _finite(value: object) -> bool:
