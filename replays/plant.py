@@ -1,4 +1,4 @@
-"""A pybullet plant that stands in for the rig: rigid platform, elastic cables, servo winches.
+"""A pybullet plant that stands in for the rig: rigid platform, elastic cables, winch drives.
 
 Model
 -----
@@ -9,16 +9,18 @@ platform frame F_p is converted explicitly::
 
     p_com = p + R c,    R_inertial = R Q,    I_G = Q diag(I_1, I_2, I_3) Q^T,
 
-Q being the eigenvectors of I_G (identity when I_G is diagonal).
+Q being the eigenvectors of I_G (identity when I_G is diagonal). The attachments are
+stored in the inertial frame (Q^T (b_i - c)), so a step needs R_inertial only.
 
-Cables (unilateral spring-dampers, one per cable, applied as world-frame point forces at
-the attachment B_i = p + R b_i every physics step, since pybullet forgets external forces
-after each step)::
+Cables (unilateral spring-dampers, one per cable, between anchor a_i and attachment
+B_i = p + R b_i, recomputed every physics step since pybullet forgets external forces)::
 
     L_i = |a_i - B_i|,   u_i = (a_i - B_i) / L_i,
-    T_i = max(0, k_i (L_i - L0_i) + c_i d(L_i - L0_i)/dt),   f_i = T_i u_i,
+    T_i = max(0, k_i (L_i - L0_i) + c_i (dL_i/dt - dL0_i/dt)),  T_i = 0 if L_i <= L0_i,
     k_i = EA_i / L0_i,   c_i = 2 zeta_c sqrt(k_i m / n_cables).
 
+Their sum is applied as one world-frame force at the com and one torque
+sum (B_i - p_com) x T_i u_i (two pybullet calls instead of one per cable).
 With k_i = EA_i / L0_i the static tension is T = EA (L / L0 - 1), the inverse of the
 elastic compensation L0 = L / (1 + T / EA) of the setpoints (seed 001 paper 3 Eqs.
 (26)-(28); :mod:`cdpr.setpoint`), so a compensated setpoint holds the pose it was computed
@@ -26,106 +28,101 @@ for with exactly its feed-forward tensions. The damper acts on the strain rate (
 damping of the rope), zeta_c being the damping ratio of the platform-on-one-cable's-share
 mode. Slack cables (L < L0) push nothing: T >= 0 always.
 
-Winches: seed 000 (Sect. 5, the drive unit: DC motor and ball screw under a double closed
-loop, speed loop inside a position loop) identifies the speed-loop forward channel as
-Eq. (36), G_v(s) = 59.51 / (s^2 + 100.6 s + 4004), with w_n = 63.28 rad/s and
-zeta = 0.795. As a simplification the paid-out rest length L0 follows the command r
-through that second-order model normalised to unit DC gain::
+Drives (``drive=``, :mod:`replays.winch` for the first two):
 
-    L0(s) / r(s) = w_n^2 / (s^2 + 2 zeta w_n s + w_n^2),   r = l_cmd + (2 zeta / w_n) v_cmd,
+* ``"servo"`` (default): the rest length follows the command through the normalised
+  speed-loop channel of seed 000 Eq. (36) with a velocity lead. Demo drive: 0.5 mm /
+  0.01 deg tracking RMS.
+* ``"double-loop"``: DC motor + ball screw of seed 000 Sect. 5 (Table 2) under the speed
+  and position loops, Eqs. (37)-(39), loaded by the cable tension (Eq. (30)). Tracks
+  about 2x worse than the servo on the demo drive (its speed loop lags ~8 ms, the paper's
+  "phase lag time"), still inside the 5 mm aim.
+* ``"robust-pid"``: the cables are tension-controlled by the task-space robust PID with
+  internal forces of seed 002 Eqs. (26)-(31) (:mod:`cdpr.control`), each winch an ideal
+  tension source (the inner tension loop of seed 002 Fig. 7 taken as perfect): T_i is the
+  controller's tension, the rest length paid out is L_i / (1 + T_i / EA_i). Feedback: the
+  true pose and twist from pybullet at every control step (a stand-in for a pose sensor;
+  forward kinematics at 1 kHz is too dear). Desired pose: the ``target`` passed to
+  :meth:`CablePlant.step` (any object with position, rpy, velocity, angular_velocity, e.g.
+  ``washout.messages.PlatformTarget``); without one, forward kinematics of the commanded
+  lengths stretched by the feed-forward tensions, L = L0 (1 + T / EA) (which inverts the
+  compensation exactly), and the twist by least squares from the cable velocities
+  (~0.4 ms a step: pass the target). Feed-forward: the setpoint's tensions, through the
+  structure matrix at the measured pose; the internal forces aim at them as well.
 
-the velocity feed-forward term (2 zeta / w_n) v_cmd cancelling the ramp lag of the second
-order (so a ramp is tracked without steady-state error; the remaining lag is
-a / w_n^2). Discretised exactly (zero-order hold, :func:`scipy.signal.cont2discrete`).
-Step overshoot exp(-pi zeta / sqrt(1 - zeta^2)) = 1.6 %, 2 % settling ~ 4 / (zeta w_n)
-= 0.08 s.
+Sensors (:meth:`CablePlant.state`): encoder lengths = the rest lengths L0 paid out;
+tensions = the simulated cable tensions (load cells); ``true_position``/``true_rpy`` from
+pybullet; ``position``/``rpy`` = the pose a real rig's estimator gives: forward kinematics
+(:func:`cdpr.forward.forward_kinematics`) of the stretch-corrected lengths L0 (1 + T / EA),
+warm-started, every ``estimate_every`` control steps (FK costs ~0.3 ms; default 10 ->
+100 Hz at 1 kHz; 0 = never, then position/rpy are the true pose). Between estimates the
+latest estimate is reported.
 
-Sensors: encoder lengths = the rest lengths L0 actually paid out; tensions = the simulated
-cable tensions (load cells); the true pose from pybullet; :meth:`CablePlant.estimated_pose`
-does what a real rig's estimator would: forward kinematics (:func:`cdpr.forward.
-forward_kinematics`) of the stretch-corrected lengths L0 (1 + T / EA), warm-started.
+Cost: one control step with one substep is a few pybullet calls (stepSimulation 2.7 us,
+the two state reads 4.5 us, two force calls 3 us) plus the cable loop in plain Python
+floats (numpy's per-call cost, 1-3 us, exceeds the arithmetic on 8 cables).
 """
 
 from __future__ import annotations
 
+import math
 import time
+from typing import Protocol
 
 import numpy as np
 import pybullet as pb
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import cont2discrete
 
 from bridge.rigs.base import RigState
+from cdpr.control import RobustPID, rotation_error
 from cdpr.dynamics import static_wrench
+from cdpr.errors import ForwardKinematicsError
 from cdpr.forward import forward_kinematics
 from cdpr.kinematics import inverse_kinematics_rotation
 from cdpr.robot import Robot
-from cdpr.rotation import (
-    matrix_from_rpy,
-    quaternion_from_matrix,
-    rpy_from_matrix,
-)
+from cdpr.rotation import matrix_from_rpy, quaternion_from_matrix, rpy_from_matrix
 from cdpr.setpoint import CableSetpoint
 from cdpr.tension import distribute
+from replays.winch import (
+    DRIVES,
+    WINCH_DAMPING,
+    WINCH_NATURAL_FREQUENCY,
+    DoubleLoopWinch,
+    ServoWinch,
+    WinchModel,
+    make_drive,
+)
+
+__all__ = [
+    "DEFAULT_DRIVE",
+    "DRIVES",
+    "WINCH_DAMPING",
+    "WINCH_NATURAL_FREQUENCY",
+    "CablePlant",
+    "PybulletRig",
+    "WinchModel",
+    "static_tensions",
+]
 
 FloatArray = NDArray[np.float64]
 
-WINCH_NATURAL_FREQUENCY = float(np.sqrt(4004.0))
-"""w_n of seed 000 Eq. (36), rad/s (63.28)."""
-WINCH_DAMPING = 100.6 / (2.0 * np.sqrt(4004.0))
-"""zeta of seed 000 Eq. (36) (0.795)."""
+DEFAULT_DRIVE = "servo"
+"""The plant's default drive (best tracking on the demo drive; see the module docstring)."""
 RIGID_STIFFNESS = 2e6
 """EA (N) used for cables the robot file declares rigid (stiffness = inf)."""
 DEFAULT_SIZE = (0.2, 0.2, 0.2)
 """Box (m) drawn for robots without a cabin ``size``."""
+DEFAULT_ESTIMATE_EVERY = 10
+"""Control steps between forward-kinematics pose estimates (100 Hz at 1 kHz)."""
 
 
-class WinchModel:
-    """Per-cable servo winch: the rest length L0 follows the command (see module docstring).
+class Target(Protocol):
+    """What the robust PID needs of a desired platform state (m, rad, m/s, rad/s)."""
 
-    Parameters
-    ----------
-    initial : array_like (m,), rest lengths at rest, m.
-    dt : float, update period, s.
-    natural_frequency, damping : float
-        w_n (rad/s) and zeta of the closed loop (seed 000 Eq. (36) by default).
-    feed_forward : bool
-        Add (2 zeta / w_n) v_cmd to the command (ramp-lag cancellation).
-    """
-
-    def __init__(self, initial: ArrayLike, dt: float,
-                 natural_frequency: float = WINCH_NATURAL_FREQUENCY,
-                 damping: float = WINCH_DAMPING, feed_forward: bool = True) -> None:
-        wn, z = float(natural_frequency), float(damping)
-        a = np.array([[0.0, 1.0], [-wn * wn, -2.0 * z * wn]])
-        b = np.array([[0.0], [wn * wn]])
-        ad, bd, *_ = cont2discrete((a, b, np.eye(2), np.zeros((2, 1))), dt, method="zoh")
-        self._ad = np.asarray(ad)
-        self._bd = np.asarray(bd)[:, 0]
-        self.lead = 2.0 * z / wn if feed_forward else 0.0
-        self.dt = float(dt)
-        self.reset(initial)
-
-    def reset(self, lengths: ArrayLike) -> None:
-        """At rest at ``lengths`` (m)."""
-        x = np.asarray(lengths, dtype=float)
-        self.state = np.vstack([x, np.zeros_like(x)])  # (2, m): L0, dL0/dt
-
-    @property
-    def lengths(self) -> FloatArray:
-        """Rest lengths L0 paid out, m."""
-        return self.state[0]
-
-    @property
-    def rates(self) -> FloatArray:
-        """dL0/dt, m/s."""
-        return self.state[1]
-
-    def step(self, lengths: FloatArray, velocities: FloatArray) -> FloatArray:
-        """Advance one period with command ``lengths`` (m) and ``velocities`` (m/s)."""
-        r = lengths + self.lead * velocities
-        self.state = self._ad @ self.state + self._bd[:, None] * r[None, :]
-        return self.state[0]
+    position: ArrayLike
+    rpy: ArrayLike
+    velocity: ArrayLike
+    angular_velocity: ArrayLike
 
 
 def static_tensions(robot: Robot, pose: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -138,8 +135,19 @@ def static_tensions(robot: Robot, pose: ArrayLike) -> tuple[FloatArray, FloatArr
     return geo.lengths, np.asarray(sol.tensions, dtype=float)
 
 
+def _matrix_from_quaternion(x: float, y: float, z: float, w: float
+                            ) -> tuple[float, float, float, float, float, float, float,
+                                       float, float]:
+    """Row-major rotation matrix of the unit quaternion (x, y, z, w), as 9 floats."""
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz, xw, yw, zw = x * y, x * z, y * z, x * w, y * w, z * w
+    return (1.0 - 2.0 * (yy + zz), 2.0 * (xy - zw), 2.0 * (xz + yw),
+            2.0 * (xy + zw), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - xw),
+            2.0 * (xz - yw), 2.0 * (yz + xw), 1.0 - 2.0 * (xx + yy))
+
+
 class CablePlant:
-    """The simulated rig: pybullet rigid platform, spring-damper cables, servo winches.
+    """The simulated rig: pybullet rigid platform, spring-damper cables, winch drives.
 
     Parameters
     ----------
@@ -148,26 +156,47 @@ class CablePlant:
     dt : float
         Control period, s (one :meth:`step`).
     substeps : int
-        Physics steps per control period (cable forces recomputed each).
+        Physics steps per control period (cable forces and winches recomputed each).
     damping_ratio : float
         zeta_c of the cable damping (0.1-0.3 sensible).
     gui : bool
         Open the pybullet GUI instead of DIRECT.
+    drive : str
+        ``"servo"``, ``"double-loop"`` or ``"robust-pid"`` (module docstring).
+    estimate_every : int
+        Control steps between FK pose estimates (0: never; module docstring).
+    controller : RobustPID, optional
+        The robust-pid drive's controller (seed 002 gains and the robot's tension limits
+        by default).
     """
 
     def __init__(self, robot: Robot, dt: float = 1e-3, substeps: int = 1,
-                 damping_ratio: float = 0.2, gui: bool = False) -> None:
+                 damping_ratio: float = 0.2, gui: bool = False, drive: str = DEFAULT_DRIVE,
+                 estimate_every: int = DEFAULT_ESTIMATE_EVERY,
+                 controller: RobustPID | None = None) -> None:
         if robot.dof != 6:
             raise ValueError(f"the pybullet plant needs a 6-dof robot, {robot.name} has "
                              f"dof = {robot.dof}")
         if robot.has_pulleys:
             raise ValueError("the pybullet plant models straight cables (no swivel pulleys)")
+        if drive not in DRIVES:
+            raise ValueError(f"drive: unknown drive {drive!r} (expected one of "
+                             f"{', '.join(DRIVES)})")
+        if not (dt > 0.0 and math.isfinite(dt)) or int(substeps) < 1:
+            raise ValueError(f"dt, substeps: need dt > 0 and substeps >= 1, got {dt}, "
+                             f"{substeps}")
+        if int(estimate_every) < 0:
+            raise ValueError(f"estimate_every: must be >= 0, got {estimate_every}")
         self.robot = robot
+        self.drive = drive
         self.dt = float(dt)
         self.substeps = int(substeps)
         self.h = self.dt / self.substeps
+        self.estimate_every = int(estimate_every)
         self.ea = np.where(np.isfinite(robot.stiffness), robot.stiffness, RIGID_STIFFNESS)
         self.damping_ratio = float(damping_ratio)
+        self.controller = controller if controller is not None else RobustPID(
+            robot.tension_min, robot.tension_max)
         self._client = pb.connect(pb.GUI if gui else pb.DIRECT)
         cid = self._client
         pb.setGravity(*robot.gravity.tolist(), physicsClientId=cid)
@@ -196,12 +225,33 @@ class CablePlant:
         pb.changeDynamics(self._body, -1, localInertiaDiagonal=evals.tolist(),
                           linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
         pb.setCollisionFilterGroupMask(self._body, -1, 0, 0, physicsClientId=cid)
+        # per-cable constants as Python floats (the hot loop avoids numpy)
+        n = robot.n_cables
+        self._n = n
+        self._anchors = [tuple(map(float, a)) for a in robot.anchors]
+        self._arms_in = [tuple(map(float, evecs.T @ (b - robot.com)))
+                         for b in robot.attachments]  # Q^T (b_i - c)
+        self._com_in = tuple(map(float, evecs.T @ robot.com))  # Q^T c
+        self._ea = [float(e) for e in self.ea]
+        self._inv_ea = [1.0 / e for e in self._ea]
+        self._cfac = [2.0 * self.damping_ratio * math.sqrt(e * robot.mass / n)
+                      for e in self._ea]  # c_i = cfac_i / sqrt(L0_i)
         self.t = 0.0
-        self.tensions = np.zeros(robot.n_cables)
-        self._winch = WinchModel(np.zeros(robot.n_cables), self.h)
-        self._cmd_lengths = np.zeros(robot.n_cables)
-        self._cmd_velocities = np.zeros(robot.n_cables)
+        self._steps = 0
+        self._tensions = [0.0] * n
+        self._lengths = [0.0] * n  # geometric L_i of the last physics step
+        self._rest = [0.0] * n  # robust-pid: L_i / (1 + T_i / EA_i)
+        self._tension_cmd = [0.0] * n  # robust-pid: the controller's tensions
+        self._winch: ServoWinch | DoubleLoopWinch | None = None
+        self._cmd_lengths: list[float] = [0.0] * n
+        self._cmd_velocities: list[float] = [0.0] * n
+        self._ff_tensions = np.zeros(n)
+        self._target_pose = robot.home_pose.copy()
+        self._target_twist = np.zeros(6)
+        self._target_rotation = np.eye(3)
         self._estimate = robot.home_pose.copy()
+        self._fk_guess = robot.home_pose.copy()
+        self.estimate_failures = 0
         self.reset()
 
     # ------------------------------------------------------------------ pose helpers
@@ -240,48 +290,176 @@ class CablePlant:
         lengths, tensions = static_tensions(self.robot, pose)
         rest = lengths / (1.0 + tensions / self.ea)
         self._set_pose(pose)
-        self._winch.reset(rest)
-        self._cmd_lengths = rest.copy()
-        self._cmd_velocities = np.zeros_like(rest)
-        self.tensions = tensions.copy()
+        self._winch = (None if self.drive == "robust-pid"
+                       else make_drive(self.drive, rest.tolist(), self.h, tensions.tolist()))
+        self._cmd_lengths = rest.tolist()
+        self._cmd_velocities = [0.0] * self._n
+        self._tensions = tensions.tolist()
+        self._tension_cmd = tensions.tolist()
+        self._lengths = lengths.tolist()
+        self._rest = rest.tolist()
+        self._ff_tensions = tensions.copy()
+        self._target_pose = pose.copy()
+        self._target_rotation = matrix_from_rpy(pose[3:])
+        self._target_twist = np.zeros(6)
+        self.controller.reset()
         self._estimate = pose.copy()
+        self._fk_guess = pose.copy()
         self.t = 0.0
+        self._steps = 0
 
-    def _cable_forces(self) -> None:
-        """Compute T_i and apply f_i = T_i u_i at B_i (world frame) for the next step."""
-        p, R, vel, omega = self._body_state()
-        arms = R @ self.robot.attachments_t  # (3, m), R b_i
-        attach = p[:, None] + arms
-        vec = self.robot.anchors_t - attach
-        length = np.sqrt(np.sum(vec * vec, axis=0))
-        unit = vec / length
-        com = p + R @ self.robot.com
-        v_attach = vel[:, None] + np.cross(omega, (attach - com[:, None]).T).T
-        l_rate = -np.sum(unit * v_attach, axis=0)
-        rest = self._winch.lengths
-        k = self.ea / rest
-        c = 2.0 * self.damping_ratio * np.sqrt(k * self.robot.mass / self.robot.n_cables)
-        tension = np.maximum(0.0, k * (length - rest) + c * (l_rate - self._winch.rates))
-        tension[length <= rest] = 0.0  # a slack cable pushes nothing, damping included
-        self.tensions = tension
-        forces = (unit * tension).T
-        cid = self._client
-        for i in range(self.robot.n_cables):
-            if tension[i] > 0.0:
-                pb.applyExternalForce(self._body, -1, forces[i].tolist(),
-                                      attach[:, i].tolist(), pb.WORLD_FRAME,
-                                      physicsClientId=cid)
+    def _physics_step(self, rest: list[float] | None, rates: list[float] | None) -> None:
+        """Cable forces for rest lengths ``rest`` and rates ``rates`` (spring-dampers), or
+        the commanded tensions (``rest`` None: robust-pid), then one pybullet step."""
+        cid, body = self._client, self._body
+        (cx, cy, cz), (qx, qy, qz, qw) = pb.getBasePositionAndOrientation(
+            body, physicsClientId=cid)
+        (vx, vy, vz), (wx, wy, wz) = pb.getBaseVelocity(body, physicsClientId=cid)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _matrix_from_quaternion(qx, qy, qz, qw)
+        fx = fy = fz = tx = ty = tz = 0.0
+        sqrt = math.sqrt
+        tensions: list[float] = []
+        lengths: list[float] = []
+        keep_t, keep_l = tensions.append, lengths.append
+        if rest is None:  # robust-pid: the commanded tensions (never negative)
+            springs = zip(self._tension_cmd, self._tension_cmd, self._tension_cmd,
+                          self._tension_cmd, strict=True)
+        else:
+            springs = zip(rest, rates, self._ea, self._cfac, strict=True)  # type: ignore[arg-type]
+        for (bx, by, bz), (ax, ay, az), (r0, r0_rate, ea, cfac) in zip(
+                self._arms_in, self._anchors, springs, strict=True):
+            rx = r00 * bx + r01 * by + r02 * bz  # B_i - p_com, world
+            ry = r10 * bx + r11 * by + r12 * bz
+            rz = r20 * bx + r21 * by + r22 * bz
+            dx, dy, dz = ax - cx - rx, ay - cy - ry, az - cz - rz
+            length = sqrt(dx * dx + dy * dy + dz * dz)
+            keep_l(length)
+            if rest is None:
+                tension = r0
+            elif length <= r0:
+                keep_t(0.0)  # slack: pushes nothing, damping included
+                continue
+            else:
+                # dL/dt = -u . v_B, v_B = v + w x r
+                l_rate = -(dx * (vx + wy * rz - wz * ry) + dy * (vy + wz * rx - wx * rz)
+                           + dz * (vz + wx * ry - wy * rx)) / length
+                tension = ea * (length - r0) / r0 + cfac / sqrt(r0) * (l_rate - r0_rate)
+                if tension <= 0.0:
+                    keep_t(0.0)
+                    continue
+            keep_t(tension)
+            s = tension / length
+            gx, gy, gz = s * dx, s * dy, s * dz
+            fx += gx
+            fy += gy
+            fz += gz
+            tx += ry * gz - rz * gy
+            ty += rz * gx - rx * gz
+            tz += rx * gy - ry * gx
+        self._tensions, self._lengths = tensions, lengths
+        pb.applyExternalForce(body, -1, (fx, fy, fz), (cx, cy, cz), pb.WORLD_FRAME,
+                              physicsClientId=cid)
+        pb.applyExternalTorque(body, -1, (tx, ty, tz), pb.WORLD_FRAME, physicsClientId=cid)
+        pb.stepSimulation(physicsClientId=cid)
 
-    def step(self, setpoint: CableSetpoint | None = None) -> None:
-        """Advance one control period dt; ``None`` holds the last command."""
+    def step(self, setpoint: CableSetpoint | None = None, target: Target | None = None
+             ) -> None:
+        """Advance one control period dt; ``None`` holds the last command. ``target``
+        (desired pose and twist) is used by the robust-pid drive only."""
         if setpoint is not None:
-            self._cmd_lengths = np.asarray(setpoint.lengths, dtype=float).copy()
-            self._cmd_velocities = np.asarray(setpoint.velocities, dtype=float).copy()
-        for _ in range(self.substeps):
-            self._winch.step(self._cmd_lengths, self._cmd_velocities)
-            self._cable_forces()
-            pb.stepSimulation(physicsClientId=self._client)
+            self._cmd_lengths = np.asarray(setpoint.lengths, dtype=float).tolist()
+            self._cmd_velocities = np.asarray(setpoint.velocities, dtype=float).tolist()
+            if self.drive == "robust-pid":
+                self._ff_tensions = np.asarray(setpoint.tensions, dtype=float)
+                self._set_target(setpoint, target)
+        winch = self._winch
+        if winch is None:
+            self._control_tensions()
+            for _ in range(self.substeps):
+                self._physics_step(None, None)
+            t, inv_ea = self._tensions, self._inv_ea
+            self._rest = [self._lengths[i] / (1.0 + t[i] * inv_ea[i]) for i in range(self._n)]
+        else:
+            for _ in range(self.substeps):
+                winch.step(self._cmd_lengths, self._cmd_velocities, self._tensions)
+                self._physics_step(winch.lengths, winch.rates)
         self.t += self.dt
+        self._steps += 1
+        if self.estimate_every and self._steps % self.estimate_every == 0:
+            self.estimated_pose()
+
+    # ------------------------------------------------------------------ robust PID
+
+    def _set_target(self, setpoint: CableSetpoint, target: Target | None) -> None:
+        """Desired pose/twist: ``target`` if given, else FK of the commanded lengths."""
+        if target is not None:
+            self._target_pose = np.concatenate([np.asarray(target.position, dtype=float),
+                                                np.asarray(target.rpy, dtype=float)])
+            self._target_twist = np.concatenate([
+                np.asarray(target.velocity, dtype=float),
+                np.asarray(target.angular_velocity, dtype=float)])
+            self._target_rotation = matrix_from_rpy(self._target_pose[3:])
+            return
+        lengths = np.asarray(setpoint.lengths) * (1.0 + self._ff_tensions / self.ea)
+        try:
+            sol = forward_kinematics(self.robot, lengths, guess=self._target_pose,
+                                     residual_tol=1e-3)
+        except ForwardKinematicsError:
+            return  # keep the previous target
+        self._target_pose = np.concatenate([sol.position, sol.rpy])
+        self._target_rotation = sol.rotation
+        A = inverse_kinematics_rotation(self.robot, sol.position, sol.rotation).structure_matrix
+        # l_dot = -A^T twist  ->  least-squares twist
+        self._target_twist = np.linalg.lstsq(-A.T, np.asarray(setpoint.velocities),
+                                             rcond=None)[0]
+
+    def _control_tensions(self) -> None:
+        """Seed 002 Eqs. (26)-(31) at the measured pose -> the commanded tensions.
+
+        The structure matrix at the measured pose is built here in scalars (A[:, i] =
+        [u_i; (B_i - p) x u_i], :mod:`cdpr.kinematics`), cheaper than the general IK."""
+        cid, body = self._client, self._body
+        (cx, cy, cz), quat = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+        (vx, vy, vz), omega = pb.getBaseVelocity(body, physicsClientId=cid)
+        wx, wy, wz = omega
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _matrix_from_quaternion(*quat)
+        gx, gy, gz = self._com_in
+        ox = r00 * gx + r01 * gy + r02 * gz  # p_com - p, world
+        oy = r10 * gx + r11 * gy + r12 * gz
+        oz = r20 * gx + r21 * gy + r22 * gz
+        rows: list[list[float]] = [[], [], [], [], [], []]
+        for (bx, by, bz), (ax, ay, az) in zip(self._arms_in, self._anchors, strict=True):
+            rx = r00 * bx + r01 * by + r02 * bz
+            ry = r10 * bx + r11 * by + r12 * bz
+            rz = r20 * bx + r21 * by + r22 * bz
+            dx, dy, dz = ax - cx - rx, ay - cy - ry, az - cz - rz
+            inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+            ux, uy, uz = dx * inv, dy * inv, dz * inv
+            qx, qy, qz = rx + ox, ry + oy, rz + oz  # B_i - p
+            rows[0].append(ux)
+            rows[1].append(uy)
+            rows[2].append(uz)
+            rows[3].append(qy * uz - qz * uy)
+            rows[4].append(qz * ux - qx * uz)
+            rows[5].append(qx * uy - qy * ux)
+        A = np.array(rows)
+        R = np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]]) @ self._q.T
+        pose_d, twist_d = self._target_pose, self._target_twist
+        error = np.empty(6)
+        error[0], error[1], error[2] = (pose_d[0] - cx + ox, pose_d[1] - cy + oy,
+                                        pose_d[2] - cz + oz)
+        error[3:] = rotation_error(self._target_rotation, R)
+        rate = np.empty(6)  # v_P = v_com - w x (p_com - p)
+        rate[0] = twist_d[0] - vx + (wy * oz - wz * oy)
+        rate[1] = twist_d[1] - vy + (wz * ox - wx * oz)
+        rate[2] = twist_d[2] - vz + (wx * oy - wy * ox)
+        rate[3], rate[4], rate[5] = twist_d[3] - wx, twist_d[4] - wy, twist_d[5] - wz
+        ff = A.dot(self._ff_tensions)
+        tau = self.controller.update(A, error, rate, self.dt, feed_forward=ff,
+                                     reference=self._ff_tensions)
+        self._tension_cmd = [t if t > 0.0 else 0.0 for t in tau.tolist()]
+
+    # ------------------------------------------------------------------ outputs
 
     def run(self, seconds: float) -> float:
         """Hold the last command for ``seconds``; returns the real-time factor (sim s / wall s)."""
@@ -293,15 +471,23 @@ class CablePlant:
         return n * self.dt / wall if wall > 0.0 else float("inf")
 
     @property
+    def tensions(self) -> FloatArray:
+        """Cable tensions of the last physics step (load cells), N."""
+        return np.array(self._tensions)
+
+    @property
     def encoder_lengths(self) -> FloatArray:
         """Rest lengths L0 paid out by the winches, m."""
-        return self._winch.lengths.copy()
+        return np.array(self._rest if self._winch is None else self._winch.lengths)
 
     def state(self) -> RigState:
-        """Encoder lengths L0, simulated tensions, and the true pose."""
+        """Encoder lengths L0, tensions, the pose estimate (position/rpy: the latest FK
+        estimate, or the true pose when ``estimate_every`` is 0) and the true pose."""
         pose = self.true_pose()
-        return RigState(self.t, self.encoder_lengths, self.tensions.copy(), pose[:3].copy(),
-                        pose[3:].copy())
+        est = self._estimate if self.estimate_every else pose
+        return RigState(self.t, self.encoder_lengths, self.tensions, est[:3].copy(),
+                        est[3:].copy(), true_position=pose[:3].copy(),
+                        true_rpy=pose[3:].copy())
 
     def estimated_pose(self, residual_tol: float = 1e-3) -> FloatArray:
         """Pose by forward kinematics of the stretch-corrected encoder lengths L0 (1 + T/EA),
@@ -310,12 +496,18 @@ class CablePlant:
         The measured tensions include the damper force, so while moving the corrected
         lengths are slightly inconsistent (no pose realises them exactly, residuals ~1e-7 m);
         :func:`cdpr.forward.forward_kinematics` then returns their least-squares pose,
-        accepted up to a length residual ``residual_tol`` (m).
+        accepted up to a length residual ``residual_tol`` (m). If it fails (counted in
+        ``estimate_failures``) the previous estimate stands.
         """
-        lengths = self._winch.lengths * (1.0 + self.tensions / self.ea)
-        sol = forward_kinematics(self.robot, lengths, guess=self._estimate,
-                                 residual_tol=residual_tol)
+        lengths = self.encoder_lengths * (1.0 + self.tensions / self.ea)
+        try:
+            sol = forward_kinematics(self.robot, lengths, guess=self._fk_guess,
+                                     residual_tol=residual_tol)
+        except ForwardKinematicsError:
+            self.estimate_failures += 1
+            return self._estimate.copy()
         self._estimate = np.concatenate([sol.position, sol.rpy])
+        self._fk_guess = self._estimate
         return self._estimate.copy()
 
     def close(self) -> None:
@@ -332,18 +524,20 @@ class PybulletRig:
     Parameters
     ----------
     robot : Robot
-    **kwargs : passed to :class:`CablePlant` (dt, substeps, damping_ratio, gui).
+    **kwargs : passed to :class:`CablePlant` (dt, substeps, damping_ratio, gui, drive,
+        estimate_every).
     """
 
     url = "pybullet"
 
-    def __init__(self, robot: Robot, **kwargs: float | int | bool) -> None:
+    def __init__(self, robot: Robot, **kwargs: float | int | bool | str) -> None:
         self.plant = CablePlant(robot, **kwargs)  # type: ignore[arg-type]
         self._latest: RigState | None = None
 
-    def send(self, setpoint: CableSetpoint) -> None:
-        """Step the plant one dt with ``setpoint``."""
-        self.plant.step(setpoint)
+    def send(self, setpoint: CableSetpoint, target: Target | None = None) -> None:
+        """Step the plant one dt with ``setpoint`` (and the desired platform state
+        ``target``, used by the robust-pid drive)."""
+        self.plant.step(setpoint, target)
         self._latest = self.plant.state()
 
     def feedback(self) -> RigState | None:

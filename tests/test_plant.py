@@ -1,9 +1,10 @@
-"""The pybullet plant (replays/plant.py): statics, slack cables, winch step, tracking."""
+"""The pybullet plant (replays/plant.py): statics, slack cables, drives, tracking, RigState."""
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from cdpr.robot import Robot, load
 from cdpr.rotation import matrix_from_rpy
 from cdpr.setpoint import CableSetpoint, SetpointGenerator
 from replays.plant import (
+    DEFAULT_DRIVE,
     WINCH_DAMPING,
     WINCH_NATURAL_FREQUENCY,
     CablePlant,
@@ -20,6 +22,8 @@ from replays.plant import (
     WinchModel,
     static_tensions,
 )
+
+DRIVES = ("servo", "double-loop", "robust-pid")
 
 
 @pytest.fixture(scope="module")
@@ -29,9 +33,19 @@ def robot() -> Robot:
 
 @pytest.fixture()
 def plant(robot: Robot) -> Iterator[CablePlant]:
-    sim = CablePlant(robot)
+    sim = CablePlant(robot, drive="servo")
     yield sim
     sim.close()
+
+
+@dataclass
+class Target:
+    """A desired platform state (what washout.messages.PlatformTarget carries)."""
+
+    position: np.ndarray
+    rpy: np.ndarray
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 def _home_setpoint(robot: Robot) -> CableSetpoint:
@@ -40,7 +54,9 @@ def _home_setpoint(robot: Robot) -> CableSetpoint:
                                             z3, z3)
 
 
-def test_statics_hold_home_with_qp_tensions(robot: Robot, plant: CablePlant) -> None:
+@pytest.mark.parametrize("drive", DRIVES)
+def test_statics_hold_home_with_qp_tensions(robot: Robot, drive: str) -> None:
+    plant = CablePlant(robot, drive=drive, estimate_every=0)
     sp = _home_setpoint(robot)
     _, qp_tensions = static_tensions(robot, robot.home_pose)
     # the setpoint generator and the plant's initialisation agree on L0 = L / (1 + T / EA)
@@ -52,12 +68,13 @@ def test_statics_hold_home_with_qp_tensions(robot: Robot, plant: CablePlant) -> 
     drift = np.linalg.norm(state.position - robot.home_position)
     tilt = np.degrees(np.abs(state.rpy - robot.home_rpy).max())
     rel = np.abs(state.tensions / qp_tensions - 1.0).max()
-    print(f"\nstatics after 2 s: drift {drift * 1e3:.3g} mm, {tilt:.3g} deg, "
+    print(f"\n{drive} statics after 2 s: drift {drift * 1e3:.3g} mm, {tilt:.3g} deg, "
           f"tension error {rel * 100:.3g} %")
     assert drift < 1e-3
     assert tilt < 0.1
     assert rel < 0.01
     est = plant.estimated_pose()
+    plant.close()
     np.testing.assert_allclose(est, robot.home_pose, atol=1e-6)
 
 
@@ -180,3 +197,147 @@ def test_displaced_platform_returns_home_damped(robot: Robot, plant: CablePlant)
     for _ in range(2000):
         plant.step(sp)
     assert np.abs(plant.true_pose() - robot.home_pose).max() < 5e-5
+
+
+@pytest.mark.parametrize("drive", DRIVES)
+def test_home_drift_over_10_s(robot: Robot, drive: str) -> None:
+    # from a slightly disturbed start (1 mm, 0.05 deg off home), 10 s holding home
+    sim = CablePlant(robot, drive=drive, estimate_every=0)
+    try:
+        sim.reset(robot.home_pose + np.array([1e-3, -1e-3, 5e-4, 1e-3, 0.0, -1e-3]))
+        sp = _home_setpoint(robot)
+        target = Target(robot.home_position, robot.home_rpy)
+        worst = 0.0
+        for _ in range(10000):
+            sim.step(sp, target)
+            worst = max(worst, float(sim.tensions.max()))
+        err = sim.true_pose() - robot.home_pose
+        drift = float(np.linalg.norm(err[:3]))
+        print(f"\n{drive}: after 10 s {drift * 1e3:.3g} mm, "
+              f"{np.degrees(np.abs(err[3:]).max()):.3g} deg from home")
+        assert drift < 1e-3
+        assert np.degrees(np.abs(err[3:]).max()) < 0.05
+        assert worst <= robot.tension_max.max() * 1.05
+    finally:
+        sim.close()
+
+
+def test_robust_pid_tracks_small_step(robot: Robot) -> None:
+    z3 = np.zeros(3)
+    goal = robot.home_position + np.array([0.01, 0.0, 0.0])
+    sp = SetpointGenerator(robot).compute(0.0, goal, robot.home_rpy, z3, z3, z3, z3)
+    sim = CablePlant(robot, drive="robust-pid", estimate_every=0)
+    try:
+        x = []
+        for _ in range(3000):
+            sim.step(sp, Target(goal, robot.home_rpy))
+            x.append(sim.true_pose()[0] - robot.home_position[0])
+            assert np.all(sim.tensions >= robot.tension_min - 1e-6)
+            assert np.all(sim.tensions <= robot.tension_max + 1e-6)
+        y = np.asarray(x) / 0.01
+        rest = np.abs(sim.true_pose()[1:] - np.concatenate([goal[1:], robot.home_rpy])).max()
+        print(f"\nrobust PID 1 cm step: y(0.5 s) {y[499]:.3f}, overshoot "
+              f"{(y.max() - 1.0) * 100:.2f} %, error after 3 s {(y[-1] - 1.0) * 10:.3f} mm")
+        assert y[499] > 0.8  # rises
+        assert y.max() - 1.0 < 0.05
+        assert abs(y[-1] - 1.0) < 0.03  # the slow K_I / K_P = 0.1 1/s integral mode
+        assert rest < 1e-4
+    finally:
+        sim.close()
+
+
+def test_robust_pid_target_from_forward_kinematics(robot: Robot) -> None:
+    # without a target the plant recovers the commanded pose from the commanded lengths
+    z3 = np.zeros(3)
+    goal = robot.home_position + np.array([0.0, 0.005, -0.005])
+    sp = SetpointGenerator(robot).compute(0.0, goal, robot.home_rpy, z3, z3, z3, z3)
+    sim = CablePlant(robot, drive="robust-pid", estimate_every=0)
+    try:
+        for _ in range(1500):
+            sim.step(sp)
+        err = np.abs(sim.true_pose()[:3] - goal).max()
+        assert err < 0.2 * 0.005
+    finally:
+        sim.close()
+
+
+@pytest.mark.parametrize("drive", ["double-loop", "robust-pid"])
+def test_tracking_heave_each_drive(robot: Robot, drive: str) -> None:
+    gen = SetpointGenerator(robot)
+    sim = CablePlant(robot, drive=drive, estimate_every=0)
+    w, amp = 2.0 * np.pi * 0.5, 0.05
+    z3 = np.zeros(3)
+    errors = []
+    try:
+        for k in range(1, 2001):
+            t = k * sim.dt
+            pos = robot.home_position + np.array([0.0, 0.0, amp * np.sin(w * t)])
+            vel = np.array([0.0, 0.0, amp * w * np.cos(w * t)])
+            acc = np.array([0.0, 0.0, -amp * w * w * np.sin(w * t)])
+            sim.step(gen.compute(t, pos, z3, vel, z3, acc, z3), Target(pos, z3, vel))
+            errors.append(sim.true_pose()[:3] - pos)
+            assert sim.tensions.min() > 0.0
+    finally:
+        sim.close()
+    rms = float(np.sqrt(np.mean(np.sum(np.asarray(errors) ** 2, axis=1))))
+    print(f"\n{drive} 0.5 Hz 5 cm heave: RMS {rms * 1e3:.3g} mm")
+    assert rms < 5e-3
+
+
+def test_double_loop_slack_cable_pushes_nothing(robot: Robot) -> None:
+    sim = CablePlant(robot, drive="double-loop")
+    try:
+        sp = _home_setpoint(robot)
+        lengths = sp.lengths.copy()
+        lengths[2] += 0.1
+        for k in range(800):
+            sim.step(replace(sp, lengths=lengths))
+            assert sim.tensions.min() >= 0.0
+            if k > 500:
+                assert sim.tensions[2] == 0.0
+                assert sim.encoder_lengths[2] > sp.lengths[2] + 0.09
+    finally:
+        sim.close()
+
+
+def test_rig_state_reports_estimate_and_truth(robot: Robot) -> None:
+    sim = CablePlant(robot, estimate_every=10)
+    try:
+        sim.reset(robot.home_pose + np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0]))
+        sp = _home_setpoint(robot)
+        seen = []
+        for _ in range(30):
+            sim.step(sp)
+            seen.append(sim.state())
+        st = seen[-1]
+        assert st.true_position is not None and st.true_rpy is not None
+        np.testing.assert_allclose(np.concatenate([st.true_position, st.true_rpy]),
+                                   sim.true_pose(), atol=1e-12)
+        # position/rpy: the FK estimate of step 30, close to (not equal to) the truth; while
+        # the platform swings back from its 1 cm offset the load cells include the damper
+        # force, so the stretch correction is off by a fraction of a millimetre
+        gap = np.abs(st.position - st.true_position).max()
+        assert 0.0 < gap < 5e-4
+        assert st.lengths.shape == st.tensions.shape == (robot.n_cables,)
+        np.testing.assert_allclose(st.lengths, sim.encoder_lengths)
+        # the estimate changes every 10 steps only: steps 20..29 report step 20's estimate
+        for a, b in itertools.pairwise(seen[19:29]):
+            np.testing.assert_array_equal(a.position, b.position)
+        assert not np.array_equal(seen[18].position, seen[19].position)
+    finally:
+        sim.close()
+    truth = CablePlant(robot, estimate_every=0)
+    try:
+        truth.step(_home_setpoint(robot))
+        st = truth.state()
+        np.testing.assert_array_equal(st.position, st.true_position)
+    finally:
+        truth.close()
+
+
+def test_rejects_bad_options(robot: Robot) -> None:
+    with pytest.raises(ValueError, match="drive"):
+        CablePlant(robot, drive="hydraulic")
+    with pytest.raises(ValueError, match="estimate_every"):
+        CablePlant(robot, estimate_every=-1)
+    assert DEFAULT_DRIVE in DRIVES

@@ -23,13 +23,16 @@ FloatArray = NDArray[np.float64]
 class RigState:
     """What the rig measured (DESIGN.md field names): encoder lengths (m), load-cell or
     simulated tensions (N), and the platform pose (m, rad; estimated by forward kinematics
-    or given by the plant)."""
+    or given by the plant). ``true_position``/``true_rpy``: the plant's ground truth (m,
+    rad; None for a real rig)."""
 
     t: float
     lengths: FloatArray
     tensions: FloatArray
     position: FloatArray
     rpy: FloatArray
+    true_position: FloatArray | None = None
+    true_rpy: FloatArray | None = None
 
 
 class RigDriver(Protocol):
