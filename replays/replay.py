@@ -67,6 +67,8 @@ VEHICLE_TOPIC = "/vehicle/state"
 EVENTS_TOPIC = "/events"
 QUEUE_SIZE = 50_000
 """Recorder queue of a replay (items); the replay waits when it is half full."""
+MEDIAN_TICKS = 200_000
+"""Ticks whose stage times are kept for the medians (the means use every tick)."""
 _CHECK_EVERY = 32  # ticks between recorder-queue checks and progress reports
 ProgressCallback = Callable[[float, float, float], None]
 """progress(simulated s done, simulated s in total, wall s so far)."""
@@ -373,6 +375,7 @@ class ScheduleStats:
     wall_s: float = 0.0
     stage_s: np.ndarray = field(default_factory=lambda: np.zeros(len(STAGES)))
     washout_stage_s: np.ndarray | None = None
+    samples: list[tuple[float, ...]] = field(default_factory=list)
     recorder_wait_s: float = 0.0
     pacing_sleep_s: float = 0.0
 
@@ -416,10 +419,14 @@ def run_schedule(loop: RealTimeLoop, source: ReplaySource, t0: float, t_end: flo
             t = t0 + k * period
             source.advance(t)
             timing: LoopTiming = loop.tick(t)
+            if len(stats.stage_s) != len(timing.stages):  # the first tick sizes it
+                stats.stage_s = np.zeros(len(timing.stages))
             stats.stage_s += timing.stages
             last = getattr(washout, "last_stage_s", None)
             if last is not None:
                 wash_sum = np.array(last, float) if wash_sum is None else wash_sum + last
+            if k < MEDIAN_TICKS:
+                stats.samples.append((*timing.stages, *(last or ())))
             stats.ticks += 1
             while pending and pending[0][0] <= t:
                 loop.supervisor.estop(t, pending.pop(0)[1])
@@ -491,7 +498,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
     dict
         The loop's summary (:meth:`bridge.loop.LoopStats.summary`) plus ``sim_s``,
         ``wall_s``, ``speed_up``, ``stage_us`` (mean per tick and stage), ``washout_us``
-        (per washout stage, where reported), ``plant_tension_min_n``/``max_n`` and
+        (per washout stage, where reported), ``stage_p50_us`` (medians of both),
+        ``plant_tension_min_n``/``max_n`` and
         ``recorder`` statistics.
     """
     if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 20_000.0):
@@ -521,6 +529,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
     summary = loop.stats.summary(loop.supervisor.events)
     summary.pop("compute_us", None)
     ticks = max(stats.ticks, 1)
+    names = (*STAGES, *getattr(Washout, "STAGE_NAMES", ()))
+    p50 = np.median(np.array(stats.samples), axis=0) if stats.samples else np.zeros(0)
     summary.update({
         "sim_s": stats.sim_s, "wall_s": stats.wall_s,
         "speed_up": stats.sim_s / stats.wall_s if stats.wall_s > 0 else math.inf,
@@ -530,6 +540,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         "washout_us": None if stats.washout_stage_s is None else
         {name: float(s) / ticks * 1e6 for name, s in
          zip(getattr(Washout, "STAGE_NAMES", ()), stats.washout_stage_s, strict=False)},
+        "stage_p50_us": {name: float(v) * 1e6 for name, v in zip(names, p50, strict=False)},
         "recorder_wait_s": stats.recorder_wait_s,
         "plant_tension_min_n": tension.low if tension.count else None,
         "plant_tension_max_n": tension.high if tension.count else None,
@@ -547,8 +558,8 @@ class _TensionWatch:
         self.url = rig.url
         self.low, self.high, self.count = math.inf, -math.inf, 0
 
-    def send(self, setpoint: Any) -> None:
-        self.rig.send(setpoint)
+    def send(self, setpoint: Any, *args: Any, **kwargs: Any) -> None:
+        self.rig.send(setpoint, *args, **kwargs)
 
     def feedback(self) -> Any:
         state = self.rig.feedback()
@@ -693,6 +704,10 @@ def format_replay(summary: dict[str, Any]) -> str:
         f"  input     {s['packets']} packets, {s['decoded']} decoded, {s['ignored']} ignored, "
         f"{s['decode_errors']} malformed, {s['superseded']} superseded",
     ]
+    if s.get("plant_tension_min_n") is not None:
+        lines.append(f"  plant     tensions {s['plant_tension_min_n']:.1f} .. "
+                     f"{s['plant_tension_max_n']:.1f} N; setpoints {s['tension_min_n']:.1f} .. "
+                     f"{s['tension_max_n']:.1f} N, {s['infeasible_setpoints']} infeasible")
     if s.get("washout_us"):
         lines.append("  washout   " + "  ".join(f"{k} {v:.0f}"
                                                  for k, v in s["washout_us"].items()) + " (us)")
