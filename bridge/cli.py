@@ -192,6 +192,13 @@ def cmd_send(args: argparse.Namespace) -> int:
     return 0 if stats.errors == 0 else 1
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    """``cablesim bench``: :mod:`tools.latency_bench` (its options, ``--robot``, ``--json``)."""
+    from tools.latency_bench import run_from_args
+
+    return run_from_args(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from tools.demo import DemoError, run
 
@@ -316,6 +323,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tension distribution")
     p.add_argument("--rate", type=float, default=1000.0, help="loop rate, Hz")
     p.add_argument("--duration", type=float, help="stop cleanly (park first) after S seconds")
+    p.add_argument("--wake-on-input", action="store_true", help="start a tick as soon as "
+                   "a packet arrives (ticks at most 4x --rate) instead of at the next "
+                   "fixed tick: about half a period less latency")
     p.add_argument("--allow-remote", action="store_true",
                    help="allow listening on a non-loopback address")
     p.add_argument("--allow-source", action="append",
@@ -361,6 +371,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=20.0, help="length of the drive, s")
     p.add_argument("--profile", default="default", help="washout profile name or .toml")
     p.add_argument("--out", default="out", help="folder for the files it writes")
+
+    p = add("bench", cmd_bench, "end-to-end latency benchmark: stand-in game -> cablesim "
+            "live -> rig-side subscriber on loopback, per scenario, with the UDP floor")
+    from tools.latency_bench import add_arguments as add_bench_arguments
+
+    add_bench_arguments(p)
     return parser
 
 

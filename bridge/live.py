@@ -80,6 +80,8 @@ def run_live(robot: Robot, args: Any) -> int:
     loop = build_loop(robot, args.listen, args.format, args.rig, args.profile, args.algorithm,
                       args.rate, args.method, args.feedback, args.allow_remote,
                       args.allow_source)
+    if getattr(args, "wake_on_input", False):  # H4: tick as soon as a packet arrives
+        loop.enable_wake_on_input()
     requests: list[str] = []
     previous = signal.getsignal(signal.SIGINT)
     control = open_control(args.control) if args.control else None

@@ -102,19 +102,26 @@ FIXED_ONLY = ("record1k-udp",)
 
 def scenarios(bases: Sequence[str] = tuple(BASES), modes: Sequence[str] = MODES
               ) -> list[Scenario]:
-    """The scenario list (``record1k-udp`` runs in fixed mode only)."""
+    """The scenario list: each base in each mode (``record1k-udp`` in fixed mode only);
+    a full name such as ``input1k-udp-wake`` in ``bases`` is that one scenario."""
     out = []
     for mode in modes:
         if mode not in MODES:
             raise ValueError(f"--modes: {mode!r} is not one of {', '.join(MODES)}")
-    for base in bases:
-        if base not in BASES:
-            raise ValueError(f"--scenarios: {base!r} is not one of {', '.join(BASES)}")
-        transport, rate, record = BASES[base]
+    for item in bases:
+        base, _, mode_given = item.rpartition("-")
+        if mode_given in MODES and base in BASES:
+            transport, rate, record = BASES[base]
+            out.append(Scenario(base, transport, rate, mode_given, record))
+            continue
+        if item not in BASES:
+            raise ValueError(f"--scenarios: {item!r} is not one of {', '.join(BASES)} "
+                             f"(optionally with -{'/-'.join(MODES)})")
+        transport, rate, record = BASES[item]
         for mode in modes:
-            if base in FIXED_ONLY and mode != "fixed":
+            if item in FIXED_ONLY and mode != "fixed":
                 continue
-            out.append(Scenario(base, transport, rate, mode, record))
+            out.append(Scenario(item, transport, rate, mode, record))
     return out
 
 
@@ -491,12 +498,12 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
                                      lambda text, i=i: say(f"[{i}/{len(plan)}] {text}")))
         if floor:
             say("floor: bare UDP echo on loopback")
-            result["floor_us"] = measure_floor()
+            result["floor_us"] = measure_floor(1000 if duration < 5.0 else 3000)
         else:
             result["floor_us"] = {"p50": None, "p99": None}
     if baseline:
         say("baseline: the pipeline with SLSQP tensions, in-process")
-        base = measure_baseline(robot)
+        base = measure_baseline(robot, int(min(max(300 * duration, 500), 1500)))
         ref = next((r for r in rows if r["name"] == "input1k-udp-fixed"), rows[0] if rows else None)
         if ref is not None and ref["latency_us"]["p50"] is not None:
             extra = base["baseline_compute_us"]["p50"] - base["ours_compute_us"]["p50"]
