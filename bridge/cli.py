@@ -313,7 +313,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="udp://HOST:PORT, zmq+sub://HOST:PORT or zmq+pull://HOST:PORT")
     p.add_argument("--format", default="auto",
                    choices=["auto", "forza", "f1", "dirt", "beamng", "outsim", "native"])
-    p.add_argument("--rig", default="none", help="none or zmq+pub://HOST:PORT")
+    p.add_argument("--rig", default="none", help="none, pybullet (the simulated plant; "
+                   "pybullet+gui opens its window) or zmq+pub://HOST:PORT")
     p.add_argument("--feedback", help="zmq+sub://HOST:PORT where the rig publishes RigState")
     p.add_argument("--control", help="zmq+sub://HOST:PORT of an operator console; the "
                    "message 'estop' parks the rig and stops")
@@ -323,6 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tension distribution")
     p.add_argument("--rate", type=float, default=1000.0, help="loop rate, Hz")
     p.add_argument("--duration", type=float, help="stop cleanly (park first) after S seconds")
+    p.add_argument("--record", metavar="FILE.mcap", help="record the session to this MCAP "
+                   "file (finished on --duration, SIGINT or SIGTERM)")
     p.add_argument("--wake-on-input", action="store_true", help="start a tick as soon as "
                    "a packet arrives (ticks at most 4x --rate) instead of at the next "
                    "fixed tick: about half a period less latency")

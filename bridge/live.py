@@ -3,23 +3,34 @@
 Prints a one-line status once a second on stderr (rate, input age, supervisor state,
 limits acting, tension range, deadline misses) and a summary at the end (``--json``:
 JSON only on stdout). SIGINT (Ctrl-C) is an e-stop: the rig parks smoothly, then the
-command exits; a second SIGINT exits at once. So is the message ``estop`` (or
-``{"command": "estop"}``) on the ``--control`` ZeroMQ channel. ``--duration`` parks and
+command exits; a second SIGINT exits at once. SIGTERM does the same (park, then exit),
+so a service manager's stop leaves a complete session file. So is the message ``estop``
+(or ``{"command": "estop"}``) on the ``--control`` ZeroMQ channel. ``--duration`` parks and
 stops cleanly.
+
+``--record FILE.mcap`` records the session (:class:`replays.recorder.McapRecorder`: every
+tick's objects, the derived transforms and the 3D scene, written by a thread off the loop)
+with the metadata record ``cablesim`` (:func:`session_metadata`). The file is finished
+after the rig has parked, also on SIGINT/SIGTERM; the summary gives the recorder's counts
+(``recording``: written, dropped, bytes, path). A ``--record`` path that cannot be written
+is refused before anything starts.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shlex
 import signal
 import sys
+from pathlib import Path
 from typing import Any
 
 from bridge.decoders import make_decoder
-from bridge.loop import LoopStatus, RealTimeLoop
+from bridge.loop import HOLD_POLICY, LoopStatus, RealTimeLoop, Recorder
 from bridge.rigs import open_rig
 from bridge.supervisor import Supervisor
-from cdpr.robot import Robot
+from cdpr.robot import Robot, resolve_robot_path
 from cdpr.setpoint import SetpointGenerator
 from washout.pipeline import Washout
 
@@ -28,8 +39,11 @@ def build_loop(robot: Robot, listen: str, fmt: str = "auto", rig: str = "none",
                profile: str = "default", algorithm: str = "classical",
                rate_hz: float = 1000.0, method: str = "qp", feedback: str | None = None,
                allow_remote: bool = False, allow_sources: list[str] | None = None,
-               ) -> RealTimeLoop:
-    """Everything a live session needs, wired (raises ValueError / OSError on bad input)."""
+               recorder: Recorder | None = None) -> RealTimeLoop:
+    """Everything a live session needs, wired (raises ValueError / OSError on bad input).
+
+    The rig gets the robot (the ``pybullet`` plant simulates it) and the loop period as
+    its time step; ``recorder`` takes every tick's objects (None: nothing recorded)."""
     from bridge.listeners import open_listener
 
     options: dict[str, Any] = {"latest_only": True}
@@ -37,14 +51,70 @@ def build_loop(robot: Robot, listen: str, fmt: str = "auto", rig: str = "none",
         options["allow_remote"] = True
     if allow_sources:
         options["allowed_sources"] = set(allow_sources)
+    if not (1.0 <= rate_hz <= 20_000.0):  # before the rig gets 1 / rate_hz as its dt
+        raise ValueError(f"--rate must be within 1-20000 Hz, got {rate_hz}")
     listener = open_listener(listen, **options)
+    driver = None
     try:
-        return RealTimeLoop(listener, make_decoder(fmt), Washout(robot, profile, algorithm),
-                            SetpointGenerator(robot, method), open_rig(rig, feedback),
-                            Supervisor(), rate_hz=rate_hz)
+        decoder = make_decoder(fmt)
+        washout = Washout(robot, profile, algorithm)
+        setpoints = SetpointGenerator(robot, method)
+        driver = open_rig(rig, feedback, robot=robot, dt=1.0 / rate_hz)
+        return RealTimeLoop(listener, decoder, washout, setpoints, driver, Supervisor(),
+                            recorder=recorder, rate_hz=rate_hz)
     except Exception:
         listener.close()
+        if driver is not None:
+            driver.close()
         raise
+
+
+def check_record_path(path: str) -> Path:
+    """The ``--record`` file, refused early (ValueError naming it) when it cannot be
+    written: its folder missing or not writable, or the path being a folder."""
+    out = Path(path)
+    folder = out.parent if str(out.parent) else Path(".")
+    if out.is_dir():
+        raise ValueError(f"--record {path}: is a directory, not a file")
+    if not folder.is_dir():
+        raise ValueError(f"--record {path}: directory {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK) or (out.exists()
+                                                     and not os.access(out, os.W_OK)):
+        raise ValueError(f"--record {path}: not writable")
+    return out
+
+
+def software_version() -> str:
+    """The installed cablesim version, else the source tree's (pyproject.toml)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("cablesim")
+    except metadata.PackageNotFoundError:
+        import tomllib
+
+        try:
+            pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+            version = tomllib.loads(pyproject.read_text())["project"]["version"]
+            return f"{version} (source tree)"
+        except (OSError, KeyError, ValueError):
+            return "unknown"
+
+
+def session_metadata(args: Any, source: str = "live") -> dict[str, str]:
+    """The ``cablesim`` metadata record of a session file (all values strings):
+    robot (as given), robot_toml (the robot file's text), profile, algorithm, method,
+    rate_hz, format, rig, version, command_line, source, hold_policy."""
+    try:
+        robot_toml = resolve_robot_path(args.robot).read_text()
+    except (OSError, ValueError) as exc:  # the robot loaded, so this is rare
+        robot_toml = f"# unreadable: {exc}"
+    return {"robot": str(args.robot), "robot_toml": robot_toml, "profile": str(args.profile),
+            "algorithm": str(args.algorithm), "method": str(args.method),
+            "rate_hz": f"{args.rate:g}", "format": str(args.format), "rig": str(args.rig),
+            "version": software_version(),
+            "command_line": shlex.join(["cablesim", *sys.argv[1:]]),
+            "source": source, "hold_policy": HOLD_POLICY}
 
 
 def open_control(url: str) -> Any:
@@ -75,21 +145,47 @@ def control_command(packets: list[Any]) -> str | None:
     return None
 
 
+def open_recorder(path: Path, robot: Robot, args: Any, decoder: str | None) -> Any:
+    """The session recorder of ``--record`` (the writer thread starts at once)."""
+    from replays.recorder import McapRecorder
+
+    return McapRecorder(path, session_metadata(args), decoder=decoder, robot=robot)
+
+
 def run_live(robot: Robot, args: Any) -> int:
     """The ``live`` subcommand (``args`` from :func:`bridge.cli.build_parser`)."""
+    record = getattr(args, "record", None)
+    record_path = check_record_path(record) if record else None
     loop = build_loop(robot, args.listen, args.format, args.rig, args.profile, args.algorithm,
                       args.rate, args.method, args.feedback, args.allow_remote,
                       args.allow_source)
     if getattr(args, "wake_on_input", False):  # H4: tick as soon as a packet arrives
         loop.enable_wake_on_input()
+    recorder = None
+    control = None
+    try:
+        if args.control:
+            control = open_control(args.control)
+        if record_path is not None:
+            decoder = None if args.format == "auto" else loop.decoder.name
+            recorder = open_recorder(record_path, robot, args, decoder)
+            loop.recorder = recorder
+    except BaseException:
+        loop.listener.close()
+        loop.rig.close()
+        if control is not None:
+            control.close()
+        raise
     requests: list[str] = []
-    previous = signal.getsignal(signal.SIGINT)
-    control = open_control(args.control) if args.control else None
+    finishing: list[bool] = []
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
 
-    def on_sigint(signum: int, frame: Any) -> None:
-        if requests:
+    def on_signal(signum: int, frame: Any) -> None:
+        if finishing:  # the rig has parked: let the recorder finish the file
+            return
+        if requests:  # a second signal: stop now (the recorder still finishes the file)
             raise KeyboardInterrupt
-        requests.append("SIGINT")
+        requests.append(signal.Signals(signum).name)
 
     def estop() -> str | None:  # Supervisor.estop is idempotent once parking
         if control is not None and not requests:
@@ -100,21 +196,31 @@ def run_live(robot: Robot, args: Any) -> int:
 
     def status(s: LoopStatus) -> None:
         if not args.quiet:
-            sys.stderr.write(s.line() + "\n")
+            extra = "" if recorder is None else f"  rec dropped {recorder.dropped}"
+            sys.stderr.write(s.line() + extra + "\n")
             sys.stderr.flush()
 
-    signal.signal(signal.SIGINT, on_sigint)
+    for sig in previous:
+        signal.signal(sig, on_signal)
+    where = f", recording to {record_path}" if record_path is not None else ""
     sys.stderr.write(f"cablesim live: listening on {args.listen}, rig {args.rig}, robot "
-                     f"{robot.name}, loop at {args.rate:g} Hz (Ctrl-C parks and stops)\n")
+                     f"{robot.name}, loop at {args.rate:g} Hz{where} (Ctrl-C parks and "
+                     f"stops)\n")
     sys.stderr.flush()
     try:
         stats = loop.run(duration=args.duration, on_status=status, estop_requested=estop)
     finally:
-        signal.signal(signal.SIGINT, previous)
-        loop.listener.close()
-        loop.rig.close()
-        if control is not None:
-            control.close()
+        finishing.append(True)
+        try:
+            loop.listener.close()
+            loop.rig.close()
+            if control is not None:
+                control.close()
+        finally:
+            if recorder is not None:
+                recorder.close(timeout=60.0)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     summary = stats.summary(loop.supervisor.events)
     summary["robot"] = robot.name
     summary["listen"] = args.listen
@@ -126,10 +232,15 @@ def run_live(robot: Robot, args: Any) -> int:
     counts = getattr(loop.decoder, "counts", None)
     summary["protocols"] = dict(counts) if counts else {loop.decoder.name: stats.decoded}
     summary["last_decode_error"] = stats.last_error
+    summary["recording"] = None if recorder is None else recorder.as_dict()
     if args.json:
         sys.stdout.write(json.dumps(summary) + "\n")
     else:
         print_summary(summary)
+    if recorder is not None and (recorder.failed is not None or not recorder.closed):
+        sys.stderr.write(f"cablesim live: error: recording {record_path} incomplete: "
+                         f"{recorder.last_error or 'the writer did not finish in time'}\n")
+        return 1
     return 0
 
 
@@ -148,3 +259,7 @@ def print_summary(s: dict[str, Any]) -> None:
     print(f"  limits    {limits or 'none'} (ticks)")
     for e in s["events"]:
         print(f"  event     t={e['t']:.3f} s  {e['from']} -> {e['to']}: {e['reason']}")
+    r = s.get("recording")
+    if r:
+        print(f"  recorded  {r['path']}: {r['written']} messages ({r['bytes'] / 1e6:.1f} MB), "
+              f"{r['dropped']} dropped, {r['errors']} unconvertible")

@@ -1,12 +1,29 @@
 """The session recorder: the loop's objects into one MCAP file, off the real-time loop.
 
-:class:`McapRecorder` implements :class:`bridge.loop.Recorder`. ``record()`` only puts
-``(topic, t, obj)`` on a bounded queue (``put_nowait``; when the queue is full the item
-is dropped and counted, the caller never blocks). A writer thread takes the items off,
-converts them to JSON (:mod:`replays.schemas`), registers each schema and channel on
-first use and writes the messages: log time = ``t`` (the tick's monotonic time) in ns,
-publish time = the game's time where known (``VehicleState.t_game``), else the log time.
-Each ``/washout/target`` also gives a ``foxglove.FrameTransform`` on ``/tf/platform``.
+:class:`McapRecorder` implements :class:`bridge.loop.Recorder`. ``record()`` only appends
+``(topic, t, obj)`` to a bounded deque (an atomic ``append`` under the GIL, ~0.1 us: no
+lock, no condition variable waking the writer per item; when the deque holds
+``queue_size`` items the item is dropped and counted, the caller never blocks). A writer
+thread wakes every ``poll_s`` (2 ms), takes what has accumulated, converts it to JSON
+(:mod:`replays.schemas`, orjson), registers each schema and channel on first use and
+writes the messages: log time = ``t`` (the tick's monotonic time) in ns, publish time =
+the game's time where known (``VehicleState.t_game``), else the log time.
+
+Derived in the writer thread (never in the loop):
+
+* ``/tf/platform``: a ``foxglove.FrameTransform`` base -> platform per ``/washout/target``;
+* ``/tf/plant``: base -> plant per ``/rig/state`` (the plant's true pose when the state has
+  one, else the pose the rig reports; :func:`replays.schemas.rig_pose`);
+* ``/scene/rig`` (with ``robot=``): a ``foxglove.SceneUpdate`` (:mod:`replays.scene`) at
+  ``scene_rate_hz`` of log time (30 Hz: a 3D view needs no more), made when a
+  ``/cdpr/setpoint`` arrives, from it, the latest ``/washout/target`` and the latest
+  ``/rig/state`` (at most one tick older).
+
+Cost: the writer shares the GIL with the loop. Per message it does one orjson call and
+one ``struct.pack`` into the chunk (:class:`_FastWriter`, byte-identical to mcap's own
+``Writer.add_message``, which costs ~10x more in Python calls), and it releases the GIL
+(``time.sleep(0)``) every :data:`_YIELD_EVERY` items. zstd compression of a finished chunk
+runs in C with the GIL released.
 
 The file is chunked (zstd, ~1 MiB chunks) and written without a user-space buffer: each
 complete chunk is in the file as soon as it is finished, and a chunk is finished at the
@@ -24,26 +41,43 @@ from __future__ import annotations
 
 import json
 import os
-import queue
+import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mcap.exceptions import EndOfFile
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, Message, MessageIndex, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from replays.schemas import TF_TOPIC, frame_transform, sanitize, schema_for, to_json
+from replays.schemas import (
+    SCENE_TOPIC,
+    TF_PLANT_TOPIC,
+    TF_TOPIC,
+    dumps,
+    encode,
+    frame_transform,
+    plant_transform,
+    rig_pose,
+    schema_for,
+)
+
+if TYPE_CHECKING:
+    from cdpr.robot import Robot
 
 METADATA_NAME = "cablesim"
 STATS_METADATA_NAME = "cablesim.stats"
 PROFILE = ""
 LIBRARY = "cablesim replays.recorder"
-_YIELD_EVERY = 32  # the writer thread releases the GIL at least this often (items)
+_YIELD_EVERY = 16  # the writer thread releases the GIL at least this often (items)
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, seq, log, pub
+_OPCODE_MESSAGE = 0x05
+_MESSAGE_FIXED = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
 
 
 class RecordingError(Exception):
@@ -85,6 +119,64 @@ class _RawFile:
         self._file.close()
 
 
+class _FastWriter(Writer):
+    """mcap's :class:`~mcap.writer.Writer` with a cheaper ``add_message``.
+
+    The base method builds a ``Message`` dataclass and writes its five fields through
+    five calls each (struct.pack, BytesIO.write, seek to patch the length). Here the
+    record header is one ``struct.pack`` and the bookkeeping (statistics, the chunk's
+    message index, times) is the base class's, done inline; the bytes are identical
+    (tests/test_recorder.py compares whole files). Uses the base class's private
+    attributes: if an mcap version renames them, :attr:`fast` is False and the base
+    method runs.
+    """
+
+    def __init__(self, output: Any, **kwargs: Any) -> None:
+        super().__init__(output, **kwargs)
+        self._stats = getattr(self, "_Writer__statistics", None)
+        self._chunk = getattr(self, "_Writer__chunk_builder", None)
+        self._chunk_limit = getattr(self, "_Writer__chunk_size", None)
+        self._finalize = getattr(self, "_Writer__finalize_chunk", None)
+        buffer = getattr(getattr(self._chunk, "record_writer", None), "_buffer", None)
+        self.fast = (None not in (self._stats, self._chunk, self._chunk_limit, self._finalize,
+                                  buffer)
+                     and all(hasattr(self._chunk, a) for a in (
+                         "message_indices", "num_messages", "message_start_time",
+                         "message_end_time"))
+                     and hasattr(self._stats, "channel_message_counts"))
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        if not self.fast:
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        st = self._stats
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        cb = self._chunk
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        buf = cb.record_writer._buffer
+        offset = buf.tell()
+        index = cb.message_indices.get(channel_id)
+        if not index:  # as the base class: a new (or emptied) index per chunk
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
+                                                                  records=[])
+        index.records.append((log_time, offset))
+        cb.num_messages += 1
+        buf.write(_MESSAGE_HEADER.pack(_OPCODE_MESSAGE, _MESSAGE_FIXED + len(data), channel_id,
+                                       sequence, log_time, publish_time))
+        buf.write(data)
+        if offset + 31 + len(data) > self._chunk_limit:
+            self._finalize()
+
+
 class McapRecorder:
     """Records the loop's objects to an MCAP file without blocking the loop.
 
@@ -96,7 +188,7 @@ class McapRecorder:
         The ``cablesim`` metadata record: robot, washout profile, software version,
         command line... (values converted with ``str``).
     queue_size : int
-        Capacity of the queue between ``record()`` and the writer thread; when it is
+        Capacity of the deque between ``record()`` and the writer thread; when it is
         full, ``record()`` drops the item and counts it in :attr:`dropped`.
     chunk_size : int
         Uncompressed chunk size, bytes (chunks are zstd-compressed).
@@ -107,12 +199,21 @@ class McapRecorder:
         Decoder name of the ``/game/raw`` payloads (channel metadata, and each message's
         ``decoder`` unless the packet has a ``decoder`` attribute).
     frame_transforms : bool
-        Also write a ``foxglove.FrameTransform`` on ``/tf/platform`` per target.
+        Also write the ``foxglove.FrameTransform`` of ``/tf/platform`` (per target) and
+        ``/tf/plant`` (per rig state).
+    robot : Robot, optional
+        Draw the rig on ``/scene/rig`` (``foxglove.SceneUpdate``); None: no scene.
+    scene_rate_hz : float
+        Scenes per second of log time.
+    poll_s : float
+        How long the writer thread sleeps when it has nothing to do, s.
 
     Attributes
     ----------
     written : int
-        Messages written (the ``/tf/platform`` transforms not included).
+        Messages written from ``record()`` items (derived ones not included).
+    transforms, scenes : int
+        Derived ``/tf/*`` and ``/scene/rig`` messages written.
     errors : int
         Items that could not be converted (the last message is in :attr:`last_error`).
     """
@@ -120,11 +221,14 @@ class McapRecorder:
     def __init__(self, path: str | os.PathLike[str], metadata: dict[str, str] | None = None,
                  queue_size: int = 20000, *, chunk_size: int = 1 << 20,
                  flush_interval_s: float = 1.0, decoder: str | None = None,
-                 frame_transforms: bool = True) -> None:
+                 frame_transforms: bool = True, robot: Robot | None = None,
+                 scene_rate_hz: float = 30.0, poll_s: float = 0.002) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+        if not scene_rate_hz > 0.0:
+            raise ValueError(f"scene_rate_hz must be > 0, got {scene_rate_hz}")
         self.path = Path(path)
         self.metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
         self.queue_size = int(queue_size)
@@ -132,23 +236,36 @@ class McapRecorder:
         self.flush_interval_s = float(flush_interval_s)
         self.decoder = decoder
         self.frame_transforms = frame_transforms
+        self.robot = robot
+        self.scene_period_ns = round(1e9 / scene_rate_hz)
+        self.poll_s = float(poll_s)
         self.written = 0
         self._dropped_caller = 0  # each counter has one writing thread
         self._dropped_writer = 0
         self.errors = 0
         self.transforms = 0
+        self.scenes = 0
         self.last_error = ""
         self.failed: BaseException | None = None
-        self._queue: queue.Queue[tuple[str, float, object]] = queue.Queue(self.queue_size)
+        self._queue: deque[tuple[str, float, object]] = deque()
         self._closing = False
         self._closed = threading.Event()
+        self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[int, int] = {}
+        self._target: Any = None
+        self._rig_state: Any = None
+        self._next_scene_ns = 0
+        self._frame: dict[str, Any] | None = None
         self._file = _RawFile(self.path)
-        self._writer = Writer(self._file, chunk_size=self.chunk_size,
-                              compression=CompressionType.ZSTD)
-        self._writer.start(profile=PROFILE, library=LIBRARY)
-        self._writer.add_metadata(METADATA_NAME, self.metadata)
+        try:
+            self._writer = _FastWriter(self._file, chunk_size=self.chunk_size,
+                                       compression=CompressionType.ZSTD)
+            self._writer.start(profile=PROFILE, library=LIBRARY)
+            self._writer.add_metadata(METADATA_NAME, self.metadata)
+        except BaseException:
+            self._file.close()
+            raise
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
         self._thread.start()
 
@@ -166,13 +283,11 @@ class McapRecorder:
         obj : object
             The topic's object; not to be mutated afterwards.
         """
-        if self._closing:
+        q = self._queue
+        if self._closing or len(q) >= self.queue_size:
             self._dropped_caller += 1
             return
-        try:
-            self._queue.put_nowait((topic, t, obj))
-        except queue.Full:
-            self._dropped_caller += 1
+        q.append((topic, t, obj))
 
     @property
     def dropped(self) -> int:
@@ -192,8 +307,8 @@ class McapRecorder:
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready statistics."""
         return {"path": str(self.path), "written": self.written, "dropped": self.dropped,
-                "errors": self.errors, "transforms": self.transforms,
-                "queued": self._queue.qsize(), "queue_size": self.queue_size,
+                "errors": self.errors, "transforms": self.transforms, "scenes": self.scenes,
+                "queued": len(self._queue), "queue_size": self.queue_size,
                 "bytes": self.bytes_written, "closed": self.closed,
                 "failed": None if self.failed is None else repr(self.failed),
                 "last_error": self.last_error}
@@ -230,8 +345,11 @@ class McapRecorder:
         channel_id = self._channels.get(topic)
         if channel_id is None:
             name, schema = schema_for(topic)
-            schema_id = self._writer.register_schema(
-                name=name, encoding="jsonschema", data=json.dumps(schema).encode())
+            schema_id = self._schemas.get(name)
+            if schema_id is None:
+                schema_id = self._writer.register_schema(
+                    name=name, encoding="jsonschema", data=json.dumps(schema).encode())
+                self._schemas[name] = schema_id
             meta = {"decoder": self.decoder} if topic == "/game/raw" and self.decoder else {}
             channel_id = self._writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=schema_id, metadata=meta)
@@ -239,34 +357,76 @@ class McapRecorder:
             self._sequence[channel_id] = 0
         return channel_id
 
-    def _add(self, topic: str, log_ns: int, publish_ns: int, msg: dict[str, Any]) -> None:
-        try:
-            data = json.dumps(msg, allow_nan=False, separators=(",", ":"))
-        except ValueError:  # NaN or inf: not JSON; null instead
-            data = json.dumps(sanitize(msg), separators=(",", ":"))
-        channel_id = self._channel(topic)
+    def _add(self, topic: str, log_ns: int, publish_ns: int, data: bytes) -> None:
+        channel_id = self._channels.get(topic)
+        if channel_id is None:
+            channel_id = self._channel(topic)
         seq = self._sequence[channel_id]
         self._sequence[channel_id] = seq + 1
-        self._writer.add_message(channel_id=channel_id, log_time=log_ns, data=data.encode(),
-                                 publish_time=publish_ns, sequence=seq)
+        self._writer.add_message(channel_id, log_ns, data, publish_ns, seq)
 
     def _write(self, topic: str, t: float, obj: object) -> None:
         try:
             log_ns = max(int(t * 1e9), 0)
-            msg = to_json(topic, obj, self.decoder)
+            data = encode(topic, obj, self.decoder)
         except Exception as exc:  # a bad object must not stop the recording
             self.errors += 1
             self.last_error = f"{topic}: {type(exc).__name__}: {exc}"
             return
         publish_ns = log_ns
-        t_game = getattr(obj, "t_game", None) if topic == "/vehicle/state" else None
-        if t_game is not None and 0.0 <= t_game < 1.8e10:
-            publish_ns = int(t_game * 1e9)
-        self._add(topic, log_ns, publish_ns, msg)
+        if topic == "/vehicle/state":
+            t_game = getattr(obj, "t_game", None)
+            if t_game is not None and 0.0 <= t_game < 1.8e10:
+                publish_ns = int(t_game * 1e9)
+        self._add(topic, log_ns, publish_ns, data)
         self.written += 1
-        if self.frame_transforms and topic == "/washout/target":
-            self._add(TF_TOPIC, log_ns, log_ns, frame_transform(log_ns, obj))
+        if topic == "/washout/target":
+            self._target = obj
+            if self.frame_transforms:
+                self._derived(TF_TOPIC, log_ns, frame_transform, obj)
+        elif topic == "/rig/state":
+            self._rig_state = obj
+            if self.frame_transforms:
+                self._derived(TF_PLANT_TOPIC, log_ns, plant_transform, obj)
+        elif topic == "/cdpr/setpoint" and self.robot is not None \
+                and log_ns >= self._next_scene_ns:
+            self._scene(log_ns, obj)
+
+    def _derived(self, topic: str, log_ns: int, make: Any, obj: object) -> None:
+        try:
+            msg = make(log_ns, obj)
+        except Exception as exc:
+            self.errors += 1
+            self.last_error = f"{topic}: {type(exc).__name__}: {exc}"
+            return
+        if msg is not None:
+            self._add(topic, log_ns, log_ns, dumps(msg))
             self.transforms += 1
+
+    def _scene(self, log_ns: int, setpoint: Any) -> None:
+        from replays.scene import frame_entity, scene_update
+
+        target = self._target
+        if target is None or self.robot is None:
+            return
+        self._next_scene_ns = log_ns + self.scene_period_ns
+        try:
+            if self._frame is None:
+                self._frame = frame_entity(self.robot, log_ns)
+            plant = None
+            state = self._rig_state
+            if state is not None:
+                pose = rig_pose(state)
+                if pose is not None:
+                    plant = (pose[0], pose[1], getattr(state, "tensions", None))
+            msg = scene_update(self.robot, log_ns, target.position, target.rpy,
+                               getattr(setpoint, "tensions", None), plant, self._frame)
+        except Exception as exc:
+            self.errors += 1
+            self.last_error = f"{SCENE_TOPIC}: {type(exc).__name__}: {exc}"
+            return
+        self._add(SCENE_TOPIC, log_ns, log_ns, dumps(msg))
+        self.scenes += 1
 
     def _run(self) -> None:
         q = self._queue
@@ -274,14 +434,11 @@ class McapRecorder:
         last_chunk = time.monotonic()
         pending = 0
         count = 0
-        wait = 0.05 if self.flush_interval_s <= 0 else min(0.05, self.flush_interval_s)
+        sleep = time.sleep
         try:
             while True:
-                try:
-                    item = q.get(timeout=wait)
-                except queue.Empty:
-                    item = None
-                if item is not None:
+                if q:
+                    item = q.popleft()
                     if self.failed is None:
                         try:
                             self._write(*item)
@@ -293,10 +450,13 @@ class McapRecorder:
                         self._dropped_writer += 1
                     pending += 1
                     count += 1
-                    if count % _YIELD_EVERY == 0:
-                        time.sleep(0)  # let the real-time loop take the GIL
+                    if count % _YIELD_EVERY:
+                        continue
+                    sleep(0)  # let the real-time loop take the GIL
                 elif self._closing:
                     break
+                else:
+                    sleep(self.poll_s)
                 now = time.monotonic()
                 size = self._file.tell()
                 if size != last_size:  # a chunk was finished
@@ -313,7 +473,8 @@ class McapRecorder:
             if self.failed is None:
                 self._writer.add_metadata(STATS_METADATA_NAME, {
                     "written": str(self.written), "dropped": str(self.dropped),
-                    "errors": str(self.errors)})
+                    "errors": str(self.errors), "transforms": str(self.transforms),
+                    "scenes": str(self.scenes)})
                 self._writer.finish()
                 self._file.fsync()
         except Exception as exc:

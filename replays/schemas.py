@@ -17,10 +17,17 @@ topic               object                                     schema name
 ``/events``         :class:`bridge.supervisor.Event`           ``cablesim.Event``
 ``/loop/timing``    :class:`bridge.loop.LoopTiming`            ``cablesim.LoopTiming``
 ``/tf/platform``    (derived from each ``/washout/target``)    ``foxglove.FrameTransform``
+``/tf/plant``       (derived from each ``/rig/state``)         ``foxglove.FrameTransform``
+``/scene/rig``      (derived: :mod:`replays.scene`)            ``foxglove.SceneUpdate``
 ==================  =========================================  =========================
 
 The converters read attributes only (duck typing), so this module imports none of the
-producing packages.
+producing packages. They build dicts that may hold numpy arrays and tuples; :func:`encode`
+serialises them with orjson (``OPT_SERIALIZE_NUMPY``: an array is written straight from
+its buffer, with the shortest repr that round-trips each float64 exactly, non-finite
+numbers as null), 10-20x faster than ``json.dumps`` of ``tolist()`` copies, which matters
+for the writer thread that shares the GIL with the 1 kHz loop. :func:`to_json` gives the
+message as a reader gets it back (plain lists, floats, None).
 """
 
 from __future__ import annotations
@@ -32,12 +39,19 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
+import orjson
 
 TF_TOPIC = "/tf/platform"
 """The topic of the platform's ``foxglove.FrameTransform`` (one per ``/washout/target``)."""
 
+TF_PLANT_TOPIC = "/tf/plant"
+"""The topic of the plant's ``foxglove.FrameTransform`` (one per ``/rig/state``)."""
+SCENE_TOPIC = "/scene/rig"
+"""The topic of the ``foxglove.SceneUpdate`` drawing frame, cabin and cables."""
+
 TF_PARENT = "base"
 TF_CHILD = "platform"
+TF_PLANT_CHILD = "plant"
 
 # --------------------------------------------------------------------------- schemas
 
@@ -120,8 +134,11 @@ RIG_STATE_SCHEMA = _object("cablesim.RigState", "What the rig reported", {
     "t": _number("s"),
     "lengths": _vector(nullable=True, description="m"),
     "tensions": _vector(nullable=True, description="N, measured or simulated"),
-    "position": _vector(3, nullable=True, description="m, F_b"),
+    "position": _vector(3, nullable=True, description="m, F_b (rig's estimate: FK)"),
     "rpy": _vector(3, nullable=True, description="rad"),
+    "true_position": _vector(3, nullable=True, description="m, F_b, plant ground truth "
+                             "(null for a real rig)"),
+    "true_rpy": _vector(3, nullable=True, description="rad, plant ground truth"),
 })
 
 EVENT_SCHEMA = _object("cablesim.Event", "A supervisor mode transition", {
@@ -141,48 +158,220 @@ LOOP_TIMING_SCHEMA = _object("cablesim.LoopTiming", "One tick's timing, s throug
     "stages": _vector(description="s per stage: decode, washout, cdpr, rig, record"),
 })
 
+# foxglove schemas (https://github.com/foxglove/foxglove-sdk, schemas/jsonschema), built
+# from their parts: same titles, fields and required lists as the published JSON Schemas
+# (the newer optional ``message_id`` / ``lineage`` fields left out: we never write them).
+
+
+def _fg_object(title: str, description: str, properties: dict[str, Any]) -> dict[str, Any]:
+    return {"title": title, "description": description, "type": "object",
+            "properties": properties, "required": list(properties)}
+
+
+def _fg_numbers(title: str, description: str, names: str, unit: str) -> dict[str, Any]:
+    return _fg_object(title, description, {
+        k: {"type": "number", "description": f"{k} {unit}"} for k in names})
+
+
+def _fg_time(description: str, *, duration: bool = False) -> dict[str, Any]:
+    sec: dict[str, Any] = {"type": "integer"} if duration else {"type": "integer",
+                                                                "minimum": 0}
+    return {"type": "object", "title": "duration" if duration else "time",
+            "properties": {"sec": sec,
+                           "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+            "description": description}
+
+
+def _fg_vector3(description: str) -> dict[str, Any]:
+    return _fg_numbers("foxglove.Vector3", description, "xyz", "coordinate length")
+
+
+def _fg_quaternion(description: str) -> dict[str, Any]:
+    return _fg_numbers("foxglove.Quaternion", description, "xyzw", "value")
+
+
+def _fg_point3() -> dict[str, Any]:
+    return _fg_numbers("foxglove.Point3", "A point representing a position in 3D space",
+                       "xyz", "coordinate position")
+
+
+def _fg_color(description: str) -> dict[str, Any]:
+    return _fg_object("foxglove.Color", description, {
+        "r": {"type": "number", "description": "Red value between 0 and 1"},
+        "g": {"type": "number", "description": "Green value between 0 and 1"},
+        "b": {"type": "number", "description": "Blue value between 0 and 1"},
+        "a": {"type": "number", "description": "Alpha value between 0 and 1"}})
+
+
+def _fg_pose(description: str) -> dict[str, Any]:
+    return _fg_object("foxglove.Pose", description, {
+        "position": _fg_vector3("Point denoting position in 3D space"),
+        "orientation": _fg_quaternion("Quaternion denoting orientation in 3D space")})
+
+
+def _fg_array(items: dict[str, Any], description: str) -> dict[str, Any]:
+    return {"type": "array", "items": items, "description": description}
+
+
+def _fg_enum(title: str, description: str, values: list[tuple[str, int, str]]
+             ) -> dict[str, Any]:
+    return {"title": title, "description": description,
+            "oneOf": [{"title": n, "const": v, "description": d} for n, v, d in values]}
+
+
 FRAME_TRANSFORM_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.FrameTransform",
-    "description": "A transform between two reference frames in 3D space",
+    **_fg_object("foxglove.FrameTransform",
+                 "A transform between two reference frames in 3D space", {
+                     "timestamp": _fg_time("Timestamp of transform"),
+                     "parent_frame_id": {"type": "string",
+                                         "description": "Name of the parent frame"},
+                     "child_frame_id": {"type": "string",
+                                        "description": "Name of the child frame"},
+                     "translation": _fg_vector3("Translation component of the transform"),
+                     "rotation": _fg_quaternion("Rotation component of the transform")}),
     "$comment": "Generated by https://github.com/foxglove/foxglove-sdk",
-    "type": "object",
-    "properties": {
-        "timestamp": {
-            "type": "object",
-            "title": "time",
-            "properties": {
-                "sec": {"type": "integer", "minimum": 0},
-                "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
-            },
-            "description": "Timestamp of transform",
-        },
-        "parent_frame_id": {"type": "string", "description": "Name of the parent frame"},
-        "child_frame_id": {"type": "string", "description": "Name of the child frame"},
-        "translation": {
-            "title": "foxglove.Vector3",
-            "description": "Translation component of the transform",
-            "type": "object",
-            "properties": {
-                "x": {"type": "number", "description": "x coordinate length"},
-                "y": {"type": "number", "description": "y coordinate length"},
-                "z": {"type": "number", "description": "z coordinate length"},
-            },
-            "required": ["x", "y", "z"],
-        },
-        "rotation": {
-            "title": "foxglove.Quaternion",
-            "description": "Rotation component of the transform",
-            "type": "object",
-            "properties": {
-                "x": {"type": "number", "description": "x value"},
-                "y": {"type": "number", "description": "y value"},
-                "z": {"type": "number", "description": "z value"},
-                "w": {"type": "number", "description": "w value"},
-            },
-            "required": ["x", "y", "z", "w"],
-        },
-    },
-    "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+}
+
+_POINTS = _fg_array(_fg_point3(), "Points along the line")
+_COLORS = _fg_array(_fg_color("A color in RGBA format"), "Per-point colors")
+_INDICES = _fg_array({"type": "integer", "minimum": 0},
+                     "Indices into the `points` and `colors` attribute arrays")
+
+ARROW_PRIMITIVE_SCHEMA = _fg_object("foxglove.ArrowPrimitive",
+                                    "A primitive representing an arrow", {
+    "pose": _fg_pose("Position of the arrow's tail and orientation of the arrow. Identity "
+                     "orientation means the arrow points in the +x direction."),
+    "shaft_length": {"type": "number", "description": "Length of the arrow shaft"},
+    "shaft_diameter": {"type": "number", "description": "Diameter of the arrow shaft"},
+    "head_length": {"type": "number", "description": "Length of the arrow head"},
+    "head_diameter": {"type": "number", "description": "Diameter of the arrow head"},
+    "color": _fg_color("Color of the arrow")})
+
+CUBE_PRIMITIVE_SCHEMA = _fg_object("foxglove.CubePrimitive",
+                                   "A primitive representing a cube or rectangular prism", {
+    "pose": _fg_pose("Position of the center of the cube and orientation of the cube"),
+    "size": _fg_vector3("Size of the cube along each axis"),
+    "color": _fg_color("Color of the cube")})
+
+SPHERE_PRIMITIVE_SCHEMA = _fg_object("foxglove.SpherePrimitive",
+                                     "A primitive representing a sphere or ellipsoid", {
+    "pose": _fg_pose("Position of the center of the sphere and orientation of the sphere"),
+    "size": _fg_vector3("Size (diameter) of the sphere along each axis"),
+    "color": _fg_color("Color of the sphere")})
+
+CYLINDER_PRIMITIVE_SCHEMA = _fg_object(
+    "foxglove.CylinderPrimitive",
+    "A primitive representing a cylinder, elliptic cylinder, or truncated cone", {
+        "pose": _fg_pose("Position of the center of the cylinder and orientation of the "
+                         "cylinder. The flat face(s) are perpendicular to the z-axis."),
+        "size": _fg_vector3("Size of the cylinder's bounding box"),
+        "bottom_scale": {"type": "number", "description": "0-1, ratio of the diameter of "
+                         "the cylinder's bottom face (min z) to the bottom of the box"},
+        "top_scale": {"type": "number", "description": "0-1, ratio of the diameter of the "
+                      "cylinder's top face (max z) to the top of the bounding box"},
+        "color": _fg_color("Color of the cylinder")})
+
+LINE_PRIMITIVE_SCHEMA = _fg_object("foxglove.LinePrimitive",
+                                   "A primitive representing a series of points connected "
+                                   "by lines", {
+    "type": _fg_enum("foxglove.LineType", "Drawing primitive to use for lines", [
+        ("LINE_STRIP", 0, "Connected line segments: 0-1, 1-2, ..., (n-1)-n"),
+        ("LINE_LOOP", 1, "Closed polygon: 0-1, 1-2, ..., (n-1)-n, n-0"),
+        ("LINE_LIST", 2, "Individual line segments: 0-1, 2-3, 4-5, ...")]),
+    "pose": _fg_pose("Origin of lines relative to reference frame"),
+    "thickness": {"type": "number", "description": "Line thickness"},
+    "scale_invariant": {"type": "boolean", "description": "Whether `thickness` is a fixed "
+                        "size in screen pixels (true), or in world coordinates (false)"},
+    "points": _POINTS,
+    "color": _fg_color("Solid color to use for the whole line. Ignored if `colors` is "
+                       "non-empty."),
+    "colors": _COLORS,
+    "indices": _INDICES})
+
+TRIANGLE_LIST_PRIMITIVE_SCHEMA = _fg_object(
+    "foxglove.TriangleListPrimitive",
+    "A primitive representing a set of triangles or a surface tiled by triangles", {
+        "pose": _fg_pose("Origin of triangles relative to reference frame"),
+        "points": _fg_array(_fg_point3(), "Vertices to use for triangles, interpreted as a "
+                            "list of triples (0-1-2, 3-4-5, ...)"),
+        "color": _fg_color("Solid color to use for the whole shape. Ignored if `colors` is "
+                           "non-empty."),
+        "colors": _fg_array(_fg_color("A color in RGBA format"), "Per-vertex colors"),
+        "indices": _INDICES})
+
+TEXT_PRIMITIVE_SCHEMA = _fg_object("foxglove.TextPrimitive",
+                                   "A primitive representing a text label", {
+    "pose": _fg_pose("Position of the center of the text box and orientation of the text"),
+    "billboard": {"type": "boolean", "description": "Whether the text should respect "
+                  "`pose.orientation` (false) or always face the camera (true)"},
+    "font_size": {"type": "number", "description": "Font size (height of one line of text)"},
+    "scale_invariant": {"type": "boolean", "description": "Whether `font_size` is a fixed "
+                        "size in screen pixels (true), or in world coordinates (false)"},
+    "color": _fg_color("Color of the text"),
+    "text": {"type": "string", "description": "Text"}})
+
+MODEL_PRIMITIVE_SCHEMA = _fg_object("foxglove.ModelPrimitive",
+                                    "A primitive representing a 3D model file loaded from "
+                                    "an external URL or embedded data", {
+    "pose": _fg_pose("Origin of model relative to reference frame"),
+    "scale": _fg_vector3("Scale factor to apply to the model along each axis"),
+    "color": _fg_color("Solid color to use for the whole model if `override_color` is true."),
+    "override_color": {"type": "boolean", "description": "Whether to use the color "
+                       "specified in `color` instead of any materials embedded in the model"},
+    "url": {"type": "string", "description": "URL pointing to model file"},
+    "media_type": {"type": "string", "description": "Media type of embedded model"},
+    "data": {"type": "string", "contentEncoding": "base64", "description": "Embedded model"}})
+
+SCENE_ENTITY_SCHEMA = _fg_object(
+    "foxglove.SceneEntity",
+    "A visual element in a 3D scene. An entity may be composed of multiple primitives "
+    "which all share the same frame of reference.", {
+        "timestamp": _fg_time("Timestamp of the entity"),
+        "frame_id": {"type": "string", "description": "Frame of reference"},
+        "id": {"type": "string", "description": "Identifier for the entity. A entity will "
+               "replace any prior entity on the same topic with the same `id`."},
+        "lifetime": _fg_time("Length of time (relative to `timestamp`) after which the "
+                             "entity should be automatically removed. Zero value indicates "
+                             "the entity should remain visible until it is replaced or "
+                             "deleted.", duration=True),
+        "frame_locked": {"type": "boolean", "description": "Whether the entity should keep "
+                         "its location in the fixed frame (false) or follow the frame "
+                         "specified in `frame_id` as it moves (true)"},
+        "metadata": _fg_array(_fg_object("foxglove.KeyValuePair",
+                                         "A key with its associated value", {
+                                             "key": {"type": "string", "description": "Key"},
+                                             "value": {"type": "string",
+                                                       "description": "Value"}}),
+                              "Additional user-provided metadata associated with the "
+                              "entity. Keys must be unique."),
+        "arrows": _fg_array(ARROW_PRIMITIVE_SCHEMA, "Arrow primitives"),
+        "cubes": _fg_array(CUBE_PRIMITIVE_SCHEMA, "Cube primitives"),
+        "spheres": _fg_array(SPHERE_PRIMITIVE_SCHEMA, "Sphere primitives"),
+        "cylinders": _fg_array(CYLINDER_PRIMITIVE_SCHEMA, "Cylinder primitives"),
+        "lines": _fg_array(LINE_PRIMITIVE_SCHEMA, "Line primitives"),
+        "triangles": _fg_array(TRIANGLE_LIST_PRIMITIVE_SCHEMA, "Triangle list primitives"),
+        "texts": _fg_array(TEXT_PRIMITIVE_SCHEMA, "Text primitives"),
+        "models": _fg_array(MODEL_PRIMITIVE_SCHEMA, "Model primitives")})
+
+SCENE_ENTITY_DELETION_SCHEMA = _fg_object(
+    "foxglove.SceneEntityDeletion", "Command to remove previously published entities", {
+        "timestamp": _fg_time("Timestamp of the deletion. Only matching entities earlier "
+                              "than this timestamp will be deleted."),
+        "type": _fg_enum("foxglove.SceneEntityDeletionType",
+                         "Type of deletion action to perform", [
+                             ("MATCHING_ID", 0, "Delete the existing entity on the same "
+                              "topic that has the provided `id`"),
+                             ("ALL", 1, "Delete all existing entities on the same topic")]),
+        "id": {"type": "string",
+               "description": "Identifier which must match if `type` is `MATCHING_ID`."}})
+
+SCENE_UPDATE_SCHEMA: dict[str, Any] = {
+    **_fg_object("foxglove.SceneUpdate", "An update to the entities displayed in a 3D scene",
+                 {"deletions": _fg_array(SCENE_ENTITY_DELETION_SCHEMA,
+                                         "Scene entities to delete"),
+                  "entities": _fg_array(SCENE_ENTITY_SCHEMA,
+                                        "Scene entities to add or replace")}),
+    "$comment": "Generated by https://github.com/foxglove/foxglove-sdk",
 }
 
 GENERIC_SCHEMA: dict[str, Any] = {"title": "cablesim.Generic", "type": "object",
@@ -197,6 +386,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "/events": EVENT_SCHEMA,
     "/loop/timing": LOOP_TIMING_SCHEMA,
     TF_TOPIC: FRAME_TRANSFORM_SCHEMA,
+    TF_PLANT_TOPIC: FRAME_TRANSFORM_SCHEMA,
+    SCENE_TOPIC: SCENE_UPDATE_SCHEMA,
 }
 """JSON Schema per topic; the schema name is its ``title``."""
 
@@ -220,15 +411,16 @@ def schema_for(topic: str) -> tuple[str, dict[str, Any]]:
 # --------------------------------------------------------------------------- converters
 
 
-def _list(value: Any) -> list[Any]:
-    """An array-like as a list of Python numbers."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()  # type: ignore[no-any-return]
-    return [float(v) for v in value]
+def _arr(value: Any) -> Any:
+    """An array-like for orjson: float64 numpy arrays as they are (C-contiguous ones are
+    written from their buffer), anything else as a float64 array."""
+    if isinstance(value, np.ndarray) and value.dtype == np.float64:
+        return value
+    return np.asarray(value, dtype=np.float64)
 
 
-def _opt_list(value: Any) -> list[Any] | None:
-    return None if value is None else _list(value)
+def _opt_arr(value: Any) -> Any:
+    return None if value is None else _arr(value)
 
 
 def _opt_float(value: Any) -> float | None:
@@ -287,32 +479,34 @@ def _game_raw(obj: Any, decoder: str | None) -> dict[str, Any]:
 def _vehicle_state(obj: Any, decoder: str | None) -> dict[str, Any]:
     return {"t_game": _opt_float(obj.t_game), "t_recv": float(obj.t_recv),
             "source": str(obj.source), "seq": None if obj.seq is None else int(obj.seq),
-            "specific_force": _list(obj.specific_force),
-            "angular_velocity": _list(obj.angular_velocity),
-            "rpy": _opt_list(obj.rpy), "velocity": _opt_list(obj.velocity),
-            "position": _opt_list(obj.position), "extra": jsonable(obj.extra or {})}
+            "specific_force": _arr(obj.specific_force),
+            "angular_velocity": _arr(obj.angular_velocity),
+            "rpy": _opt_arr(obj.rpy), "velocity": _opt_arr(obj.velocity),
+            "position": _opt_arr(obj.position), "extra": obj.extra or {}}
 
 
 def _platform_target(obj: Any, decoder: str | None) -> dict[str, Any]:
-    return {"t": float(obj.t), "position": _list(obj.position), "rpy": _list(obj.rpy),
-            "quaternion": _list(obj.quaternion), "velocity": _list(obj.velocity),
-            "angular_velocity": _list(obj.angular_velocity),
-            "acceleration": _list(obj.acceleration),
-            "angular_acceleration": _list(obj.angular_acceleration),
+    return {"t": float(obj.t), "position": _arr(obj.position), "rpy": _arr(obj.rpy),
+            "quaternion": _arr(obj.quaternion), "velocity": _arr(obj.velocity),
+            "angular_velocity": _arr(obj.angular_velocity),
+            "acceleration": _arr(obj.acceleration),
+            "angular_acceleration": _arr(obj.angular_acceleration),
             "limited": [str(x) for x in obj.limited]}
 
 
 def _cable_setpoint(obj: Any, decoder: str | None) -> dict[str, Any]:
-    return {"t": float(obj.t), "lengths": _list(obj.lengths),
-            "velocities": _list(obj.velocities), "tensions": _list(obj.tensions),
-            "motor_angles": _list(obj.motor_angles), "feasible": bool(obj.feasible),
+    return {"t": float(obj.t), "lengths": _arr(obj.lengths),
+            "velocities": _arr(obj.velocities), "tensions": _arr(obj.tensions),
+            "motor_angles": _arr(obj.motor_angles), "feasible": bool(obj.feasible),
             "method": str(obj.method)}
 
 
 def _rig_state(obj: Any, decoder: str | None) -> dict[str, Any]:
-    return {"t": float(obj.t), "lengths": _opt_list(obj.lengths),
-            "tensions": _opt_list(obj.tensions), "position": _opt_list(obj.position),
-            "rpy": _opt_list(obj.rpy)}
+    return {"t": float(obj.t), "lengths": _opt_arr(obj.lengths),
+            "tensions": _opt_arr(obj.tensions), "position": _opt_arr(obj.position),
+            "rpy": _opt_arr(obj.rpy),
+            "true_position": _opt_arr(getattr(obj, "true_position", None)),
+            "true_rpy": _opt_arr(getattr(obj, "true_rpy", None))}
 
 
 def _event(obj: Any, decoder: str | None) -> dict[str, Any]:
@@ -323,7 +517,7 @@ def _event(obj: Any, decoder: str | None) -> dict[str, Any]:
 def _loop_timing(obj: Any, decoder: str | None) -> dict[str, Any]:
     return {"t": float(obj.t), "compute_s": float(obj.compute_s), "late_s": float(obj.late_s),
             "deadline_met": bool(obj.deadline_met),
-            "input_age_s": _opt_float(obj.input_age_s), "stages": _list(obj.stages)}
+            "input_age_s": _opt_float(obj.input_age_s), "stages": obj.stages}
 
 
 def _generic(obj: Any, decoder: str | None) -> dict[str, Any]:
@@ -341,9 +535,26 @@ CONVERTERS: dict[str, Callable[[Any, str | None], dict[str, Any]]] = {
     "/loop/timing": _loop_timing,
 }
 
+_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
-def to_json(topic: str, obj: object, decoder: str | None = None) -> dict[str, Any]:
-    """The JSON message (a dict) of an object recorded on a topic.
+
+def _default(value: Any) -> Any:
+    """What orjson cannot write itself (non-contiguous or non-native arrays, sets,
+    bytes, odd objects): the :func:`jsonable` copy."""
+    return jsonable(value)
+
+
+def dumps(message: Any) -> bytes:
+    """A message (dict, possibly holding numpy arrays) as compact JSON bytes.
+
+    Non-finite floats become null (orjson's rule, also inside numpy arrays), so the
+    output is always valid JSON (RFC 8259 has no NaN).
+    """
+    return orjson.dumps(message, default=_default, option=_OPTIONS)
+
+
+def encode(topic: str, obj: object, decoder: str | None = None) -> bytes:
+    """The JSON bytes of an object recorded on a topic (what the writer thread stores).
 
     Parameters
     ----------
@@ -357,13 +568,64 @@ def to_json(topic: str, obj: object, decoder: str | None = None) -> dict[str, An
 
     Returns
     -------
-    dict
-        JSON-ready; numbers may still be non-finite (see :func:`sanitize`).
+    bytes
     """
-    return CONVERTERS.get(topic, _generic)(obj, decoder)
+    return dumps(CONVERTERS.get(topic, _generic)(obj, decoder))
 
 
-def frame_transform(t_ns: int, target: Any) -> dict[str, Any]:
+def to_json(topic: str, obj: object, decoder: str | None = None) -> dict[str, Any]:
+    """The JSON message (a dict) of an object recorded on a topic, exactly as a reader of
+    the file gets it back: lists of floats, None for absent or non-finite values.
+
+    Parameters
+    ----------
+    topic, obj, decoder
+        As for :func:`encode`.
+
+    Returns
+    -------
+    dict
+    """
+    out = orjson.loads(encode(topic, obj, decoder))
+    assert isinstance(out, dict)
+    return out
+
+
+def _floats(value: Any) -> list[float]:
+    """A flat list of Python floats from an array-like."""
+    if isinstance(value, np.ndarray):
+        return value.ravel().tolist()  # type: ignore[no-any-return]
+    return [float(v) for v in value]
+
+
+def transform(t_ns: int, position: Any, quaternion: Any, child: str,
+              parent: str = TF_PARENT) -> dict[str, Any] | None:
+    """A ``foxglove.FrameTransform`` parent -> child, or None when the pose is not finite
+    (the schema has no null numbers).
+
+    Parameters
+    ----------
+    t_ns : int
+        Timestamp, ns.
+    position : array_like, shape (3,)
+        Translation, m (of the child's origin in the parent frame).
+    quaternion : array_like, shape (4,)
+        Rotation x, y, z, w.
+    child, parent : str
+        Frame names.
+    """
+    p = _floats(position)
+    q = _floats(quaternion)
+    if len(p) != 3 or len(q) != 4 or not all(map(math.isfinite, p + q)):
+        return None
+    t_ns = max(int(t_ns), 0)
+    return {"timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
+            "parent_frame_id": parent, "child_frame_id": child,
+            "translation": {"x": p[0], "y": p[1], "z": p[2]},
+            "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}
+
+
+def frame_transform(t_ns: int, target: Any) -> dict[str, Any] | None:
     """The ``foxglove.FrameTransform`` (base -> platform) of a platform target.
 
     Parameters
@@ -375,12 +637,52 @@ def frame_transform(t_ns: int, target: Any) -> dict[str, Any]:
 
     Returns
     -------
-    dict
+    dict, or None if the pose is not finite
     """
-    t_ns = max(int(t_ns), 0)
-    p = [float(v) for v in target.position]
-    q = [float(v) for v in target.quaternion]
-    return {"timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
-            "parent_frame_id": TF_PARENT, "child_frame_id": TF_CHILD,
-            "translation": {"x": p[0], "y": p[1], "z": p[2]},
-            "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}
+    return transform(t_ns, target.position, target.quaternion, TF_CHILD)
+
+
+def rig_pose(state: Any) -> tuple[list[float], list[float]] | None:
+    """The pose to draw for a RigState: the plant's ground truth (``true_position``,
+    ``true_rpy``) when it has one, else what the rig reports (``position``, ``rpy``);
+    None when neither is a finite 3 + 3 pose. Planar poses (x, y and a yaw) get z = 0
+    and zero roll and pitch.
+
+    Returns
+    -------
+    (position, rpy) : lists of 3 floats (m, rad), or None
+    """
+    for pos_name, rpy_name in (("true_position", "true_rpy"), ("position", "rpy")):
+        position, rpy = getattr(state, pos_name, None), getattr(state, rpy_name, None)
+        if position is None or rpy is None:
+            continue
+        p, r = _floats(position), _floats(rpy)
+        if len(p) == 2:
+            p.append(0.0)
+        if len(r) == 1:
+            r = [0.0, 0.0, r[0]]
+        if len(p) == 3 and len(r) == 3 and all(map(math.isfinite, p + r)):
+            return p, r
+    return None
+
+
+def quaternion_from_rpy(rpy: Any) -> list[float]:
+    """Unit quaternion (x, y, z, w), w >= 0, of R = Rz(yaw) Ry(pitch) Rx(roll) (rad):
+    q = q_z(yaw) q_y(pitch) q_x(roll) in half-angle products (as
+    :func:`cdpr.rotation.quaternion_from_rpy`, without importing cdpr)."""
+    roll, pitch, yaw = (float(v) for v in rpy)
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    q = [sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+         cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy]
+    return q if q[3] >= 0.0 else [-v for v in q]
+
+
+def plant_transform(t_ns: int, state: Any) -> dict[str, Any] | None:
+    """The ``foxglove.FrameTransform`` (base -> plant) of a RigState (:func:`rig_pose`),
+    or None when it has no finite pose."""
+    pose = rig_pose(state)
+    if pose is None:
+        return None
+    return transform(t_ns, pose[0], quaternion_from_rpy(pose[1]), TF_PLANT_CHILD)

@@ -214,3 +214,99 @@ def test_zmq_input_and_zmq_control_estop() -> None:
     parking = [e for e in summary["events"] if e["to"] == "parking"]
     assert parking and parking[0]["reason"] == "zmq e-stop"
     assert summary["final_mode"] == "stopped"
+
+
+# --------------------------------------------------------------------------- --record
+
+
+def wait_for_line(proc: subprocess.Popen[str], prefix: str, timeout: float = 90.0
+                  ) -> list[str]:
+    """Read stderr lines until one starts with ``prefix`` (pybullet prints its build
+    line first); returns the lines read."""
+    assert proc.stderr is not None
+    lines: list[str] = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stderr], [], [], max(deadline - time.monotonic(), 0))
+        if not ready:
+            break
+        line = proc.stderr.readline()
+        if not line:
+            break
+        lines.append(line)
+        if line.startswith(prefix):
+            return lines
+    raise AssertionError(f"no line starting with {prefix!r} within {timeout} s: {lines}")
+
+
+def test_record_with_the_pybullet_plant_then_sigterm_finishes_the_file(tmp_path: Path
+                                                                       ) -> None:
+    from mcap.reader import make_reader
+
+    from replays.recorder import read_metadata, read_schemas, read_session
+    from replays.schemas import SCENE_TOPIC, TF_PLANT_TOPIC, TF_TOPIC
+
+    port = free_udp_port()
+    path = tmp_path / "session.mcap"
+    bridge = live(port, "--rig", "pybullet", "--record", str(path))  # SIGTERM ends it
+    wait_for_line(bridge, "cablesim live: listening on")
+    code, _, err = send(port, "--duration", "3")
+    assert code == 0, err
+    bridge.send_signal(signal.SIGTERM)
+    code, out, err = finish(bridge, timeout=60)
+    assert code == 0, err
+    assert "Traceback" not in err
+    summary = json.loads(out)
+    parking = [e for e in summary["events"] if e["to"] == "parking"]
+    assert parking and parking[0]["reason"] == "SIGTERM", summary
+    assert summary["final_mode"] == "stopped", summary
+    rec = summary["recording"]
+    assert rec["path"] == str(path) and rec["closed"] and rec["failed"] is None, rec
+    assert rec["bytes"] == path.stat().st_size, rec
+    assert rec["errors"] == 0, rec
+
+    # the seeking reader needs the summary and footer: a finished file
+    with open(path, "rb") as f:
+        stats = make_reader(f).get_summary().statistics  # type: ignore[union-attr]
+    assert stats.message_count == rec["written"] + rec["transforms"] + rec["scenes"], rec
+    messages = list(read_session(path))
+    counts: dict[str, int] = {}
+    for topic, _, _ in messages:
+        counts[topic] = counts.get(topic, 0) + 1
+    # every tick: target, setpoint, the plant's state, timing, both transforms
+    ticks = summary["ticks"]
+    if rec["dropped"] == 0:
+        for topic in ("/washout/target", "/cdpr/setpoint", "/rig/state", "/loop/timing",
+                      TF_TOPIC, TF_PLANT_TOPIC):
+            assert counts.get(topic) == ticks, (topic, counts, summary)
+        assert counts["/vehicle/state"] == summary["decoded"], (counts, summary)
+        assert counts["/events"] == len(summary["events"]), (counts, summary)
+    assert counts.get(SCENE_TOPIC, 0) == rec["scenes"] > 0, counts
+    duration = messages[-1][1] - messages[0][1]
+    assert rec["scenes"] <= 30 * duration + 2, (rec, duration)
+    assert read_schemas(path)[SCENE_TOPIC][0] == "foxglove.SceneUpdate"
+    rig = [m for topic, _, m in messages if topic == "/rig/state"]
+    assert all(len(m["tensions"]) == 8 for m in rig)
+    assert all("true_position" in m and "true_rpy" in m for m in rig)  # null for real rigs
+
+    meta = read_metadata(path)
+    head = meta["cablesim"]
+    assert set(head) >= {"robot", "robot_toml", "profile", "algorithm", "method", "rate_hz",
+                         "format", "rig", "version", "command_line", "source",
+                         "hold_policy"}, head
+    assert head["source"] == "live" and head["rig"] == "pybullet" and head["robot"] == "vrms8"
+    assert head["rate_hz"] == "1000" and head["hold_policy"] == "hold"
+    assert "[[cable]]" in head["robot_toml"] and "--record" in head["command_line"]
+    assert meta["cablesim.stats"]["written"] == str(rec["written"])
+    assert meta["cablesim.stats"]["dropped"] == str(rec["dropped"])
+
+
+def test_bad_record_path_is_one_line_before_anything_starts(tmp_path: Path) -> None:
+    for bad, words in ((tmp_path / "missing" / "s.mcap", "does not exist"),
+                       (tmp_path, "is a directory")):
+        code, out, err = finish(start("live", "--listen", f"udp://127.0.0.1:{free_udp_port()}",
+                                      "--record", str(bad), "--duration", "1"))
+        assert code == 2 and out == "", err
+        assert len(err.strip().splitlines()) == 1 and words in err and str(bad) in err, err
+        assert "listening" not in err
+    assert not (tmp_path / "missing").exists()

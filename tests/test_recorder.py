@@ -29,7 +29,17 @@ from replays.recorder import (
     read_schemas,
     read_session,
 )
-from replays.schemas import SCHEMAS, TF_TOPIC, schema_for, to_json
+from replays.scene import tension_color
+from replays.schemas import (
+    SCENE_TOPIC,
+    SCENE_UPDATE_SCHEMA,
+    SCHEMAS,
+    TF_PLANT_TOPIC,
+    TF_TOPIC,
+    schema_for,
+    to_json,
+)
+from tests.test_scene import check_schema
 from washout.messages import PlatformTarget, VehicleState
 
 REPO = Path(__file__).resolve().parents[1]
@@ -92,7 +102,7 @@ def test_round_trip_every_topic(tmp_path: Path) -> None:
 
     got = list(read_session(path))
     by_topic = {topic: (t, msg) for topic, t, msg in got}
-    assert set(by_topic) == {t for t, _, _ in objects} | {TF_TOPIC}
+    assert set(by_topic) == {t for t, _, _ in objects} | {TF_TOPIC, TF_PLANT_TOPIC}
     schemas = read_schemas(path)
     for topic, t, obj in objects:
         log_t, msg = by_topic[topic]
@@ -101,6 +111,7 @@ def test_round_trip_every_topic(tmp_path: Path) -> None:
         name, schema = schemas[topic]
         assert (name, schema) == schema_for(topic)
         _check_required(topic, msg, schema)
+        check_schema(schema, msg, topic)
 
     state, target = objects[1][2], objects[2][2]
     vs = by_topic["/vehicle/state"][1]
@@ -129,7 +140,7 @@ def test_round_trip_every_topic(tmp_path: Path) -> None:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
-        assert summary.statistics.message_count == len(objects) + 1
+        assert summary.statistics.message_count == len(objects) + 2
         assert summary.statistics.chunk_count >= 1
         publish = {ch.topic: m.publish_time for _, ch, m in reader.iter_messages()}
     assert publish["/vehicle/state"] == 123_250_000_000
@@ -250,3 +261,179 @@ def test_kill_9_leaves_a_readable_file(tmp_path: Path) -> None:
     assert read_metadata(path, allow_truncated=True)["cablesim"] == {"robot": "vrms8"}
     # JSON really is JSON (no NaN literals)
     json.loads(json.dumps(messages[-1][2], allow_nan=False))
+
+
+# --------------------------------------------------------------------------- added with live
+
+
+def _plant_state(t: float, rng: np.random.Generator, true_pose: bool = True) -> RigState:
+    extra = {"true_position": rng.normal(size=3) * 0.01 + [0.0, 0.0, 1.0],
+             "true_rpy": rng.normal(size=3) * 0.01} if true_pose else {}
+    return RigState(t=t, lengths=rng.uniform(1, 3, 8), tensions=rng.uniform(100, 700, 8),
+                    position=rng.normal(size=3) * 0.01 + [0.0, 0.0, 1.0],
+                    rpy=rng.normal(size=3) * 0.01, **extra)
+
+
+def _fields_equal(msg: dict[str, Any], obj: object, names: list[str]) -> None:
+    """Each recorded field equals the object's, exactly (float64 repr round-trips)."""
+    for name in names:
+        value = getattr(obj, name)
+        if value is None:
+            assert msg[name] is None, name
+        elif isinstance(value, (np.ndarray, tuple, list)):
+            np.testing.assert_array_equal(np.asarray(msg[name], dtype=float),
+                                          np.asarray(value, dtype=float), err_msg=name)
+        else:
+            assert msg[name] == value, name
+
+
+def test_read_back_equals_the_objects_field_by_field(tmp_path: Path) -> None:
+    rng = np.random.default_rng(7)
+    objects = _objects()
+    plant = _plant_state(10.002, rng)
+    objects.append(("/rig/state", 10.002, plant))
+    path = tmp_path / "fields.mcap"
+    with McapRecorder(path, META, decoder="forza") as rec:
+        for topic, t, obj in objects:
+            rec.record(topic, t, obj)
+    got = list(read_session(path))
+    by_topic: dict[str, list[dict[str, Any]]] = {}
+    for topic, _, msg in got:
+        by_topic.setdefault(topic, []).append(msg)
+    fields = {
+        "/vehicle/state": ["t_game", "t_recv", "source", "seq", "specific_force",
+                           "angular_velocity", "rpy", "velocity", "position"],
+        "/washout/target": ["t", "position", "rpy", "quaternion", "velocity",
+                            "angular_velocity", "acceleration", "angular_acceleration"],
+        "/cdpr/setpoint": ["t", "lengths", "velocities", "tensions", "motor_angles",
+                           "feasible", "method"],
+        "/rig/state": ["t", "lengths", "tensions", "position", "rpy", "true_position",
+                       "true_rpy"],
+        "/events": ["t", "previous", "mode", "reason"],
+        "/loop/timing": ["t", "compute_s", "late_s", "deadline_met", "input_age_s", "stages"],
+    }
+    seen: dict[str, int] = {}
+    for topic, _, obj in objects:
+        k = seen.get(topic, 0)
+        seen[topic] = k + 1
+        msg = by_topic[topic][k]
+        if topic in fields:
+            _fields_equal(msg, obj, fields[topic])
+    first, second = by_topic["/rig/state"]
+    assert first["true_position"] is None and first["true_rpy"] is None  # a real rig's
+    assert second["true_position"] == plant.true_position.tolist()  # type: ignore[union-attr]
+    assert by_topic["/game/raw"][0]["size"] == 258
+
+
+def test_plant_transform_is_the_true_pose_else_the_reported_one(tmp_path: Path) -> None:
+    from cdpr.rotation import quaternion_from_rpy
+
+    rng = np.random.default_rng(3)
+    with_truth, without = _plant_state(1.0, rng), _plant_state(1.001, rng, true_pose=False)
+    broken = RigState(t=1.002, lengths=None, tensions=None,  # type: ignore[arg-type]
+                      position=np.array([np.nan, 0.0, 1.0]), rpy=np.zeros(3))
+    path = tmp_path / "tf.mcap"
+    with McapRecorder(path, META) as rec:
+        for state in (with_truth, without, broken):
+            rec.record("/rig/state", state.t, state)
+    assert rec.errors == 0 and rec.transforms == 2  # the non-finite pose: no transform
+    tfs = [msg for topic, _, msg in read_session(path) if topic == TF_PLANT_TOPIC]
+    assert len(tfs) == 2
+    schema = read_schemas(path)[TF_PLANT_TOPIC]
+    assert schema[0] == "foxglove.FrameTransform"
+    for tf, state, (p, r) in zip(tfs, (with_truth, without), (
+            (with_truth.true_position, with_truth.true_rpy),
+            (without.position, without.rpy)), strict=True):
+        check_schema(schema[1], tf)
+        assert tf["parent_frame_id"] == "base" and tf["child_frame_id"] == "plant"
+        np.testing.assert_array_equal([tf["translation"][k] for k in "xyz"], p)
+        np.testing.assert_allclose([tf["rotation"][k] for k in "xyzw"],
+                                   quaternion_from_rpy(*r), atol=1e-15)
+        ns = round(state.t * 1e9)
+        assert tf["timestamp"]["sec"] * 10**9 + tf["timestamp"]["nsec"] == \
+            pytest.approx(ns, abs=1)
+
+
+def test_scenes_at_30_hz_of_log_time_drawing_the_tensions(tmp_path: Path) -> None:
+    from cdpr.robot import load
+    from cdpr.rotation import matrix_from_rpy
+
+    robot = load("vrms8")
+    rng = np.random.default_rng(5)
+    path = tmp_path / "scene.mcap"
+    setpoints: dict[int, CableSetpoint] = {}
+    states: dict[int, RigState] = {}
+    with McapRecorder(path, META, robot=robot, scene_rate_hz=30.0) as rec:
+        for k in range(1000):  # one second at 1 kHz
+            t = 50.0 + k * 1e-3
+            pose = robot.home_pose + np.r_[rng.normal(size=3) * 0.05, rng.normal(size=3) * 0.02]
+            sp = CableSetpoint(t=t, lengths=rng.uniform(2, 4, 8), velocities=np.zeros(8),
+                               tensions=rng.uniform(40, 800, 8), motor_angles=np.zeros(8),
+                               feasible=True, method="qp")
+            rec.record("/washout/target", t, PlatformTarget.from_pose(t, pose))
+            rec.record("/cdpr/setpoint", t, sp)
+            state = _plant_state(t, rng)
+            rec.record("/rig/state", t, state)
+            setpoints[round(t * 1e9)] = sp
+            states[round(t * 1e9)] = state
+    assert rec.errors == 0, rec.last_error
+    scenes = [(t, msg) for topic, t, msg in read_session(path) if topic == SCENE_TOPIC]
+    assert rec.scenes == len(scenes) == 30  # t0 + k / 30 s for k = 0..29 within 0.999 s
+    gaps = np.diff([t for t, _ in scenes])
+    assert np.all(gaps >= 1 / 30 - 1e-9) and np.all(gaps <= 1 / 30 + 1e-3 + 1e-9)
+    name, schema = read_schemas(path)[SCENE_TOPIC]
+    assert name == "foxglove.SceneUpdate" and schema == SCENE_UPDATE_SCHEMA
+    keys = sorted(setpoints)
+    for t, msg in scenes:
+        check_schema(schema, msg)
+        ns = min(keys, key=lambda key: abs(key - t * 1e9))
+        entities = {e["id"]: e for e in msg["entities"]}
+        colors = entities["cables"]["lines"][0]["colors"][0::2]
+        tau = setpoints[ns].tensions
+        for i, c in enumerate(colors):
+            assert c == tension_color(float(tau[i]), float(robot.tension_min[i]),
+                                      float(robot.tension_max[i]))
+        # the plant: the rig state of the previous tick (the scene is made when the
+        # setpoint arrives, before this tick's rig state); none before the first one
+        if ns == keys[0]:
+            assert set(entities) == {"frame", "cabin", "cables"}
+            continue
+        assert set(entities) == {"frame", "cabin", "cables", "plant"}
+        previous = states[keys[keys.index(ns) - 1]]
+        plant = entities["plant"]
+        assert plant["lines"][0]["colors"][0] == tension_color(
+            float(previous.tensions[0]), float(robot.tension_min[0]),
+            float(robot.tension_max[0]), 0.6)
+        centre = plant["cubes"][0]["pose"]["position"]
+        expect = previous.true_position + matrix_from_rpy(previous.true_rpy) @ [  # type: ignore[operator]
+            0.0, 0.0, 0.5 * robot.size[2]]  # type: ignore[index]
+        np.testing.assert_allclose([centre[k] for k in "xyz"], expect, atol=1e-12)
+
+
+def test_fast_writer_writes_the_same_bytes_as_mcap(tmp_path: Path) -> None:
+    import io
+
+    from mcap.writer import CompressionType, Writer
+
+    from replays.recorder import _FastWriter
+
+    rng = np.random.default_rng(11)
+    payloads = [bytes(rng.integers(0, 256, int(n), dtype=np.uint8))
+                for n in rng.integers(0, 600, 3000)]
+    outputs = []
+    for cls in (Writer, _FastWriter):
+        out = io.BytesIO()
+        w = cls(out, chunk_size=4096, compression=CompressionType.ZSTD)
+        if cls is _FastWriter:
+            assert w.fast
+        w.start(profile="", library="test")
+        ids = [w.register_channel(topic=f"/t{i}", message_encoding="json",
+                                  schema_id=w.register_schema(f"s{i}", "jsonschema", b"{}"))
+               for i in range(3)]
+        for k, data in enumerate(payloads):  # times out of order now and then
+            t = 10**9 + k * 10**6 - (5 * 10**6 if k % 97 == 0 else 0)
+            w.add_message(ids[k % 3], t, data, t + 7, k // 3)
+        w.finish()
+        outputs.append(out.getvalue())
+    assert len(outputs[0]) > 100_000
+    assert outputs[0] == outputs[1]

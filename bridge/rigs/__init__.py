@@ -1,21 +1,59 @@
-"""Rig drivers behind one interface (:mod:`bridge.rigs.base`): ``none``, ``zmq+pub://``."""
+"""Rig drivers behind one interface (:mod:`bridge.rigs.base`): ``none``, ``pybullet``,
+``zmq+pub://``."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from bridge.rigs.base import RigDriver, RigState
 
+if TYPE_CHECKING:
+    from cdpr.robot import Robot
 
-def open_rig(url: str, feedback_url: str | None = None) -> RigDriver:
-    """``none`` or ``zmq+pub://HOST:PORT`` (``pybullet`` arrives with the replay issue)."""
+RIG_URLS = "none, pybullet, pybullet+gui or zmq+pub://HOST:PORT"
+
+
+def open_rig(url: str, feedback_url: str | None = None, robot: Robot | None = None,
+             dt: float | None = None) -> RigDriver:
+    """The rig driver of a ``--rig`` URL.
+
+    Parameters
+    ----------
+    url : str
+        ``none`` (setpoints go nowhere), ``pybullet`` (the simulated plant,
+        :class:`replays.plant.PybulletRig`, DIRECT mode), ``pybullet+gui`` (the same with
+        pybullet's window) or ``zmq+pub://HOST:PORT`` (a real motion controller).
+    feedback_url : str, optional
+        ``zmq+pub`` only: where the rig publishes its RigState.
+    robot : Robot, optional
+        The robot the plant simulates (required by ``pybullet``).
+    dt : float, optional
+        ``pybullet`` only: the plant's step per setpoint, s (the loop period; default the
+        plant's own, 1 ms).
+
+    Raises
+    ------
+    ValueError
+        Unknown URL, or ``pybullet`` without a robot.
+    """
     if url == "none":
         from bridge.rigs.none import NullRig
 
         return NullRig()
+    if url in ("pybullet", "pybullet+gui"):
+        if robot is None:
+            raise ValueError(f"--rig {url}: the plant needs the robot (open_rig(..., robot=))")
+        from replays.plant import PybulletRig
+
+        options: dict[str, float | bool] = {"gui": url == "pybullet+gui"}
+        if dt is not None:
+            options["dt"] = float(dt)
+        return PybulletRig(robot, **options)
     if url.startswith("zmq+pub://"):
         from bridge.rigs.zmq_pub import ZmqPubRig
 
         return ZmqPubRig(url, feedback_url)
-    raise ValueError(f"unknown rig {url!r}: use none or zmq+pub://HOST:PORT")
+    raise ValueError(f"unknown rig {url!r}: use {RIG_URLS}")
 
 
-__all__ = ["RigDriver", "RigState", "open_rig"]
+__all__ = ["RIG_URLS", "RigDriver", "RigState", "open_rig"]
