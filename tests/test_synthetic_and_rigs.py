@@ -3,6 +3,7 @@ sockets."""
 
 from __future__ import annotations
 
+import socket
 import time
 
 import numpy as np
@@ -11,14 +12,28 @@ import zmq
 from bridge.rigs import open_rig
 from bridge.rigs.base import RigState
 from bridge.rigs.zmq_pub import (
+    NO_INPUT,
+    VERSION,
+    InputStamp,
     RigProtocolError,
     pack_rigstate,
     pack_setpoint,
+    peek_input,
+    setpoint_struct,
     unpack_rigstate,
     unpack_setpoint,
+    unpack_setpoint_stamped,
 )
 from bridge.synthetic import synthetic_drive
 from cdpr.setpoint import CableSetpoint
+
+
+def free_tcp_port() -> int:
+    """A free loopback TCP port (a plain socket: closed at once, unlike a ZeroMQ probe
+    whose close is asynchronous and may still hold the port when the rig binds it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def test_synthetic_drive_is_plausible_and_keeps_the_sign_sense() -> None:
@@ -67,9 +82,7 @@ def test_setpoint_and_rigstate_round_trip() -> None:
 
 def test_zmq_rig_publishes_and_reads_feedback_on_loopback() -> None:
     ctx = zmq.Context.instance()
-    probe = ctx.socket(zmq.PUB)
-    port = probe.bind_to_random_port("tcp://127.0.0.1")
-    probe.close()
+    port = free_tcp_port()
     fb_pub = ctx.socket(zmq.PUB)
     fb_port = fb_pub.bind_to_random_port("tcp://127.0.0.1")
     rig = open_rig(f"zmq+pub://127.0.0.1:{port}", f"zmq+sub://127.0.0.1:{fb_port}")
@@ -103,3 +116,55 @@ def test_unknown_rig_is_a_clear_error() -> None:
         assert "unknown rig" in str(exc)
     else:
         raise AssertionError("accepted an unknown rig")
+
+
+def test_setpoint_v2_says_which_input_it_used_and_v1_still_decodes() -> None:
+    rng = np.random.default_rng(5)
+    sp = CableSetpoint(3.5, rng.uniform(2, 4, 8), rng.normal(size=8), rng.uniform(40, 800, 8),
+                       rng.normal(size=8), False, "qp")
+    stamp = InputStamp(True, 123456, 1000.25, 1000.125)
+    data = pack_setpoint(sp, 9, stamp=stamp)
+    assert len(data) == 48 + 32 * 8 and data[4:6] == VERSION.to_bytes(2, "little")
+    seq, back, got = unpack_setpoint_stamped(data)
+    assert seq == 9 and got == stamp and not back.feasible
+    assert np.array_equal(back.motor_angles, sp.motor_angles)
+    assert peek_input(data) == stamp
+    # before the first packet the stamp says so
+    assert unpack_setpoint_stamped(pack_setpoint(sp, 1))[2] == NO_INPUT
+    assert not peek_input(pack_setpoint(sp, 1)).valid
+    # a version-1 message (no input fields) is still read
+    v1 = setpoint_struct(8, 1).pack(b"CSSP", 1, 8, 4, 2.0, 1, *sp.lengths, *sp.velocities,
+                                    *sp.tensions, *sp.motor_angles)
+    seq1, back1, stamp1 = unpack_setpoint_stamped(v1)
+    assert len(v1) == 24 + 32 * 8 and seq1 == 4 and back1.feasible and stamp1 == NO_INPUT
+    assert np.array_equal(back1.tensions, sp.tensions)
+    for bad in (v1[:-8], data[:-1], b"CSSP\x03\x00" + data[6:]):
+        try:
+            unpack_setpoint_stamped(bad)
+        except RigProtocolError:
+            continue
+        raise AssertionError("a bad setpoint message was accepted")
+
+
+def test_zmq_rig_stamps_every_setpoint_with_the_noted_input() -> None:
+    ctx = zmq.Context.instance()
+    port = free_tcp_port()
+    rig = open_rig(f"zmq+pub://127.0.0.1:{port}")
+    controller = ctx.socket(zmq.SUB)
+    controller.setsockopt(zmq.SUBSCRIBE, b"")
+    controller.setsockopt(zmq.LINGER, 0)
+    controller.connect(f"tcp://127.0.0.1:{port}")
+    sp = CableSetpoint(0.5, np.full(8, 3.0), np.zeros(8), np.full(8, 300.0), np.zeros(8),
+                       True, "qp")
+    rig.note_input(77, 12.5, None)  # a format without a sender timestamp
+    stamps = []
+    deadline = time.monotonic() + 3.0
+    while len(stamps) < 3 and time.monotonic() < deadline:
+        rig.send(sp)
+        if controller.poll(10):
+            stamps.append(peek_input(controller.recv()))
+    rig.close()
+    controller.close()
+    assert len(stamps) == 3
+    for s in stamps:
+        assert s.valid and s.seq == 77 and s.t_recv == 12.5 and np.isnan(s.t_sent)
