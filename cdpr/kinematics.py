@@ -176,11 +176,16 @@ def _straight_single(
 class PoseKinematics:
     """Single-pose inverse kinematics of one robot for the 1 kHz loop.
 
-    The maths of :func:`inverse_kinematics_rotation` (seed 000 Eqs. (2)-(3) and (8)) with
-    the per-robot constants prepared once and the pose given as plain floats: a straight-
-    cable robot costs about ten numpy calls (the cross products ``(R b_i) x u_i`` as one
-    matmul with the Levi-Civita symbol); robots with pulleys or planar robots use
-    :func:`inverse_kinematics_rotation` itself.
+    The maths of :func:`inverse_kinematics_rotation` (seed 000 Eqs. (2)-(3) and (8)) for
+    one pose given as plain floats, written as one matrix product: with
+    ``z = [1, vec(R), p, vec(R) (x) p]`` (40 entries: the R_jk p_l products are the only
+    non-linear terms), the rows ``L_i = a_i - p - R b_i``, ``(R b_i) x L_i`` and ``R b_i``
+    of all cables are ``K z`` for a constant K (72 x 40, built once per robot), and
+
+        l_i = |L_i|,   A[:, i] = [L_i ; (R b_i) x L_i] / l_i
+
+    (``(R b_i) x L_i = (R b_i) x (a_i - p)``, the moment of u_i times l_i). Robots with
+    pulleys or planar robots use :func:`inverse_kinematics_rotation` itself.
 
     Parameters
     ----------
@@ -190,27 +195,58 @@ class PoseKinematics:
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
         self._fast = robot.dof == 6 and not robot.has_pulleys
-        self._anchors_t = robot.anchors_t
-        self._attach_t = robot.attachments_t
         self._wrap = np.zeros(robot.n_cables)
         self._wrap.setflags(write=False)
+        self._K = _pose_matrix(robot.anchors, robot.attachments)
 
     def geometry(self, position: tuple[float, float, float],
                  R: tuple[tuple[float, float, float], ...]) -> CableGeometry:
         """IK at position (3 floats, m) and rotation R (3 rows of 3 floats)."""
         if not self._fast:
             return inverse_kinematics_rotation(self.robot, np.array(position), np.array(R))
-        Rm = np.array(R)
-        arms_t = Rm.dot(self._attach_t)
-        vec_t = self._anchors_t - np.array(((position[0],), (position[1],), (position[2],)))
-        vec_t -= arms_t
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        px, py, pz = position
+        z = np.array((1.0, r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz,
+                      r00 * px, r00 * py, r00 * pz, r01 * px, r01 * py, r01 * pz,
+                      r02 * px, r02 * py, r02 * pz, r10 * px, r10 * py, r10 * pz,
+                      r11 * px, r11 * py, r11 * pz, r12 * px, r12 * py, r12 * pz,
+                      r20 * px, r20 * py, r20 * pz, r21 * px, r21 * py, r21 * pz,
+                      r22 * px, r22 * py, r22 * pz))
+        U = self._K.dot(z).reshape(9, -1)
+        vec_t = U[:3]
         lengths = np.sqrt(_ONES_3.dot(vec_t * vec_t))
-        m = lengths.shape[0]
-        A = np.empty((6, m))
-        unit_t = np.divide(vec_t, lengths, out=A[:3])
-        np.matmul(_LEVI_CIVITA_9, (arms_t[:, None, :] * unit_t[None, :, :]).reshape(9, m),
-                  out=A[3:])
-        return CableGeometry(lengths, unit_t.T, arms_t.T, A, self.robot.anchors, self._wrap)
+        A = U[:6] / lengths
+        return CableGeometry(lengths, A[:3].T, U[6:].T, A, self.robot.anchors, self._wrap)
+
+
+def _pose_matrix(anchors: FloatArray, attachments: FloatArray) -> FloatArray:
+    """K (9 m, 40) of :class:`PoseKinematics`: rows L (3 m), (R b) x L (3 m), R b (3 m),
+    each block row-major (component, cable); columns ``[1, vec(R), p, vec(R) (x) p]``."""
+    m = anchors.shape[0]
+    K = np.zeros((9, m, 40))
+
+    def rb(j: int, i: int) -> np.ndarray:  # (R b_i)_j as a row over z
+        row = np.zeros(40)
+        row[1 + 3 * j: 4 + 3 * j] = attachments[i]
+        return row
+
+    def rbp(j: int, i: int, l_: int) -> np.ndarray:  # (R b_i)_j p_l
+        row = np.zeros(40)
+        for k in range(3):
+            row[13 + 3 * (3 * j + k) + l_] = attachments[i, k]
+        return row
+
+    for i in range(m):
+        a = anchors[i]
+        for j in range(3):
+            K[j, i, 0] = a[j]  # L = a - p - R b
+            K[j, i, 10 + j] = -1.0
+            K[j, i] -= rb(j, i)
+            K[6 + j, i] = rb(j, i)  # R b
+        for j in range(3):  # ((R b) x (a - p))_j = (Rb)_y (a - p)_z - (Rb)_z (a - p)_y ...
+            y, w = (j + 1) % 3, (j + 2) % 3
+            K[3 + j, i] = (a[w] * rb(y, i) - rbp(y, i, w)) - (a[y] * rb(w, i) - rbp(w, i, y))
+    return np.ascontiguousarray(K.reshape(9 * m, 40))
 
 
 def inverse_kinematics_rotation(

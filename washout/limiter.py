@@ -316,6 +316,11 @@ class SafetyLimiter:
         self._vm = self.v_max.tolist()
         self._am = self.a_max.tolist()
         self._jm = self.j_max.tolist()
+        bf = self.brake_fraction
+        self._axes = tuple((self._lo[i], self._hi[i], self._vm[i], self._am[i], self._jm[i],
+                            bf * self._am[i], bf * self._jm[i]) for i in range(6))
+        self._tau_dt = math.nan
+        self._taus = (0.0, 0.0, 0.0)
         self.hard_clamps = 0
         self.gate_checks = 0
         self.reset()
@@ -384,7 +389,7 @@ class SafetyLimiter:
             t1 = perf_counter()
             self.kinematics_s += t1 - t0
             try:
-                solution = self._dist.solve_prepared(A, np.array(w))
+                solution = self._dist.solve_prepared(A, w)
             finally:
                 self.tensions_s += perf_counter() - t1
             self._gate_result = (self._geometry, solution)
@@ -416,13 +421,12 @@ class SafetyLimiter:
         it (bisection), or the brake jerk, or the least-violating candidate.
         """
         x, v, a = self._x[i], self._v[i], self._a[i]
-        lo, hi, vm, am, jm = self._lo[i], self._hi[i], self._vm[i], self._am[i], self._jm[i]
-        tau_j = max(1.0 / (3.0 * self.bandwidth), dt)
-        tau_a = 3.0 * tau_j
-        tau = 9.0 * tau_j
-        bf = self.brake_fraction
+        lo, hi, vm, am, jm, b, bj = self._axes[i]
+        if dt != self._tau_dt:  # the time constants of this step (constant per dt)
+            tau_j = max(1.0 / (3.0 * self.bandwidth), dt)
+            self._tau_dt, self._taus = dt, (tau_j, 3.0 * tau_j, 9.0 * tau_j)
+        tau_j, tau_a, tau = self._taus
         e = r - x
-        b = bf * am
         bt = b * tau
         root = math.sqrt(bt * bt + 2.0 * b * abs(e))
         v_ref = v_ff + math.copysign(root - bt, e)
@@ -432,7 +436,9 @@ class SafetyLimiter:
             v_ref = math.copysign(vm, v_ref)
             dv_ref = 0.0
             names.add("velocity")
-        a_ref = a_ff + dv_ref + _shape(v_ref - v, bf * jm, tau_a)
+        ev = v_ref - v  # _shape(ev, b_j, tau_a), written out
+        bt = bj * tau_a
+        a_ref = a_ff + dv_ref + math.copysign(math.sqrt(bt * bt + 2.0 * bj * abs(ev)) - bt, ev)
         if abs(a_ref) > am:
             a_ref = math.copysign(am, a_ref)
             names.add("acceleration")
@@ -630,16 +636,20 @@ class SafetyLimiter:
         """Raw pose (non-finite entries held), rates as rpy rates (non-finite -> 0)."""
         raw = _vec(getattr(target, "position", None), 3) + _vec(getattr(target, "rpy", None), 3)
         held = self._held
-        for i in range(6):
-            if not math.isfinite(raw[i]):
-                names.add("nan")
-                raw[i] = held[i]
+        if not math.isfinite(sum(raw)):  # a finite sum: every entry finite (fast path)
+            for i in range(6):
+                if not math.isfinite(raw[i]):
+                    names.add("nan")
+                    raw[i] = held[i]
         self._held = raw
         vel = _vec(getattr(target, "velocity", None), 3) + _vec(
             getattr(target, "angular_velocity", None), 3)
         acc = _vec(getattr(target, "acceleration", None), 3) + _vec(
             getattr(target, "angular_acceleration", None), 3)
         for arr in (vel, acc):
+            if (math.isfinite(sum(arr)) and max(arr) <= RAW_RATE_LIMIT
+                    and min(arr) >= -RAW_RATE_LIMIT):
+                continue  # all finite and within the clip: nothing to do (fast path)
             for i in range(6):
                 value = arr[i]
                 if not math.isfinite(value):

@@ -9,6 +9,8 @@ cable count), so :meth:`TensionDistributor.solve` skips that work on every tick.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -95,12 +97,13 @@ class TensionDistributor:
             self._previous = sol.tensions
         return sol
 
-    def solve_prepared(self, A: FloatArray, w: FloatArray) -> TensionSolution:
-        """:meth:`solve` for a C-contiguous float64 ``A`` (n, m) and ``w`` (n,), finite
-        (the real-time loop's call: no conversion, QP inputs in preallocated buffers)."""
+    def solve_prepared(self, A: FloatArray, w: Sequence[float]) -> TensionSolution:
+        """:meth:`solve` for a C-contiguous float64 ``A`` (n, m) and ``w`` (n floats or an
+        ndarray), finite (the real-time loop's call: no conversion, QP inputs in
+        preallocated buffers; see :class:`cdpr.tension.qp.QpWorkspace`)."""
         box = self._box
         if self.method != "qp" or box is None or box.lo.shape[0] != A.shape[1]:
-            return self.solve(A, w)
+            return self.solve(A, np.asarray(w, dtype=np.float64))
         ws = self._workspace
         if ws is None or ws.box is not box or ws.n != A.shape[0]:
             ws = self._workspace = QpWorkspace(box, A.shape[0])

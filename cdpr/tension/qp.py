@@ -44,6 +44,8 @@ extra for the bounded least squares).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from ctypes import c_int
 from functools import lru_cache
 from time import perf_counter
@@ -53,7 +55,15 @@ import numpy as np
 import qpsolvers
 from numpy.typing import ArrayLike
 
-from cdpr.tension.solution import Box, FloatArray, TensionSolution, finish, prepare
+from cdpr.tension.solution import (
+    FEASIBILITY_RTOL,
+    FEASIBLE,
+    Box,
+    FloatArray,
+    TensionSolution,
+    finish,
+    prepare,
+)
 
 METHOD = "qp"
 
@@ -177,7 +187,8 @@ class QpWorkspace:
         Rows of the structure matrix (wrench components).
     """
 
-    __slots__ = ("_eye", "_f", "_lower", "_m", "_sense", "_upper", "box", "n")
+    __slots__ = ("_c", "_eye", "_f", "_k", "_lower", "_m", "_mid_k", "_sense", "_upper", "box",
+                 "n")
 
     def __init__(self, box: Box, n: int) -> None:
         m = box.lo.shape[0]
@@ -188,25 +199,45 @@ class QpWorkspace:
         self._lower[:m] = box.lo
         self._f = np.empty(m)
         self._eye, self._sense = _eye(m), _sense(m, n)
+        self._c, self._k, self._mid_k = math.nan, 0.0, box.mid
 
-    def solve(self, A: FloatArray, w: FloatArray, previous: FloatArray | None = None,
+    def solve(self, A: FloatArray, w: Sequence[float], previous: FloatArray | None = None,
               continuity: float = DEFAULT_CONTINUITY) -> TensionSolution:
-        """:func:`qp_prepared` for C-contiguous float64 ``A`` (n, m) and ``w`` (n,)."""
+        """:func:`qp_prepared` for a C-contiguous float64 ``A`` (n, m) and ``w`` (n floats or
+        an ndarray), both finite.
+
+        The linear term ``-(tau_mid + c tau_prev) / (1 + c)`` is evaluated as
+        ``tau_prev (-c / (1 + c)) + (-tau_mid / (1 + c))`` (two calls; it differs from
+        :func:`qp_prepared`'s by round-off, ~1e-16 relative).
+        """
         box = self.box
         if _daqp is None:  # pragma: no cover - depends on the environment
-            return qp_prepared(A, w, box, previous, continuity)
+            return qp_prepared(A, np.asarray(w, dtype=np.float64), box, previous, continuity)
         t0 = perf_counter()
         f = self._f
         if previous is not None and continuity > 0.0:
-            np.multiply(previous, continuity, out=f)
-            f += box.mid
-            f /= 1.0 + continuity
-            np.negative(f, out=f)
+            if continuity != self._c:
+                self._c = continuity
+                self._k = -continuity / (1.0 + continuity)
+                self._mid_k = -box.mid / (1.0 + continuity)
+            np.multiply(previous, self._k, out=f)
+            f += self._mid_k
         else:
             np.negative(box.mid, out=f)
         m = self._m
-        self._upper[m:] = w
+        upper = self._upper
+        upper[m:] = w
         self._lower[m:] = w
-        x, _, exitflag, _ = _daqp.solve(self._eye, f, A, self._upper, self._lower, self._sense)
-        return finish(A, w, box, x if exitflag > 0 else None, METHOD, t0)
-
+        x, _, exitflag, _ = _daqp.solve(self._eye, f, A, upper, self._lower, self._sense)
+        wv = upper[m:]  # w as float64 (a view: valid until the next call)
+        if exitflag > 0:
+            # finish()'s feasible path, written for one call: clip, residual, tolerance
+            tau = np.maximum(x, box.lo)
+            np.minimum(tau, box.hi, out=tau)
+            r = A.dot(tau)
+            r -= wv
+            res = math.sqrt(r.dot(r))
+            if res <= FEASIBILITY_RTOL * max(1.0, math.sqrt(wv.dot(wv))):
+                tau.flags.writeable = False
+                return TensionSolution(tau, True, FEASIBLE, res, METHOD, perf_counter() - t0)
+        return finish(A, wv.copy(), box, x if exitflag > 0 else None, METHOD, t0)
