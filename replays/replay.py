@@ -17,7 +17,8 @@ tick k runs at ``t_k = t_0 + k / rate_hz`` (``t_0`` the earliest log time in the
 the ticks share the recorded monotonic time base), and the e-stops of the recording (its
 ``/events`` into ``parking``) are applied at the first tick at or after their time, so a
 session that parked at its end parks in the replay too; the replay stops once the
-supervisor has stopped, or after the last recorded message.
+supervisor has stopped, or after the last recorded message (plus :data:`PARK_MARGIN_S`
+when the recording has an e-stop, so that the same park can finish).
 
 ``speed = inf`` runs as fast as it goes; a finite speed s sleeps so that simulated time
 advances s times as fast as the wall clock (1 = real time). Every object of every tick is
@@ -67,6 +68,9 @@ VEHICLE_TOPIC = "/vehicle/state"
 EVENTS_TOPIC = "/events"
 QUEUE_SIZE = 50_000
 """Recorder queue of a replay (items); the replay waits when it is half full."""
+PARK_MARGIN_S = 0.1
+"""A replay with recorded e-stops may run this long past the last message (s) to finish
+its park (it stops as soon as the supervisor has)."""
 MEDIAN_TICKS = 200_000
 """Ticks whose stage times are kept for the medians (the means use every tick)."""
 _CHECK_EVERY = 32  # ticks between recorder-queue checks and progress reports
@@ -656,8 +660,11 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
          "speed": "max" if math.isinf(speed) else f"{speed:g}",
          "input_version": meta.get("version", ""), "input_command_line":
          meta.get("command_line", "")})
+    # a recorded park ends at the session's last message; the replay's e-stop comes at
+    # its first tick at or after the recorded one: a little room to finish the same park
+    t_end = session.t_last + (PARK_MARGIN_S if session.estops else 0.0)
     summary = run_packets(packets, robot_obj, decoder=decoder, t0=session.t_first,
-                          t_end=session.t_last, profile=profile, algorithm=algorithm,
+                          t_end=t_end, profile=profile, algorithm=algorithm,
                           method=method, rate_hz=rate, speed=speed, estops=session.estops,
                           out=out, metadata=metadata, record_raw=source == "raw",
                           drive=drive, progress=progress)

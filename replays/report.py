@@ -386,7 +386,11 @@ def _plots(arrays: dict[str, Any], robot: Robot, out_dir: Path, period_s: float 
     fig, ax = plt.subplots(figsize=(8, 4.5))
     compute = arrays["compute"] * 1e6
     if compute.size:
-        ax.hist(compute, bins=80, color="tab:blue")
+        positive = compute[compute > 0.0]
+        lo, hi = (positive.min(), positive.max()) if positive.size else (1.0, 10.0)
+        bins = np.geomspace(lo, max(hi, lo * 1.01), 80)  # log bins: the tail is long
+        ax.hist(np.clip(compute, lo, None), bins=bins, color="tab:blue")
+        ax.set_xscale("log")
         ax.set_yscale("log")
     if period_s is not None:
         ax.axvline(period_s * 1e6, color="r", lw=1.0, label="period")

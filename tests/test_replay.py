@@ -259,3 +259,24 @@ def test_cli_replay_json_with_report(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert vrms8.tension_min.min() <= summary["tension_min_n"] <= summary["tension_max_n"] \
         <= vrms8.tension_max.max()
     assert "replay" in captured.err  # the progress line is on stderr
+
+
+def test_a_recorded_park_off_the_tick_grid_still_finishes(tmp_path: Path) -> None:
+    """Live ticks are irregular: the recorded e-stop falls between replay ticks, is applied
+    at the next one, and the park (2 s) still completes within the replay."""
+    from bridge.listeners import Packet
+    from bridge.supervisor import Event
+
+    session = load_session(FIXTURE)
+    t_stop = T0 + 1.5037
+    path = tmp_path / "offgrid.mcap"
+    with McapRecorder(path, {**session.metadata, "rate_hz": "200"}) as rec:
+        for p in session.raw:
+            rec.record("/game/raw", p.t_recv, Packet(p.data, p.t_recv, p.source))
+        rec.record("/events", t_stop, Event(t_stop, "starting", "parking", "duration"))
+        rec.record("/events", t_stop + 2.0, Event(t_stop + 2.0, "parking", "stopped", "parked"))
+    summary = replay_session(path)
+    assert summary["final_mode"] == "stopped"
+    parked = [e for e in summary["events"] if e["to"] == "parking"]
+    assert len(parked) == 1 and parked[0]["reason"] == "duration"
+    assert 0.0 <= parked[0]["t"] - t_stop < 1.0 / 200.0
