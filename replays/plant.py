@@ -31,12 +31,12 @@ mode. Slack cables (L < L0) push nothing: T >= 0 always.
 Drives (``drive=``, :mod:`replays.winch` for the first two):
 
 * ``"servo"`` (default): the rest length follows the command through the normalised
-  speed-loop channel of seed 000 Eq. (36) with a velocity lead. Demo drive: 0.5 mm /
-  0.01 deg tracking RMS.
+  speed-loop channel of seed 000 Eq. (36) with a velocity lead. Synthetic demo drive
+  (20 s, vrms8): tracking RMS 0.48 mm / 0.008 deg; ~35 us a step.
 * ``"double-loop"``: DC motor + ball screw of seed 000 Sect. 5 (Table 2) under the speed
-  and position loops, Eqs. (37)-(39), loaded by the cable tension (Eq. (30)). Tracks
-  about 2x worse than the servo on the demo drive (its speed loop lags ~8 ms, the paper's
-  "phase lag time"), still inside the 5 mm aim.
+  and position loops, Eqs. (37)-(39), loaded by the cable tension (Eq. (30)). Demo drive:
+  0.78 mm / 0.013 deg (its speed loop lags ~8 ms, the paper's "phase lag time"); ~46 us
+  a step. Not the default because it tracks worse and costs more.
 * ``"robust-pid"``: the cables are tension-controlled by the task-space robust PID with
   internal forces of seed 002 Eqs. (26)-(31) (:mod:`cdpr.control`), each winch an ideal
   tension source (the inner tension loop of seed 002 Fig. 7 taken as perfect): T_i is the
@@ -48,15 +48,17 @@ Drives (``drive=``, :mod:`replays.winch` for the first two):
   lengths stretched by the feed-forward tensions, L = L0 (1 + T / EA) (which inverts the
   compensation exactly), and the twist by least squares from the cable velocities
   (~0.4 ms a step: pass the target). Feed-forward: the setpoint's tensions, through the
-  structure matrix at the measured pose; the internal forces aim at them as well.
+  structure matrix at the measured pose; the internal forces aim at them as well. Demo
+  drive (with the target): 0.32 mm / 0.004 deg, ~0.27 ms a step.
 
 Sensors (:meth:`CablePlant.state`): encoder lengths = the rest lengths L0 paid out;
 tensions = the simulated cable tensions (load cells); ``true_position``/``true_rpy`` from
 pybullet; ``position``/``rpy`` = the pose a real rig's estimator gives: forward kinematics
 (:func:`cdpr.forward.forward_kinematics`) of the stretch-corrected lengths L0 (1 + T / EA),
-warm-started, every ``estimate_every`` control steps (FK costs ~0.3 ms; default 10 ->
-100 Hz at 1 kHz; 0 = never, then position/rpy are the true pose). Between estimates the
-latest estimate is reported.
+warm-started, every ``estimate_every`` control steps (default 10 -> 100 Hz at 1 kHz;
+0 = never, then position/rpy are the true pose). Between estimates the latest estimate is
+reported. An estimate is a few Gauss-Newton steps from the previous one (~30 us), with
+:func:`cdpr.forward.forward_kinematics` (~0.3 ms) as the fallback.
 
 Cost: one control step with one substep is a few pybullet calls (stepSimulation 2.7 us,
 the two state reads 4.5 us, two force calls 3 us) plus the cable loop in plain Python
@@ -72,6 +74,7 @@ from typing import Protocol
 import numpy as np
 import pybullet as pb
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import get_lapack_funcs
 
 from bridge.rigs.base import RigState
 from cdpr.control import RobustPID, rotation_error
@@ -80,7 +83,12 @@ from cdpr.errors import ForwardKinematicsError
 from cdpr.forward import forward_kinematics
 from cdpr.kinematics import inverse_kinematics_rotation
 from cdpr.robot import Robot
-from cdpr.rotation import matrix_from_rpy, quaternion_from_matrix, rpy_from_matrix
+from cdpr.rotation import (
+    matrix_from_rotation_vector,
+    matrix_from_rpy,
+    quaternion_from_matrix,
+    rpy_from_matrix,
+)
 from cdpr.setpoint import CableSetpoint
 from cdpr.tension import distribute
 from replays.winch import (
@@ -105,6 +113,8 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+_posv = get_lapack_funcs("posv", (np.empty((1, 1)),))
 
 DEFAULT_DRIVE = "servo"
 """The plant's default drive (best tracking on the demo drive; see the module docstring)."""
@@ -232,6 +242,7 @@ class CablePlant:
         self._arms_in = [tuple(map(float, evecs.T @ (b - robot.com)))
                          for b in robot.attachments]  # Q^T (b_i - c)
         self._com_in = tuple(map(float, evecs.T @ robot.com))  # Q^T c
+        self._attach_p = [tuple(map(float, b)) for b in robot.attachments]  # b_i in F_p
         self._ea = [float(e) for e in self.ea]
         self._inv_ea = [1.0 / e for e in self._ea]
         self._cfac = [2.0 * self.damping_ratio * math.sqrt(e * robot.mass / n)
@@ -250,7 +261,7 @@ class CablePlant:
         self._target_twist = np.zeros(6)
         self._target_rotation = np.eye(3)
         self._estimate = robot.home_pose.copy()
-        self._fk_guess = robot.home_pose.copy()
+        self._estimate_rotation = np.eye(3)
         self.estimate_failures = 0
         self.reset()
 
@@ -304,7 +315,7 @@ class CablePlant:
         self._target_twist = np.zeros(6)
         self.controller.reset()
         self._estimate = pose.copy()
-        self._fk_guess = pose.copy()
+        self._estimate_rotation = matrix_from_rpy(pose[3:])
         self.t = 0.0
         self._steps = 0
 
@@ -495,20 +506,68 @@ class CablePlant:
 
         The measured tensions include the damper force, so while moving the corrected
         lengths are slightly inconsistent (no pose realises them exactly, residuals ~1e-7 m);
-        :func:`cdpr.forward.forward_kinematics` then returns their least-squares pose,
-        accepted up to a length residual ``residual_tol`` (m). If it fails (counted in
-        ``estimate_failures``) the previous estimate stands.
+        the estimate is their least-squares pose, accepted up to a length residual
+        ``residual_tol`` (m). First a few Gauss-Newton steps from the previous estimate
+        (:meth:`_track`, ~30 us: between estimates the platform moves millimetres, where
+        Gauss-Newton converges quadratically); if they do not converge,
+        :func:`cdpr.forward.forward_kinematics` (Levenberg-Marquardt, ~0.3 ms). If that
+        fails too (counted in ``estimate_failures``) the previous estimate stands.
         """
         lengths = self.encoder_lengths * (1.0 + self.tensions / self.ea)
+        if self._track(lengths.tolist(), residual_tol):
+            return self._estimate.copy()
         try:
-            sol = forward_kinematics(self.robot, lengths, guess=self._fk_guess,
+            sol = forward_kinematics(self.robot, lengths, guess=self._estimate,
                                      residual_tol=residual_tol)
         except ForwardKinematicsError:
             self.estimate_failures += 1
             return self._estimate.copy()
         self._estimate = np.concatenate([sol.position, sol.rpy])
-        self._fk_guess = self._estimate
+        self._estimate_rotation = sol.rotation
         return self._estimate.copy()
+
+    def _track(self, lengths: list[float], residual_tol: float, iterations: int = 4,
+               tol: float = 1e-10) -> bool:
+        """Gauss-Newton on l(x) = ``lengths`` from the last estimate (seed 000 Eqs.
+        (12)-(14): dl/dx = -A^T, so A A^T dx = A (l(x) - l_measured), the rotation updated
+        as R <- exp([dphi]x) R as in :mod:`cdpr.forward`). True when the update fell below
+        ``tol`` (m, rad) with a residual below ``residual_tol``; the estimate is then set."""
+        px, py, pz = (float(v) for v in self._estimate[:3])
+        R = self._estimate_rotation
+        for _ in range(iterations):
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
+            rows: list[list[float]] = [[], [], [], [], [], []]
+            resid: list[float] = []
+            worst = 0.0
+            for (bx, by, bz), (ax, ay, az), lm in zip(self._attach_p, self._anchors, lengths,
+                                                       strict=True):
+                rx = r00 * bx + r01 * by + r02 * bz  # R b_i
+                ry = r10 * bx + r11 * by + r12 * bz
+                rz = r20 * bx + r21 * by + r22 * bz
+                dx, dy, dz = ax - px - rx, ay - py - ry, az - pz - rz
+                length = math.sqrt(dx * dx + dy * dy + dz * dz)
+                inv = 1.0 / length
+                ux, uy, uz = dx * inv, dy * inv, dz * inv
+                rows[0].append(ux)
+                rows[1].append(uy)
+                rows[2].append(uz)
+                rows[3].append(ry * uz - rz * uy)
+                rows[4].append(rz * ux - rx * uz)
+                rows[5].append(rx * uy - ry * ux)
+                res = length - lm
+                resid.append(res)
+                worst = max(worst, abs(res))
+            A = np.array(rows)
+            _, delta, info = _posv(A.dot(A.T), A.dot(resid))
+            if info != 0 or not np.all(np.isfinite(delta)):
+                return False
+            px, py, pz = px + delta[0], py + delta[1], pz + delta[2]
+            R = matrix_from_rotation_vector(delta[3:]) @ R
+            if float(np.abs(delta).max()) < tol and worst < residual_tol:
+                self._estimate = np.array([px, py, pz, *rpy_from_matrix(R)])
+                self._estimate_rotation = R
+                return True
+        return False
 
     def close(self) -> None:
         """Disconnect the pybullet client (idempotent)."""

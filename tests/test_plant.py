@@ -341,3 +341,24 @@ def test_rejects_bad_options(robot: Robot) -> None:
     with pytest.raises(ValueError, match="estimate_every"):
         CablePlant(robot, estimate_every=-1)
     assert DEFAULT_DRIVE in DRIVES
+
+
+def test_estimate_matches_forward_kinematics_while_moving(robot: Robot) -> None:
+    from cdpr.forward import forward_kinematics
+
+    sim = CablePlant(robot, estimate_every=5)
+    try:
+        sim.reset(robot.home_pose + np.array([0.005, -0.003, 0.003, 0.005, -0.003, 0.005]))
+        sp = _home_setpoint(robot)
+        worst = 0.0
+        for k in range(1, 301):
+            sim.step(sp)
+            if k % 5 == 0:
+                lengths = sim.encoder_lengths * (1.0 + sim.tensions / sim.ea)
+                ref = forward_kinematics(robot, lengths, guess=sim.true_pose(),
+                                         residual_tol=1e-3)
+                worst = max(worst, float(np.abs(sim.state().position - ref.position).max()))
+        assert worst < 1e-8
+        assert sim.estimate_failures == 0
+    finally:
+        sim.close()
