@@ -29,7 +29,12 @@ the recorder's queue is more than half full the replay waits for the writer thre
 
 Determinism: the pipeline and the plant (pybullet DIRECT) are deterministic on the
 simulated clock, so the same input and options give identical messages on every topic
-except ``/loop/timing``, whose compute times are wall-clock measurements.
+except ``/loop/timing``, whose compute times are measurements.
+
+Cost: the loop's stage times of a replay are measured on the main thread's CPU clock
+(``time.thread_time``) by default, so that ``/loop/timing`` and the summary's per-stage
+costs are the pipeline's own work, not the waits of a loaded machine or of the recorder's
+writer thread (whose CPU time is reported apart: ``cpu_s``).
 """
 
 from __future__ import annotations
@@ -382,6 +387,7 @@ class ScheduleStats:
     samples: list[tuple[float, ...]] = field(default_factory=list)
     recorder_wait_s: float = 0.0
     pacing_sleep_s: float = 0.0
+    main_cpu_s: float = 0.0
 
 
 def _wait_for_writer(recorder: Any) -> float:
@@ -418,6 +424,7 @@ def run_schedule(loop: RealTimeLoop, source: ReplaySource, t0: float, t_end: flo
     gc.collect()
     gc.freeze()  # the loaded session is long-lived: keep it out of the collections
     start = time.perf_counter()
+    cpu_start = time.thread_time()
     try:
         for k in range(n):
             t = t0 + k * period
@@ -449,6 +456,7 @@ def run_schedule(loop: RealTimeLoop, source: ReplaySource, t0: float, t_end: flo
     finally:
         gc.unfreeze()
     stats.wall_s = time.perf_counter() - start
+    stats.main_cpu_s = time.thread_time() - cpu_start
     stats.sim_s = stats.ticks * period
     stats.washout_stage_s = wash_sum
     if progress is not None:
@@ -476,7 +484,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
                 metadata: dict[str, str] | None = None, record_raw: bool = True,
                 record_topics: Collection[str] | None = None,
                 drive: str | None = None, progress: ProgressCallback | None = None,
-                ) -> dict[str, Any]:
+                clock: Callable[[], float] = time.thread_time) -> dict[str, Any]:
     """The live pipeline on packets, into the pybullet plant, on the simulated clock.
 
     The core of :func:`replay_session` (and of the test fixtures' generator).
@@ -496,6 +504,9 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         Record ``/game/raw`` (False when the packets are not datagrams).
     record_topics : collection of str, optional
         Record only these topics (default all).
+    clock : callable
+        The loop's clock for its stage times (default the main thread's CPU time; pass
+        ``time.perf_counter`` for wall time).
 
     Returns
     -------
@@ -503,7 +514,10 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         The loop's summary (:meth:`bridge.loop.LoopStats.summary`) plus ``sim_s``,
         ``wall_s``, ``speed_up``, ``stage_us`` (mean per tick and stage), ``washout_us``
         (per washout stage, where reported), ``stage_p50_us`` (medians of both),
-        ``plant_tension_min_n``/``max_n`` and
+        ``plant_tension_min_n``/``max_n``, ``cpu_s`` (main thread, whole process, other
+        threads: the recorder's writer), ``cpu_speed_up`` (simulated s per CPU s of the
+        process: the speed-up on one otherwise idle core; threads that release the GIL
+        can make the wall-clock speed-up of an idle multi-core machine higher) and
         ``recorder`` statistics.
     """
     if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 20_000.0):
@@ -513,6 +527,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
     source = ReplaySource(packets)
     rig = _make_rig(robot, rate_hz, drive)
     recorder: McapRecorder | None = None
+    cpu_start = time.process_time()
     try:
         if out is not None:
             recorder = _open_recorder(out, metadata or {}, getattr(decoder, "name", ""), robot)
@@ -521,7 +536,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
             sink = _TopicFilter(recorder, record_topics, () if record_raw else (RAW_TOPIC,))
         loop = RealTimeLoop(source, decoder, Washout(robot, profile, algorithm),
                             SetpointGenerator(robot, method), rig, Supervisor(),
-                            recorder=sink, rate_hz=rate_hz)
+                            recorder=sink, rate_hz=rate_hz, clock=clock)
         tension = _TensionWatch(rig)
         loop.rig = tension  # type: ignore[assignment]
         stats = run_schedule(loop, source, t0, t_end, rate_hz, speed, estops, recorder,
@@ -530,6 +545,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         rig.close()
         if recorder is not None:
             recorder.close(timeout=600.0)
+    process_cpu = time.process_time() - cpu_start  # the writer's tail included
     summary = loop.stats.summary(loop.supervisor.events)
     summary.pop("compute_us", None)
     ticks = max(stats.ticks, 1)
@@ -546,6 +562,9 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
          zip(getattr(Washout, "STAGE_NAMES", ()), stats.washout_stage_s, strict=False)},
         "stage_p50_us": {name: float(v) * 1e6 for name, v in zip(names, p50, strict=False)},
         "recorder_wait_s": stats.recorder_wait_s,
+        "cpu_s": {"main": stats.main_cpu_s, "process": process_cpu,
+                  "other_threads": max(process_cpu - stats.main_cpu_s, 0.0)},
+        "cpu_speed_up": stats.sim_s / process_cpu if process_cpu > 0 else math.inf,
         "plant_tension_min_n": tension.low if tension.count else None,
         "plant_tension_max_n": tension.high if tension.count else None,
         "packets_left": source.remaining,
@@ -707,7 +726,8 @@ def format_replay(summary: dict[str, Any]) -> str:
         f"profile {s['profile']}, {s['rate_hz']:g} Hz",
         f"  run       {s['ticks']} ticks, {s['sim_s']:.2f} s simulated in {s['wall_s']:.2f} s "
         f"wall = {s['speed_up']:.2f}x real time; final state {s['final_mode']}",
-        f"  per tick  {stage} (us)",
+        f"  per tick  {stage} (us, main-thread CPU); CPU {s['cpu_s']['main']:.2f} s main + "
+        f"{s['cpu_s']['other_threads']:.2f} s other threads = {s['cpu_speed_up']:.2f}x",
         f"  input     {s['packets']} packets, {s['decoded']} decoded, {s['ignored']} ignored, "
         f"{s['decode_errors']} malformed, {s['superseded']} superseded",
     ]
