@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from bridge.decoders.base import DecodeError
-from cdpr.rotation import quaternion_from_rpy, rpy_from_matrix
+from cdpr.rotation import quaternion_from_rpy
 from washout.messages import GRAVITY, VehicleState
 
 FloatArray = NDArray[np.float64]
@@ -62,6 +62,9 @@ FLAGS_ALL = (FLAG_POSITION | FLAG_ORIENTATION | FLAG_VELOCITY | FLAG_ANGULAR_VEL
              | FLAG_SPECIFIC_FORCE)
 
 GRAVITY_WORLD = np.array([0.0, 0.0, -GRAVITY])
+_BLOCKS = ((FLAG_POSITION, 0, 3), (FLAG_ORIENTATION, 3, 7), (FLAG_VELOCITY, 7, 10),
+           (FLAG_ANGULAR_VELOCITY, 10, 13), (FLAG_SPECIFIC_FORCE, 13, 16))
+"""(flag, start, stop) of each block in the 16 floats after the header."""
 _LATE_WINDOW = 64
 """Packets up to this many sequence numbers behind the last are late, not a restart."""
 _MAX_DERIVATIVE_DT = 1.0
@@ -156,11 +159,12 @@ class NativeDecoder:
                               f"(this bridge reads version {VERSION})")
         if not math.isfinite(stamp):
             raise DecodeError("native timestamp is not finite")
-        blocks = {FLAG_POSITION: v[0:3], FLAG_ORIENTATION: v[3:7], FLAG_VELOCITY: v[7:10],
-                  FLAG_ANGULAR_VELOCITY: v[10:13], FLAG_SPECIFIC_FORCE: v[13:16]}
-        for bit, values in blocks.items():
-            if flags & bit and not all(math.isfinite(x) for x in values):
-                raise DecodeError(f"native block 0x{bit:02x} has non-finite values")
+        # hot path (1 kHz): scalar maths, a handful of small arrays at the end; the sum of
+        # 16 float32 values is finite exactly when all are (no overflow in float64)
+        if not math.isfinite(sum(v)):
+            for bit, lo, hi in _BLOCKS:
+                if flags & bit and not all(math.isfinite(x) for x in v[lo:hi]):
+                    raise DecodeError(f"native block 0x{bit:02x} has non-finite values")
         if self._prev is not None:
             behind = (self._prev[0] - seq) & 0xFFFFFFFF
             if behind < _LATE_WINDOW:
@@ -170,16 +174,44 @@ class NativeDecoder:
         R: FloatArray | None = None
         rpy: FloatArray | None = None
         if flags & FLAG_ORIENTATION:
-            q = np.array(v[3:7], dtype=float)
-            norm = float(np.linalg.norm(q))
+            qx, qy, qz, qw = v[3:7]
+            norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
             if not 0.9 < norm < 1.1:
                 raise DecodeError(f"native orientation is not a unit quaternion "
                                   f"(norm {norm:.3g})")
-            R = matrix_from_quaternion(q / norm)
-            rpy = rpy_from_matrix(R)
+            x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
+            r00, r10 = 1 - 2 * (y * y + z * z), 2 * (x * y + z * w)
+            r20, r21, r22 = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+            R = np.array([[r00, 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                          [r10, 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                          [r20, r21, r22]])
+            rpy = np.array([math.atan2(r21, r22), math.asin(min(1.0, max(-1.0, -r20))),
+                            math.atan2(r10, r00)])
         velocity = np.array(v[7:10], dtype=float) if flags & FLAG_VELOCITY else None
         position = np.array(v[0:3], dtype=float) if flags & FLAG_POSITION else None
         derived: dict[str, str] = {}
+        if flags & FLAG_ANGULAR_VELOCITY and flags & FLAG_SPECIFIC_FORCE:
+            omega = np.array(v[10:13], dtype=float)  # finite: checked above
+            specific_force = np.array(v[13:16], dtype=float)
+        else:
+            omega, specific_force = self._derived(flags, v, stamp, R, velocity, derived)
+        self._prev = (seq, stamp, R, velocity)
+        extra: dict[str, object] = {"flags": flags, "paused": bool(flags & FLAG_PAUSED)}
+        if velocity is not None:
+            extra["speed"] = math.sqrt(v[7] * v[7] + v[8] * v[8] + v[9] * v[9])
+        if derived:
+            extra["derived"] = derived
+        return VehicleState(t_recv=float(t_recv), specific_force=specific_force,
+                            angular_velocity=omega, source=SOURCE, t_game=float(stamp),
+                            seq=int(seq), rpy=rpy, velocity=velocity, position=position,
+                            extra=extra)
+
+    def _derived(self, flags: int, v: list[float], stamp: float, R: FloatArray | None,
+                 velocity: FloatArray | None, derived: dict[str, str],
+                 ) -> tuple[FloatArray, FloatArray]:
+        """Angular velocity and specific force when the packet lacks one of them (module
+        docstring), from the previous sample when usable; names what was derived in
+        ``derived``."""
         prev = self._prev
         dt = stamp - prev[1] if prev is not None else 0.0
         usable = prev is not None and 0.0 < dt <= _MAX_DERIVATIVE_DT
@@ -203,16 +235,6 @@ class NativeDecoder:
             else:
                 specific_force = -(Rw.T @ GRAVITY_WORLD)
                 derived["specific_force"] = "not sent: gravity only (static)"
-        arrays = [omega, specific_force]
-        if not all(np.all(np.isfinite(a)) for a in arrays):
+        if not (np.all(np.isfinite(omega)) and np.all(np.isfinite(specific_force))):
             raise DecodeError("native datagram decodes to non-finite values")
-        self._prev = (seq, stamp, R, velocity)
-        extra: dict[str, object] = {"flags": flags, "paused": bool(flags & FLAG_PAUSED)}
-        if velocity is not None:
-            extra["speed"] = float(np.linalg.norm(velocity))
-        if derived:
-            extra["derived"] = derived
-        return VehicleState(t_recv=float(t_recv), specific_force=specific_force,
-                            angular_velocity=omega, source=SOURCE, t_game=float(stamp),
-                            seq=int(seq), rpy=rpy, velocity=velocity, position=position,
-                            extra=extra)
+        return omega, specific_force
