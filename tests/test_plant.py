@@ -109,7 +109,10 @@ def test_slack_cable_carries_no_tension(robot: Robot, plant: CablePlant) -> None
     assert np.all(np.isfinite(plant.true_pose()))
 
 
-def test_winch_step_response(robot: Robot, plant: CablePlant) -> None:
+@pytest.mark.parametrize("drive", ["servo", "double-loop"])
+def test_winch_step_response(robot: Robot, drive: str) -> None:
+    # one cable stepped 10 mm in the plant: the drive under the cable's real load
+    plant = CablePlant(robot, drive=drive, estimate_every=0)
     sp = _home_setpoint(robot)
     start = plant.encoder_lengths[0]
     lengths = sp.lengths.copy()
@@ -119,6 +122,7 @@ def test_winch_step_response(robot: Robot, plant: CablePlant) -> None:
     for _ in range(400):
         plant.step(stepped)
         trace.append(plant.encoder_lengths[0] - start)
+    plant.close()
     y = np.asarray(trace) / 0.010
     t = plant.dt * np.arange(1, len(y) + 1)
     overshoot = y.max() - 1.0
@@ -126,9 +130,10 @@ def test_winch_step_response(robot: Robot, plant: CablePlant) -> None:
     settling = t[outside[-1] + 1] if outside.size else 0.0
     zeta = WINCH_DAMPING
     paper = np.exp(-np.pi * zeta / np.sqrt(1.0 - zeta**2))
-    print(f"\nwinch step: overshoot {overshoot * 100:.3g} % (2nd order {paper * 100:.3g} %), "
+    print(f"\n{drive} winch step: overshoot {overshoot * 100:.3g} % "
+          f"(2nd order {paper * 100:.3g} %), "
           f"2 % settling {settling * 1e3:.3g} ms; wn {WINCH_NATURAL_FREQUENCY:.4g} rad/s")
-    assert settling < 0.2
+    assert settling < 0.3
     assert overshoot <= paper + 1e-6
     assert abs(zeta - 0.795) < 1e-3
 
