@@ -186,7 +186,17 @@ def test_pybullet_rig_driver(robot: Robot) -> None:
         assert state.t == pytest.approx(1e-3)
         assert state.lengths.shape == (robot.n_cables,)
         np.testing.assert_allclose(state.position, robot.home_position, atol=1e-6)
+        assert state.true_position is not None
         assert rig.feedback() is None
+    finally:
+        rig.close()
+    rig = PybulletRig(robot, drive="robust-pid", estimate_every=1)
+    try:
+        assert rig.plant.drive == "robust-pid"
+        rig.send(_home_setpoint(robot), Target(robot.home_position, robot.home_rpy))
+        state = rig.feedback()
+        assert state is not None and state.true_rpy is not None
+        np.testing.assert_allclose(state.position, state.true_position, atol=1e-6)
     finally:
         rig.close()
 
