@@ -341,6 +341,8 @@ class RealTimeLoop:
         lo, hi = washout.robot.workspace.lower, washout.robot.workspace.upper
         self._lo, self._hi = lo, hi
         self._home = washout.robot.home_pose
+        self._lo_list, self._hi_list = lo.tolist(), hi.tolist()
+        self._home_list = np.asarray(self._home, dtype=float).tolist()
 
     def enable_wake_on_input(self, min_spacing: float = 0.25,
                              dt_quantum_s: float | None = None) -> None:
@@ -441,15 +443,27 @@ class RealTimeLoop:
             s.late_ticks += 1
         if not setpoint.feasible:
             s.infeasible_setpoints += 1
-        tmin, tmax = float(setpoint.tensions.min()), float(setpoint.tensions.max())
-        s.tension_min = min(s.tension_min, tmin)
-        s.tension_max = max(s.tension_max, tmax)
-        pose = target.pose
-        if not (np.all(pose >= self._lo) and np.all(pose <= self._hi)):
+        # plain floats: a few numpy reductions on 6- and 8-vectors cost more than the loops
+        tensions = setpoint.tensions.tolist()
+        tmin, tmax = min(tensions), max(tensions)
+        if tmin < s.tension_min:
+            s.tension_min = tmin
+        if tmax > s.tension_max:
+            s.tension_max = tmax
+        pose = target.pose.tolist()
+        inside, offset = True, s.max_abs_pose_offset
+        for p, lo, hi, home in zip(pose, self._lo_list, self._hi_list, self._home_list,
+                                   strict=True):
+            if not lo <= p <= hi:
+                inside = False
+            d = abs(p - home)
+            if d > offset:
+                offset = d
+        if not inside:
             s.outside_box += 1
-        s.max_abs_pose_offset = max(s.max_abs_pose_offset,
-                                    float(np.max(np.abs(pose - self._home))))
-        s.limits.update(target.limited)
+        s.max_abs_pose_offset = offset
+        if target.limited:
+            s.limits.update(target.limited)
 
     def _account_stages(self, timing: LoopTiming) -> None:
         s = self.stats

@@ -86,12 +86,17 @@ def rigstate_struct(m: int) -> struct.Struct:
 
 def pack_setpoint(sp: CableSetpoint, seq: int, fmt: struct.Struct | None = None,
                   stamp: InputStamp = NO_INPUT) -> bytes:
-    """Encode a setpoint, version 2 (see the module docstring)."""
+    """Encode a setpoint, version 2 (see the module docstring). ``fmt`` is accepted for
+    compatibility; the arrays are copied as one little-endian float64 block (a few us
+    where unpacking 4 m numpy scalars into ``struct.pack`` cost ~10 us)."""
     m = len(sp.lengths)
-    fmt = fmt or setpoint_struct(m)
-    return fmt.pack(SETPOINT_MAGIC, VERSION, m, seq & 0xFFFFFFFF, sp.t, int(sp.feasible),
-                    int(stamp.valid), stamp.seq & 0xFFFFFFFF, stamp.t_recv, stamp.t_sent,
-                    *sp.lengths, *sp.velocities, *sp.tensions, *sp.motor_angles)
+    header = _SETPOINT_HEADER.pack(SETPOINT_MAGIC, VERSION, m, seq & 0xFFFFFFFF, sp.t,
+                                   int(sp.feasible), int(stamp.valid),
+                                   stamp.seq & 0xFFFFFFFF, stamp.t_recv, stamp.t_sent)
+    block = np.concatenate((sp.lengths, sp.velocities, sp.tensions, sp.motor_angles))
+    if block.size != 4 * m:
+        raise RigProtocolError(f"setpoint arrays must all have {m} entries")
+    return header + block.astype("<f8", copy=False).tobytes()
 
 
 def unpack_setpoint_stamped(data: bytes) -> tuple[int, CableSetpoint, InputStamp]:
