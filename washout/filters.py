@@ -10,8 +10,9 @@ realised here as one state-space model ``x' = A x + B u, y = C x + D u`` whose s
 with the matrices of the exact first-order hold (FOH, "triangle hold", Franklin, Powell &
 Workman, *Digital Control of Dynamic Systems*, 3rd ed., Sect. 6.3.2): the input is taken as
 the straight line between successive samples and the model is integrated exactly over it.
-The matrices come from ``scipy.signal.cont2discrete(..., method="zoh")`` applied to the model
-augmented with the input as a state driven by its (piecewise constant) slope
+The matrices are the zero-order-hold sampling (a matrix exponential, as
+``scipy.signal.cont2discrete(..., method="zoh")`` computes it) of the model augmented with
+the input as a state driven by its (piecewise constant) slope
 ``w = (u[k+1] - u[k]) / dt``::
 
     d/dt [x; u] = [[A, B], [0, 0]] [x; u] + [[0], [I]] w
@@ -34,6 +35,14 @@ must give the same platform motion within 1 % of its range):
 
 The matrices are cached per dt rounded to 1 us, so a steady loop rate costs one
 matrix-vector product per step (the state update and all outputs in a single product).
+The cache is a bounded LRU (:data:`CACHE_SIZE` entries per filter, enough for every dt of a
+jittery 1 kHz loop with ticks 0.25-1 ms apart), and a new dt is sampled without a matrix
+exponential: with ``X`` the augmented generator above (``[x; u; w]``, size n + 2m) and
+``E(dt) = expm(X dt)`` (Phi, M1 and N are its blocks), ``E(k us)`` is the product of the
+``E(2^j us)`` of the set bits of k (``exp(X a) exp(X b) = exp(X (a + b))``, exact in exact
+arithmetic; in floating point within ~1e-15 relative of a direct ``expm``), the powers
+computed once per filter by ``scipy.linalg.expm``. A miss then costs a handful of small
+matrix products (~20-50 us on the shared dev box) instead of ``cont2discrete`` (~0.2-0.4 ms).
 """
 
 from __future__ import annotations
@@ -43,16 +52,19 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import block_diag
-from scipy.signal import cont2discrete
+from scipy.linalg import block_diag, expm
 
 FloatArray = NDArray[np.float64]
 
 DT_RESOLUTION = 1e-6
 """dt is rounded to this (s) before sampling; also the cache key."""
 
-CACHE_SIZE = 256
-"""Distinct dt values kept per filter (a jittery loop at 1 kHz +- 100 us needs ~200)."""
+CACHE_SIZE = 1024
+"""Distinct dt values kept per filter, least recently used evicted first (a loop with ticks
+0.25-1 ms apart needs 751; the classical washout's matrix is ~14 kB, so at most ~14 MB)."""
+
+POWER_BITS = 20
+"""dt up to 2^20 us (~1 s) is composed from powers of two; longer steps use expm directly."""
 
 
 # --------------------------------------------------------------------------- transfer functions
@@ -125,6 +137,8 @@ class LtiFilter:
         self._o = np.zeros(n + p)
         self._ox, self._oy = self._o[:n], self._o[n:]
         self._cache: dict[int, FloatArray] = {}
+        self._last_key: int | None = None  # the most recently used cache key
+        self._powers: list[FloatArray] = []  # expm(X 2^j us), j = 0, 1, ...
 
     # ----------------------------------------------------------------- construction
 
@@ -205,19 +219,38 @@ class LtiFilter:
             M = self._build(key)
         return M
 
+    def _generator(self) -> FloatArray:
+        """X of the module notes: d/dt [x; u; w] = X [x; u; w] (w the input's slope)."""
+        n, m = self.n_states, self.n_inputs
+        X = np.zeros((n + 2 * m, n + 2 * m))
+        X[:n, :n] = self.A
+        X[:n, n:n + m] = self.B
+        X[n:n + m, n + m:] = np.eye(m)
+        return X
+
+    def _exponential(self, key: int) -> FloatArray:
+        """expm(X key us) as the product of the cached powers of two (module notes)."""
+        if key >= 1 << POWER_BITS:
+            return expm(self._generator() * (key * DT_RESOLUTION))
+        powers = self._powers
+        E: FloatArray | None = None
+        j = 0
+        while key >> j:
+            if j == len(powers):
+                powers.append(expm(self._generator() * ((1 << j) * DT_RESOLUTION)))
+            if (key >> j) & 1:
+                E = powers[j] if E is None else E @ powers[j]
+            j += 1
+        assert E is not None
+        return E
+
     def _build(self, key: int) -> FloatArray:
         if key <= 0:
             raise ValueError(f"dt must be >= {DT_RESOLUTION} s, got {key * DT_RESOLUTION}")
         dt = key * DT_RESOLUTION
         n, m = self.n_states, self.n_inputs
-        Aa = np.zeros((n + m, n + m))
-        Aa[:n, :n] = self.A
-        Aa[:n, n:] = self.B
-        Ba = np.zeros((n + m, m))
-        Ba[n:, :] = np.eye(m)
-        Ad, Bd, *_ = cont2discrete((Aa, Ba, np.zeros((1, n + m)), np.zeros((1, m))), dt,
-                                   method="zoh")
-        Phi, M1, N = Ad[:n, :n], Ad[:n, n:], Bd[:n, :]
+        E = self._exponential(key)
+        Phi, M1, N = E[:n, :n], E[:n, n:n + m], E[:n, n + m:]
         G1 = N / dt
         G0 = M1 - G1
         step = np.hstack([Phi, G0, G1])
@@ -225,8 +258,9 @@ class LtiFilter:
         out[:, n + m:] += self.D
         M = np.ascontiguousarray(np.vstack([step, out]))
         if len(self._cache) >= CACHE_SIZE:
-            del self._cache[next(iter(self._cache))]
+            del self._cache[next(iter(self._cache))]  # the least recently used
         self._cache[key] = M
+        self._last_key = key
         return M
 
     # ----------------------------------------------------------------- running
@@ -275,9 +309,16 @@ class LtiFilter:
             The outputs at the end of the interval: a view of an internal buffer, valid
             until the next step (copy or ``tolist()`` it to keep it).
         """
-        M = self._cache.get(round(dt / DT_RESOLUTION))
-        if M is None:
-            M = self._build(round(dt / DT_RESOLUTION))
+        key = round(dt / DT_RESOLUTION)
+        if key != self._last_key:
+            M = self._cache.pop(key, None)  # re-inserted below: the most recent entry
+            if M is None:
+                M = self._build(key)
+            else:
+                self._cache[key] = M
+                self._last_key = key
+        else:
+            M = self._cache[key]
         self._zu[:] = u
         np.dot(M, self._z, out=self._o)
         self._zx[:] = self._ox
