@@ -513,9 +513,12 @@ class CablePlant:
         :func:`cdpr.forward.forward_kinematics` (Levenberg-Marquardt, ~0.3 ms). If that
         fails too (counted in ``estimate_failures``) the previous estimate stands.
         """
-        lengths = self.encoder_lengths * (1.0 + self.tensions / self.ea)
-        if self._track(lengths.tolist(), residual_tol):
+        rest = self._rest if self._winch is None else self._winch.lengths
+        measured = [r * (1.0 + t * k) for r, t, k in
+                    zip(rest, self._tensions, self._inv_ea, strict=True)]
+        if self._track(measured, residual_tol):
             return self._estimate.copy()
+        lengths = np.array(measured)
         try:
             sol = forward_kinematics(self.robot, lengths, guess=self._estimate,
                                      residual_tol=residual_tol)
@@ -559,11 +562,14 @@ class CablePlant:
                 worst = max(worst, abs(res))
             A = np.array(rows)
             _, delta, info = _posv(A.dot(A.T), A.dot(resid))
-            if info != 0 or not np.all(np.isfinite(delta)):
+            d = delta.tolist()
+            size = max(abs(v) for v in d)
+            if info != 0 or not math.isfinite(size):
                 return False
-            px, py, pz = px + delta[0], py + delta[1], pz + delta[2]
-            R = matrix_from_rotation_vector(delta[3:]) @ R
-            if float(np.abs(delta).max()) < tol and worst < residual_tol:
+            px, py, pz = px + d[0], py + d[1], pz + d[2]
+            if size >= tol:
+                R = matrix_from_rotation_vector(delta[3:]) @ R
+            elif worst < residual_tol:  # below tol the update is round-off: skip it
                 self._estimate = np.array([px, py, pz, *rpy_from_matrix(R)])
                 self._estimate_rotation = R
                 return True
