@@ -263,6 +263,7 @@ class CablePlant:
         self._estimate = robot.home_pose.copy()
         self._estimate_rotation = np.eye(3)
         self.estimate_failures = 0
+        self.rejected_setpoints = 0
         self.reset()
 
     # ------------------------------------------------------------------ pose helpers
@@ -376,13 +377,22 @@ class CablePlant:
     def step(self, setpoint: CableSetpoint | None = None, target: Target | None = None
              ) -> None:
         """Advance one control period dt; ``None`` holds the last command. ``target``
-        (desired pose and twist) is used by the robust-pid drive only."""
+        (desired pose and twist) is used by the robust-pid drive only. A setpoint with
+        non-finite or missing entries is not applied (the last command holds) and is
+        counted in ``rejected_setpoints``: the loop never sees an exception from here."""
         if setpoint is not None:
-            self._cmd_lengths = np.asarray(setpoint.lengths, dtype=float).tolist()
-            self._cmd_velocities = np.asarray(setpoint.velocities, dtype=float).tolist()
-            if self.drive == "robust-pid":
-                self._ff_tensions = np.asarray(setpoint.tensions, dtype=float)
-                self._set_target(setpoint, target)
+            lengths = np.asarray(setpoint.lengths, dtype=float).tolist()
+            velocities = np.asarray(setpoint.velocities, dtype=float).tolist()
+            tensions = np.asarray(setpoint.tensions, dtype=float)
+            if (len(lengths) != self._n or len(velocities) != self._n
+                    or tensions.shape != (self._n,)
+                    or not math.isfinite(sum(lengths) + sum(velocities) + tensions.sum())):
+                self.rejected_setpoints += 1
+            else:
+                self._cmd_lengths, self._cmd_velocities = lengths, velocities
+                if self.drive == "robust-pid":
+                    self._ff_tensions = tensions
+                    self._set_target(setpoint, target)
         winch = self._winch
         if winch is None:
             self._control_tensions()
@@ -404,12 +414,16 @@ class CablePlant:
     def _set_target(self, setpoint: CableSetpoint, target: Target | None) -> None:
         """Desired pose/twist: ``target`` if given, else FK of the commanded lengths."""
         if target is not None:
-            self._target_pose = np.concatenate([np.asarray(target.position, dtype=float),
-                                                np.asarray(target.rpy, dtype=float)])
-            self._target_twist = np.concatenate([
-                np.asarray(target.velocity, dtype=float),
-                np.asarray(target.angular_velocity, dtype=float)])
-            self._target_rotation = matrix_from_rpy(self._target_pose[3:])
+            pose = np.concatenate([np.asarray(target.position, dtype=float),
+                                   np.asarray(target.rpy, dtype=float)])
+            twist = np.concatenate([np.asarray(target.velocity, dtype=float),
+                                    np.asarray(target.angular_velocity, dtype=float)])
+            if pose.shape != (6,) or twist.shape != (6,) or not math.isfinite(
+                    float(pose.sum() + twist.sum())):
+                self.rejected_setpoints += 1  # keep the previous target
+                return
+            self._target_pose, self._target_twist = pose, twist
+            self._target_rotation = matrix_from_rpy(pose[3:])
             return
         lengths = np.asarray(setpoint.lengths) * (1.0 + self._ff_tensions / self.ea)
         try:

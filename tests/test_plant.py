@@ -377,3 +377,22 @@ def test_estimate_matches_forward_kinematics_while_moving(robot: Robot) -> None:
         assert sim.estimate_failures == 0
     finally:
         sim.close()
+
+
+@pytest.mark.parametrize("drive", DRIVES)
+def test_bad_setpoint_is_held_not_applied(robot: Robot, drive: str) -> None:
+    sim = CablePlant(robot, drive=drive, substeps=2, estimate_every=0)
+    try:
+        sp = _home_setpoint(robot)
+        bad = replace(sp, lengths=np.full(robot.n_cables, np.nan))
+        short = replace(sp, velocities=np.zeros(3))
+        target = Target(robot.home_position, robot.home_rpy)
+        for k in range(300):
+            sim.step(bad if k % 3 == 0 else short if k % 3 == 1 else sp,
+                     Target(np.full(3, np.inf), robot.home_rpy) if k % 2 else target)
+        assert sim.rejected_setpoints >= 200
+        assert sim.h == pytest.approx(5e-4)
+        assert np.abs(sim.true_pose() - robot.home_pose).max() < 1e-6
+        assert np.all(np.isfinite(sim.tensions))
+    finally:
+        sim.close()
