@@ -78,7 +78,8 @@ PARK_MARGIN_S = 0.1
 its park (it stops as soon as the supervisor has)."""
 MEDIAN_TICKS = 200_000
 """Ticks whose stage times are kept for the medians (the means use every tick)."""
-_CHECK_EVERY = 32  # ticks between recorder-queue checks and progress reports
+_CHECK_EVERY = 32
+_FOLD_EVERY = 4096  # ticks between recorder-queue checks and progress reports
 ProgressCallback = Callable[[float, float, float], None]
 """progress(simulated s done, simulated s in total, wall s so far)."""
 
@@ -384,7 +385,8 @@ class ScheduleStats:
     wall_s: float = 0.0
     stage_s: np.ndarray = field(default_factory=lambda: np.zeros(len(STAGES)))
     washout_stage_s: np.ndarray | None = None
-    samples: list[tuple[float, ...]] = field(default_factory=list)
+    loop_p50_s: np.ndarray | None = None
+    washout_p50_s: np.ndarray | None = None
     recorder_wait_s: float = 0.0
     pacing_sleep_s: float = 0.0
     main_cpu_s: float = 0.0
@@ -420,7 +422,23 @@ def run_schedule(loop: RealTimeLoop, source: ReplaySource, t0: float, t_end: flo
     pending = list(estops)
     total = (n - 1) * period
     washout = loop.washout
-    wash_sum: np.ndarray | None = None
+    loop_block: list[tuple[float, ...]] = []  # per-tick stage times, folded every block
+    wash_block: list[tuple[float, ...]] = []
+    kept_loop: list[np.ndarray] = []
+    kept_wash: list[np.ndarray] = []
+    sums: dict[str, np.ndarray] = {}
+
+    def fold() -> None:
+        for name, block, kept in (("loop", loop_block, kept_loop),
+                                  ("washout", wash_block, kept_wash)):
+            if not block:
+                continue
+            arr = np.array(block, dtype=float)
+            sums[name] = sums[name] + arr.sum(axis=0) if name in sums else arr.sum(axis=0)
+            if stats.ticks <= MEDIAN_TICKS:
+                kept.append(arr)
+            block.clear()
+
     gc.collect()
     gc.freeze()  # the loaded session is long-lived: keep it out of the collections
     start = time.perf_counter()
@@ -430,14 +448,10 @@ def run_schedule(loop: RealTimeLoop, source: ReplaySource, t0: float, t_end: flo
             t = t0 + k * period
             source.advance(t)
             timing: LoopTiming = loop.tick(t)
-            if len(stats.stage_s) != len(timing.stages):  # the first tick sizes it
-                stats.stage_s = np.zeros(len(timing.stages))
-            stats.stage_s += timing.stages
+            loop_block.append(timing.stages)
             last = getattr(washout, "last_stage_s", None)
             if last is not None:
-                wash_sum = np.array(last, float) if wash_sum is None else wash_sum + last
-            if k < MEDIAN_TICKS:
-                stats.samples.append((*timing.stages, *(last or ())))
+                wash_block.append(last)
             stats.ticks += 1
             while pending and pending[0][0] <= t:
                 loop.supervisor.estop(t, pending.pop(0)[1])
@@ -453,12 +467,19 @@ def run_schedule(loop: RealTimeLoop, source: ReplaySource, t0: float, t_end: flo
                     stats.recorder_wait_s += _wait_for_writer(recorder)
                 if progress is not None:
                     progress(t - t0, total, time.perf_counter() - start)
+                if len(loop_block) >= _FOLD_EVERY:
+                    fold()
     finally:
         gc.unfreeze()
     stats.wall_s = time.perf_counter() - start
     stats.main_cpu_s = time.thread_time() - cpu_start
+    fold()
     stats.sim_s = stats.ticks * period
-    stats.washout_stage_s = wash_sum
+    if "loop" in sums:
+        stats.stage_s = sums["loop"]
+    stats.washout_stage_s = sums.get("washout")
+    stats.loop_p50_s = np.median(np.vstack(kept_loop), axis=0) if kept_loop else None
+    stats.washout_p50_s = np.median(np.vstack(kept_wash), axis=0) if kept_wash else None
     if progress is not None:
         progress(stats.sim_s, max(total, stats.sim_s), stats.wall_s)
     return stats
@@ -549,8 +570,13 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
     summary = loop.stats.summary(loop.supervisor.events)
     summary.pop("compute_us", None)
     ticks = max(stats.ticks, 1)
-    names = (*STAGES, *getattr(Washout, "STAGE_NAMES", ()))
-    p50 = np.median(np.array(stats.samples), axis=0) if stats.samples else np.zeros(0)
+    p50 = {name: float(v) * 1e6 for name, v in zip(STAGES, stats.loop_p50_s
+                                                    if stats.loop_p50_s is not None else (),
+                                                    strict=False)}
+    if stats.washout_p50_s is not None:
+        p50.update({name: float(v) * 1e6 for name, v in
+                    zip(getattr(Washout, "STAGE_NAMES", ()), stats.washout_p50_s,
+                        strict=False)})
     summary.update({
         "sim_s": stats.sim_s, "wall_s": stats.wall_s,
         "speed_up": stats.sim_s / stats.wall_s if stats.wall_s > 0 else math.inf,
@@ -560,7 +586,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         "washout_us": None if stats.washout_stage_s is None else
         {name: float(s) / ticks * 1e6 for name, s in
          zip(getattr(Washout, "STAGE_NAMES", ()), stats.washout_stage_s, strict=False)},
-        "stage_p50_us": {name: float(v) * 1e6 for name, v in zip(names, p50, strict=False)},
+        "stage_p50_us": p50,
         "recorder_wait_s": stats.recorder_wait_s,
         "cpu_s": {"main": stats.main_cpu_s, "process": process_cpu,
                   "other_threads": max(process_cpu - stats.main_cpu_s, 0.0)},
