@@ -47,7 +47,7 @@ Drives (``drive=``, :mod:`replays.winch` for the first two):
   ``washout.messages.PlatformTarget``); without one, forward kinematics of the commanded
   lengths stretched by the feed-forward tensions, L = L0 (1 + T / EA) (which inverts the
   compensation exactly), and the twist by least squares from the cable velocities
-  (~0.4 ms a step: pass the target). Feed-forward: the setpoint's tensions, through the
+  (~0.55 ms a step: pass the target). Feed-forward: the setpoint's tensions, through the
   structure matrix at the measured pose; the internal forces aim at them as well. Demo
   drive (with the target): 0.32 mm / 0.004 deg, ~0.27 ms a step.
 
@@ -62,7 +62,9 @@ reported. An estimate is a few Gauss-Newton steps from the previous one (~30 us)
 
 Cost: one control step with one substep is a few pybullet calls (stepSimulation 2.7 us,
 the two state reads 4.5 us, two force calls 3 us) plus the cable loop in plain Python
-floats (numpy's per-call cost, 1-3 us, exceeds the arithmetic on 8 cables).
+floats (numpy's per-call cost, 1-3 us, exceeds the arithmetic on 8 cables): ~35 us with
+the servo drive, against 226 us for the numpy version with one force call per cable
+(same trajectory to 1e-15 m; measured in one run on the idle dev box).
 """
 
 from __future__ import annotations
