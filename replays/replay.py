@@ -73,6 +73,8 @@ VEHICLE_TOPIC = "/vehicle/state"
 EVENTS_TOPIC = "/events"
 QUEUE_SIZE = 50_000
 """Recorder queue of a replay (items); the replay waits when it is half full."""
+PHYSICS_DT_S = 1e-3
+"""The plant's physics step at most, s (sub-steps per tick below 1 kHz)."""
 PARK_MARGIN_S = 0.1
 """A replay with recorded e-stops may run this long past the last message (s) to finish
 its park (it stops as soon as the supervisor has)."""
@@ -361,7 +363,10 @@ def _open_recorder(out: str | Path, metadata: dict[str, str], decoder: str,
 def _make_rig(robot: Robot, rate_hz: float, drive: str | None) -> Any:
     from replays.plant import PybulletRig
 
-    kwargs: dict[str, Any] = {"dt": 1.0 / rate_hz}
+    # physics at PHYSICS_DT_S or finer whatever the loop rate (the stiff cables make a
+    # coarser explicit step unstable: at 200 Hz without sub-steps tensions swing 0-1200 N)
+    substeps = max(1, math.ceil(1.0 / (rate_hz * PHYSICS_DT_S) - 1e-9))
+    kwargs: dict[str, Any] = {"dt": 1.0 / rate_hz, "substeps": substeps}
     if drive is not None:
         kwargs["drive"] = drive
     try:
@@ -480,8 +485,8 @@ def run_schedule(loop: RealTimeLoop, source: ReplaySource, t0: float, t_end: flo
     stats.washout_stage_s = sums.get("washout")
     stats.loop_p50_s = np.median(np.vstack(kept_loop), axis=0) if kept_loop else None
     stats.washout_p50_s = np.median(np.vstack(kept_wash), axis=0) if kept_wash else None
-    if progress is not None:
-        progress(stats.sim_s, max(total, stats.sim_s), stats.wall_s)
+    if progress is not None:  # the end (a stop before t_end included): 100 %
+        progress(stats.sim_s, stats.sim_s, stats.wall_s)
     return stats
 
 
@@ -655,7 +660,8 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
     speed : float
         Simulated seconds per wall second; ``math.inf``: as fast as it goes.
     rate_hz : float, optional
-        Loop rate (default: the recorded one, else 1000 Hz); the plant steps at 1 / rate.
+        Loop rate (default: the recorded one, else 1000 Hz); the plant advances 1 / rate
+        per tick, its physics in sub-steps of at most :data:`PHYSICS_DT_S`.
     drive : str, optional
         The plant's winch drive model (:class:`replays.plant.PybulletRig` ``drive``).
     allow_truncated : bool

@@ -136,11 +136,15 @@ def test_from_vehicle_gives_the_raw_replay(replayed: tuple[dict[str, Any], Path]
     assert read_metadata(out)["cablesim"]["input_source"] == "vehicle"
 
 
-def test_speed_paces_to_the_wall_clock() -> None:
-    """speed s: the replay sleeps so that simulated time runs at most s x wall time."""
+def test_speed_paces_to_the_wall_clock(vrms8: Robot) -> None:
+    """speed s: the replay sleeps so that simulated time runs at most s x wall time. At a
+    200 Hz loop the plant sub-steps its physics (1 ms): the cables stay taut and within
+    limits (a 5 ms explicit step swings them 0-1200 N)."""
     summary = replay_session(FIXTURE, rate_hz=200.0, speed=8.0)
     assert summary["wall_s"] >= summary["sim_s"] / 8.0 - 0.01
     assert summary["speed_up"] <= 8.0 * 1.01
+    assert vrms8.tension_min.min() < summary["plant_tension_min_n"]
+    assert summary["plant_tension_max_n"] < vrms8.tension_max.max()
 
 
 def test_replay_source_releases_each_packet_once_in_receive_order() -> None:
