@@ -116,8 +116,9 @@ class LtiFilter:
     Notes
     -----
     Per step: write u[k+1] into the preallocated vector ``z = [x; u[k]; u[k+1]]`` and take
-    ``[x[k+1]; y[k+1]] = M(dt) z`` with
-    ``M = [[Phi, Gamma0, Gamma1], [C Phi, C Gamma0, C Gamma1 + D]]`` (see the module notes).
+    ``[x[k+1]; u[k+1]; 0; y[k+1]] = M(dt) z`` into the other of two buffers (whose head is
+    the next step's z) with ``M = [[Phi, Gamma0, Gamma1], [0, 0, I], [0, 0, 0],
+    [C Phi, C Gamma0, C Gamma1 + D]]`` (see the module notes).
     """
 
     def __init__(self, A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike) -> None:
@@ -131,11 +132,14 @@ class LtiFilter:
             raise ValueError(f"inconsistent state-space shapes A {self.A.shape}, "
                              f"B {self.B.shape}, C {self.C.shape}, D {self.D.shape}")
         self.n_states, self.n_inputs, self.n_outputs = n, m, p
-        self._z = np.zeros(n + 2 * m)
-        # views for the hot path: state, previous input, new input; output buffer
-        self._zx, self._zp, self._zu = self._z[:n], self._z[n:n + m], self._z[n + m:]
-        self._o = np.zeros(n + p)
-        self._ox, self._oy = self._o[:n], self._o[n:]
+        # two buffers [x; u[k]; u[k+1]; y], swapped every step: the product of one writes the
+        # other's [x[k+1]; u[k+1]; 0; y[k+1]], so a step is one write and one product
+        self._bufs = []
+        for _ in range(2):
+            buf = np.zeros(n + 2 * m + p)
+            self._bufs.append((buf, buf[:n + 2 * m], buf[n + m:n + 2 * m], buf[n + 2 * m:]))
+        self._cur = 0
+        self._z = self._bufs[0][1]  # [x; u[k]; u[k+1]] of the current buffer
         self._cache: dict[int, FloatArray] = {}
         self._last_key: int | None = None  # the most recently used cache key
         self._powers: list[FloatArray] = []  # expm(X 2^j us), j = 0, 1, ...
@@ -206,7 +210,8 @@ class LtiFilter:
     # ----------------------------------------------------------------- sampling
 
     def discrete(self, dt: float) -> FloatArray:
-        """The step matrix ``M(dt)`` of shape (n + p, n + 2 m), cached per dt (1 us).
+        """The step matrix ``M(dt)`` of shape (n + 2 m + p, n + 2 m), cached per dt (1 us):
+        rows ``[x[k+1]; u[k+1]; 0 (m); y[k+1]]`` of ``[x[k]; u[k]; u[k+1]]``.
 
         Parameters
         ----------
@@ -256,7 +261,9 @@ class LtiFilter:
         step = np.hstack([Phi, G0, G1])
         out = self.C @ step
         out[:, n + m:] += self.D
-        M = np.ascontiguousarray(np.vstack([step, out]))
+        copy = np.zeros((2 * m, n + 2 * m))  # u[k+1] moves to u[k]; the new-input slot is 0
+        copy[:m, n + m:] = np.eye(m)
+        M = np.ascontiguousarray(np.vstack([step, copy, out]))
         if len(self._cache) >= CACHE_SIZE:
             del self._cache[next(iter(self._cache))]  # the least recently used
         self._cache[key] = M
@@ -319,11 +326,13 @@ class LtiFilter:
                 self._last_key = key
         else:
             M = self._cache[key]
-        self._zu[:] = u
-        np.dot(M, self._z, out=self._o)
-        self._zx[:] = self._ox
-        self._zp[:] = self._zu
-        return self._oy
+        cur = self._cur
+        self._bufs[cur][2][:] = u
+        nxt = self._bufs[1 - cur]
+        np.dot(M, self._z, out=nxt[0])
+        self._cur = 1 - cur
+        self._z = nxt[1]
+        return nxt[3]
 
     def output(self) -> FloatArray:
         """y for the current state and the last input, without stepping."""

@@ -111,7 +111,6 @@ UNIT_TOLERANCE = 0.05
 
 GAME_TO_WORLD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 """Game world (x, y up, z) -> right-handed z-up world (z, x, y)."""
-_UP = np.array([0.0, 0.0, GRAVITY])
 
 
 def parse_header(datagram: bytes) -> tuple[Any, ...]:
@@ -175,18 +174,35 @@ def body_matrix(forward: tuple[int, int, int], right: tuple[int, int, int]) -> F
     DecodeError
         If the vectors are not (nearly) orthogonal unit vectors.
     """
-    f = GAME_TO_WORLD @ np.asarray(forward, dtype=float) / 32767.0
-    r = GAME_TO_WORLD @ np.asarray(right, dtype=float) / 32767.0
-    nf, nr = math.sqrt(f @ f), math.sqrt(r @ r)
+    ex, ey, ez = body_axes(forward, right)
+    return np.array(((ex[0], ey[0], ez[0]), (ex[1], ey[1], ez[1]), (ex[2], ey[2], ez[2])))
+
+
+Vec3 = tuple[float, float, float]
+
+
+def body_axes(forward: tuple[int, int, int], right: tuple[int, int, int],
+              ) -> tuple[Vec3, Vec3, Vec3]:
+    """The columns (body x, y, z in the world) of :func:`body_matrix`, as floats."""
+    # GAME_TO_WORLD @ v = (v_z, v_x, v_y); scalar maths (one 3x3 per packet: numpy's
+    # per-call overhead, np.cross ~45 us here, would dominate the decode)
+    fx, fy, fz = forward[2] / 32767.0, forward[0] / 32767.0, forward[1] / 32767.0
+    rx, ry, rz = right[2] / 32767.0, right[0] / 32767.0, right[1] / 32767.0
+    nf = math.sqrt(fx * fx + fy * fy + fz * fz)
+    nr = math.sqrt(rx * rx + ry * ry + rz * rz)
+    fr = fx * rx + fy * ry + fz * rz
     if abs(nf - 1.0) > UNIT_TOLERANCE or abs(nr - 1.0) > UNIT_TOLERANCE \
-            or abs(f @ r) > UNIT_TOLERANCE:
+            or abs(fr) > UNIT_TOLERANCE:
         raise DecodeError(f"F1 Motion: forward/right are not orthonormal (|f| = {nf:.3f}, "
-                          f"|r| = {nr:.3f}, f.r = {f @ r:.3f})")
-    ex = f / nf
-    ey = -r - (ex @ -r) * ex
-    ey /= math.sqrt(ey @ ey)
-    ez = np.cross(ex, ey)
-    return np.column_stack([ex, ey, ez])
+                          f"|r| = {nr:.3f}, f.r = {fr:.3f})")
+    ex = (fx / nf, fy / nf, fz / nf)
+    d = ex[0] * -rx + ex[1] * -ry + ex[2] * -rz  # ex . (-r)
+    ey = (-rx - d * ex[0], -ry - d * ex[1], -rz - d * ex[2])
+    ne = math.sqrt(ey[0] * ey[0] + ey[1] * ey[1] + ey[2] * ey[2])
+    ey = (ey[0] / ne, ey[1] / ne, ey[2] / ne)
+    ez = (ex[1] * ey[2] - ex[2] * ey[1], ex[2] * ey[0] - ex[0] * ey[2],
+          ex[0] * ey[1] - ex[1] * ey[0])
+    return ex, ey, ez
 
 
 def log_rotation(R: FloatArray) -> FloatArray:
@@ -259,30 +275,36 @@ class F1Decoder:
         floats = m[0:6] + m[12:18]
         if not math.isfinite(sum(floats)):
             raise DecodeError(f"F1 Motion: non-finite value in car {car}")
-        R = body_matrix(m[6:9], m[9:12])
+        axes = body_axes(m[6:9], m[9:12])
+        ex, ey, ez = axes
+        R = np.array(((ex[0], ey[0], ez[0]), (ex[1], ey[1], ez[1]), (ex[2], ey[2], ez[2])))
         g_lat, g_lon, g_vert, yaw, pitch, roll = m[12:18]
-        specific_force = GRAVITY * np.array([g_lon, g_lat, g_vert]) + R.T @ _UP
-        velocity = R.T @ (GAME_TO_WORLD @ np.array(m[3:6], dtype=float))
-        position = GAME_TO_WORLD @ np.array(m[0:3], dtype=float)
+        # R^T (0, 0, g) and R^T v, written out (GAME_TO_WORLD @ v = (v_z, v_x, v_y))
+        specific_force = (GRAVITY * g_lon + ex[2] * GRAVITY, GRAVITY * g_lat + ey[2] * GRAVITY,
+                          GRAVITY * g_vert + ez[2] * GRAVITY)
+        velocity = _to_body(axes, (m[5], m[3], m[4]))
+        speed = math.sqrt(velocity[0] * velocity[0] + velocity[1] * velocity[1]
+                          + velocity[2] * velocity[2])
         derived = ["specific_force"]
         extra: dict[str, Any] = {
-            "speed": math.sqrt(velocity @ velocity), "g_lat": g_lat, "g_lon": g_lon,
+            "speed": speed, "g_lat": g_lat, "g_lon": g_lon,
             "g_vert": g_vert, "game_rpy": (roll, pitch, yaw), "frame": header[8],
             "packet_format": fmt, "session_uid": uid, "car_index": car,
         }
-        omega, src = self._angular_velocity(R, uid, t_session)
+        omega, src = self._angular_velocity(R, axes, uid, t_session)
         if src != "motion_ex":
             derived.append("angular_velocity")
         extra["angular_velocity_source"] = src
         extra["derived"] = derived
         self._prev = (uid, t_session, R)
-        if not (np.isfinite(specific_force).all() and np.isfinite(velocity).all()
-                and np.isfinite(omega).all() and math.isfinite(extra["speed"])):
+        if not math.isfinite(sum(specific_force) + sum(velocity) + sum(omega) + speed):
             raise DecodeError("F1 Motion: values overflow in the conversion")
-        return VehicleState(t_recv=t_recv, specific_force=specific_force,
-                            angular_velocity=omega, source=SOURCE, t_game=float(t_session),
-                            seq=header[9], rpy=rpy_from_matrix(R), velocity=velocity,
-                            position=position, extra=extra)
+        return VehicleState(t_recv=t_recv, specific_force=np.array(specific_force),
+                            angular_velocity=np.array(omega), source=SOURCE,
+                            t_game=float(t_session), seq=header[9], rpy=rpy_from_matrix(R),
+                            velocity=np.array(velocity),
+                            position=np.array((float(m[2]), float(m[0]), float(m[1]))),
+                            extra=extra)
 
     def _store_motion_ex(self, datagram: bytes, fmt: int, uid: int, t_session: float) -> None:
         expected = MOTION_EX_SIZES[fmt]
@@ -294,16 +316,23 @@ class F1Decoder:
             raise DecodeError("F1 MotionEx: non-finite value")
         self._ex = (uid, t_session, block)
 
-    def _angular_velocity(self, R: FloatArray, uid: int,
-                          t_session: float) -> tuple[FloatArray, str]:
+    def _angular_velocity(self, R: FloatArray, axes: tuple[Vec3, Vec3, Vec3], uid: int,
+                          t_session: float) -> tuple[Sequence[float], str]:
         if self._ex is not None:
             ex_uid, ex_t, block = self._ex
             if ex_uid == uid and abs(t_session - ex_t) <= MOTION_EX_MAX_AGE:
-                omega_world = GAME_TO_WORLD @ np.array(block[4:7], dtype=float)
-                return R.T @ omega_world, "motion_ex"
+                return _to_body(axes, (block[6], block[4], block[5])), "motion_ex"
         if self._prev is not None:
             prev_uid, prev_t, R_prev = self._prev
             dt = t_session - prev_t
             if prev_uid == uid and 0.0 < dt <= MAX_DERIVE_DT:
-                return log_rotation(R_prev.T @ R) / dt, "orientation"
-        return np.zeros(3), "none"
+                return (log_rotation(R_prev.T @ R) / dt).tolist(), "orientation"
+        return (0.0, 0.0, 0.0), "none"
+
+
+def _to_body(axes: tuple[Vec3, Vec3, Vec3], v: Sequence[float]) -> Vec3:
+    """R^T v for R with columns ``axes`` (world -> body)."""
+    ex, ey, ez = axes
+    return (ex[0] * v[0] + ex[1] * v[1] + ex[2] * v[2],
+            ey[0] * v[0] + ey[1] * v[1] + ey[2] * v[2],
+            ez[0] * v[0] + ez[1] * v[1] + ez[2] * v[2])
