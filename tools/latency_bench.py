@@ -232,7 +232,8 @@ def live_has_option(option: str) -> bool:
 
 
 def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrms8",
-                 progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+                 progress: Callable[[str], None] | None = None,
+                 wake_min_spacing: float = 0.25) -> dict[str, Any]:
     """One scenario: start rig probe, bridge and sender; return its result row."""
     say = progress or (lambda text: None)
     in_port, rig_port = (free_udp_port() if sc.transport == "udp" else free_tcp_port(),
@@ -246,7 +247,7 @@ def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrm
     cmd = ["-m", "bridge", "live", "--robot", robot, "--listen", listen, "--format", "native",
            "--rig", rig_url, "--json", "--quiet"]
     if sc.mode == "wake":
-        cmd.append("--wake-on-input")
+        cmd += ["--wake-on-input", "--wake-min-spacing", f"{wake_min_spacing:g}"]
     if sc.record:
         cmd += ["--record", str(workdir / f"{sc.name}.mcap")]
     rig = live = sender = None
@@ -479,11 +480,13 @@ def plot_histograms(rows: list[dict[str, Any]], path: Path,
 def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
               modes: Sequence[str] = MODES, robot: str = "vrms8", out_dir: Path | None = None,
               plot: Path | None = None, floor: bool = True, baseline: bool = True,
-              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+              progress: Callable[[str], None] | None = None,
+              wake_min_spacing: float = 0.25) -> dict[str, Any]:
     """The whole benchmark; returns the JSON-ready result (module docstring)."""
     if not (0.5 <= duration <= 600.0):
         raise ValueError(f"--duration must be within 0.5-600 s per scenario, got {duration}")
     plan = scenarios(bases, modes)
+    load_start = os.getloadavg()[0]  # a shared machine: say how busy it was
     say = progress or (lambda text: None)
     rows: list[dict[str, Any]] = []
     skipped: list[dict[str, str]] = []
@@ -495,7 +498,8 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
                 skipped.append({"name": sc.name, "reason": "cablesim live has no --record"})
                 continue
             rows.append(run_scenario(sc, duration, Path(tmp), robot,
-                                     lambda text, i=i: say(f"[{i}/{len(plan)}] {text}")))
+                                     lambda text, i=i: say(f"[{i}/{len(plan)}] {text}"),
+                                     wake_min_spacing))
         if floor:
             say("floor: bare UDP echo on loopback")
             result["floor_us"] = measure_floor(1000 if duration < 5.0 else 3000)
@@ -526,6 +530,9 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
     result["skipped"] = skipped
     result["config"] = {
         "duration_s": duration, "robot": robot, "modes": list(modes),
+        "wake_min_spacing_periods": wake_min_spacing,
+        "load_average_1min": {"start": load_start, "end": os.getloadavg()[0]},
+        "cpus": os.cpu_count(),
         "clock": "time.monotonic (CLOCK_MONOTONIC, shared by all processes of a Linux host)",
         "matching": "latency = arrival of the first setpoint whose rig-protocol-v2 input_seq "
                     "is the packet's sequence number - the packet's send time",
@@ -559,6 +566,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot", help="histogram PNG (default OUT/latency_hist.png)")
     parser.add_argument("--no-floor", action="store_true", help="skip the UDP echo floor")
     parser.add_argument("--no-baseline", action="store_true", help="skip the SLSQP baseline")
+    parser.add_argument("--wake-min-spacing", type=float, default=0.25, metavar="PERIODS",
+                        help="the wake mode's least tick spacing (live --wake-min-spacing)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -576,7 +585,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     try:
         result = run_bench(args.duration, bases, modes, args.robot, Path(args.out),
                            Path(args.plot) if args.plot else None, not args.no_floor,
-                           not args.no_baseline, progress)
+                           not args.no_baseline, progress, args.wake_min_spacing)
     except (BenchError, subprocess.TimeoutExpired) as exc:
         if progress is not None:
             sys.stderr.write("\n")

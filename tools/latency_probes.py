@@ -5,7 +5,8 @@ Run as ``python -m tools.latency_probes ROLE ...``, each in its own process:
 ``sender``
     The stand-in game: the synthetic drive (``bridge.synthetic``) in the native format
     (``docs/native_protocol.md``), one datagram every 1 / rate s over UDP (``udp://``) or
-    a ZeroMQ PUSH socket (``zmq+push://``). Packet k carries sequence number k (1, 2, ...)
+    a ZeroMQ PUSH socket (``zmq+push://``); above :data:`SPIN_MAX_HZ` the packets due
+    since the last wake-up go out together. Packet k carries sequence number k (1, 2, ...)
     and, as its timestamp field, the send time ``t_send = time.monotonic()`` taken just
     before the send call; the log (``seq``, ``t_send``, send errors) is an ``.npz``.
 ``rig``
@@ -42,6 +43,9 @@ STAMP_OFFSET = 12
 """Byte offset of the native packet's f64 timestamp (here: the send time, s)."""
 SPIN_S = 2e-4
 """The sender sleeps until this long before a packet is due, then spins."""
+SPIN_MAX_HZ = 2000.0
+"""Above this rate the sender only sleeps and then sends all packets due (a 10 kHz flood
+arrives in bursts of one to a few packets, without the sender spinning a whole core)."""
 
 
 def _host_port(url: str, schemes: tuple[str, ...]) -> tuple[str, str, int]:
@@ -94,6 +98,7 @@ def run_sender(url: str, rate_hz: float, duration: float, log: str) -> int:
             push.send(data, zmq.NOBLOCK)
 
     period = 1.0 / rate_hz
+    spin = rate_hz <= SPIN_MAX_HZ
     start = clock() + 0.01
     k = 0
     while k < n_max:
@@ -101,10 +106,13 @@ def run_sender(url: str, rate_hz: float, duration: float, log: str) -> int:
         now = clock()
         if now - start >= duration:
             break
-        if due - now > SPIN_S:
-            time.sleep(due - now - SPIN_S)
-        while clock() < due:
-            pass
+        if spin:
+            if due - now > SPIN_S:
+                time.sleep(due - now - SPIN_S)
+            while clock() < due:
+                pass
+        elif due > now:  # a flood: sleep, then send every packet due (no core spinning)
+            time.sleep(due - now)
         data = packets[k % len(packets)]
         seq = k + 1
         pack_into("<I", data, SEQ_OFFSET, seq)
