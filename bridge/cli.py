@@ -327,8 +327,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="FILE.mcap", help="record the session to this MCAP "
                    "file (finished on --duration, SIGINT or SIGTERM)")
     p.add_argument("--wake-on-input", action="store_true", help="start a tick as soon as "
-                   "a packet arrives (ticks at most 4x --rate) instead of at the next "
-                   "fixed tick: about half a period less latency")
+                   "a packet arrives instead of at the next fixed tick: about half a "
+                   "period less latency")
+    p.add_argument("--wake-min-spacing", type=float, default=0.25, metavar="PERIODS",
+                   help="with --wake-on-input: least time between tick starts, in loop "
+                   "periods (default 0.25: a flood ticks at most 4x --rate)")
     p.add_argument("--allow-remote", action="store_true",
                    help="allow listening on a non-loopback address")
     p.add_argument("--allow-source", action="append",

@@ -160,7 +160,7 @@ def run_live(robot: Robot, args: Any) -> int:
                       args.rate, args.method, args.feedback, args.allow_remote,
                       args.allow_source)
     if getattr(args, "wake_on_input", False):  # H4: tick as soon as a packet arrives
-        loop.enable_wake_on_input()
+        loop.enable_wake_on_input(getattr(args, "wake_min_spacing", 0.25))
     recorder = None
     control = None
     try:
