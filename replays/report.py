@@ -255,7 +255,8 @@ def summarize(data: SessionData, robot: Robot, wall_s: float | None = None
     if target_objs and state_objs:
         metrics = evaluate(state_objs, target_objs, head_offset=head, robot=robot)
         summary["cueing"] = json_ready(metrics.as_dict())
-        cues = _cue_signals(state_objs, target_objs, head)
+        step = max(1, math.ceil(len(target_objs) / MAX_PLOT_POINTS))  # a plot's worth
+        cues = _cue_signals(state_objs, target_objs[::step], head)
     arrays = {"targets": targets, "rig": rig, "setpoints": setp, "timing": timing,
               "compute": compute, "cues": cues, "t0": data.t_first}
     return summary, arrays
