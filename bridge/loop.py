@@ -104,20 +104,30 @@ class Recorder(Protocol):
     def record(self, topic: str, t: float, obj: object) -> None: ...
 
 
-class Ring:
-    """A bounded window of floats (s) without per-sample objects (``array('d')``)."""
+class StageTable:
+    """A bounded window of per-tick rows of floats (s), one column per name, in one flat
+    ``array('d')`` (one slice write per tick, no per-sample objects), plus each column's
+    all-time maximum."""
 
-    __slots__ = ("_buf", "_i", "_n", "size")
+    __slots__ = ("_buf", "_i", "_n", "maxima", "names", "size")
 
-    def __init__(self, size: int = WINDOW_TICKS) -> None:
+    def __init__(self, names: tuple[str, ...], size: int = WINDOW_TICKS) -> None:
+        self.names = names
         self.size = size
-        self._buf = array("d", bytes(8 * size))
+        self._buf = array("d", bytes(8 * size * len(names)))
         self._i = 0
         self._n = 0
+        self.maxima = [0.0] * len(names)
 
-    def append(self, value: float) -> None:
+    def append(self, row: tuple[float, ...]) -> None:
+        """One tick's values, in :attr:`names` order (a shorter row fills the first ones)."""
+        k = len(self.names)
         i = self._i
-        self._buf[i] = value
+        self._buf[i * k:i * k + len(row)] = array("d", row)
+        maxima = self.maxima
+        for j, value in enumerate(row):
+            if value > maxima[j]:
+                maxima[j] = value
         self._i = 0 if i + 1 == self.size else i + 1
         if self._n < self.size:
             self._n += 1
@@ -125,19 +135,20 @@ class Ring:
     def __len__(self) -> int:
         return self._n
 
-    def values(self) -> np.ndarray:
-        """The samples held (order not kept)."""
-        return np.frombuffer(self._buf, dtype=np.float64, count=self._n).copy()
+    def column(self, name: str) -> np.ndarray:
+        """The samples of one column held now (order not kept)."""
+        k = len(self.names)
+        table = np.frombuffer(self._buf, dtype=np.float64, count=self._n * k)
+        return table.reshape(self._n, k)[:, self.names.index(name)].copy()
 
-
-def percentiles_us(ring: Ring, max_s: float | None = None) -> dict[str, float]:
-    """p50 / p99 / max (us) of a window; ``max`` is ``max_s`` if larger (the all-time max)."""
-    v = ring.values()
-    if v.size == 0:
-        return {"p50": 0.0, "p99": 0.0, "max": 0.0 if max_s is None else max_s * 1e6}
-    p50, p99 = np.percentile(v, [50, 99])
-    top = float(v.max()) if max_s is None else max(float(v.max()), max_s)
-    return {"p50": float(p50) * 1e6, "p99": float(p99) * 1e6, "max": top * 1e6}
+    def percentiles_us(self, name: str) -> dict[str, float]:
+        """p50 / p99 over the window and the all-time max of a column, us."""
+        v = self.column(name)
+        top = self.maxima[self.names.index(name)] * 1e6
+        if v.size == 0:
+            return {"p50": 0.0, "p99": 0.0, "max": top}
+        p50, p99 = np.percentile(v, [50, 99])
+        return {"p50": float(p50) * 1e6, "p99": float(p99) * 1e6, "max": top}
 
 
 class NullRecorder:
@@ -172,12 +183,19 @@ class LoopStats:
     compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=WINDOW_TICKS))
     compute_max_s: float = 0.0
     last_error: str = ""
-    stage_s: dict[str, Ring] = field(default_factory=dict)
-    stage_max_s: dict[str, float] = field(default_factory=dict)
-    late_s: Ring = field(default_factory=Ring)
-    late_max_s: float = 0.0
+    # per tick: the 5 STAGES, the jitter (late_s), then the washout's parts if reported
+    stages: StageTable = field(default_factory=lambda: StageTable(
+        (*STAGES, "jitter", *WASHOUT_PARTS)))
+    washout_parts: bool = False
     input_ticks: int = 0
     wake_on_input: bool = False
+
+    def _stages_us(self) -> dict[str, dict[str, float]]:
+        """The summary's stages (:data:`DETAIL_STAGES`; the washout's parts only when the
+        washout reports them) -> p50 / p99 / max, us."""
+        column = {"setpoint": "cdpr", "publish": "rig"}
+        return {name: self.stages.percentiles_us(column.get(name, name))
+                for name in DETAIL_STAGES if self.washout_parts or name not in WASHOUT_PARTS}
 
     def summary(self, events: list[Event]) -> dict[str, Any]:
         """JSON-ready summary (SI units)."""
@@ -200,9 +218,8 @@ class LoopStats:
                            "p99": float(np.percentile(compute, 99)) * 1e6,
                            "max": max(float(compute.max()), self.compute_max_s) * 1e6,
                            "window_ticks": len(self.compute_s)},
-            "stages_us": {name: percentiles_us(ring, self.stage_max_s.get(name))
-                          for name, ring in self.stage_s.items()},
-            "jitter_us": percentiles_us(self.late_s, self.late_max_s),
+            "stages_us": self._stages_us(),
+            "jitter_us": self.stages.percentiles_us("jitter"),
             "wake_on_input": self.wake_on_input,
             "input_ticks": self.input_ticks,
             "limits": dict(self.limits),
@@ -328,11 +345,8 @@ class RealTimeLoop:
             self.enable_wake_on_input(wake_min_spacing, dt_quantum_s)
         self._note_input = getattr(rig, "note_input", None)
         self._noted: VehicleState | None = None
-        self._parts = getattr(washout, "last_stage_s", None) is not None
-        for name in DETAIL_STAGES if self._parts else \
-                tuple(s for s in DETAIL_STAGES if s not in WASHOUT_PARTS):
-            self.stats.stage_s[name] = Ring()
-            self.stats.stage_max_s[name] = 0.0
+        self._parts = hasattr(washout, "last_stage_s")
+        self.stats.washout_parts = self._parts
         self.state: VehicleState | None = None
         self.target: PlatformTarget | None = None
         self.setpoint: CableSetpoint | None = None
@@ -466,22 +480,12 @@ class RealTimeLoop:
             s.limits.update(target.limited)
 
     def _account_stages(self, timing: LoopTiming) -> None:
-        s = self.stats
-        rings, tops = s.stage_s, s.stage_max_s
-        decode, washout, cdpr, rig, record = timing.stages
-        values = [("decode", decode), ("washout", washout), ("setpoint", cdpr),
-                  ("publish", rig), ("record", record)]
+        row = (*timing.stages, timing.late_s)
         if self._parts:
             parts = getattr(self.washout, "last_stage_s", None)
             if parts is not None and len(parts) == len(WASHOUT_PARTS):
-                values.extend(zip(WASHOUT_PARTS, parts, strict=True))
-        for name, value in values:
-            rings[name].append(value)
-            if value > tops[name]:
-                tops[name] = value
-        s.late_s.append(timing.late_s)
-        if timing.late_s > s.late_max_s:
-            s.late_max_s = timing.late_s
+                row = (*row, *parts)
+        self.stats.stages.append(row)
 
     # ------------------------------------------------------------------ scheduling
 
