@@ -237,7 +237,7 @@ class ClassicalWashout:
             roll_t, pitch_t = self._th
             droll_t, dpitch_t = self._om
             aroll_t, apitch_t = self._al
-        p = np.array((y[0], y[3], y[6]))
+        p = (y[0], y[3], y[6])
         v = np.array((y[1], y[4], y[7]))
         a = np.array((y[2], y[5], y[8]))
         rpy = (roll_t + y[13], pitch_t + y[16], y[19])

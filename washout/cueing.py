@@ -26,10 +26,11 @@ from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from cdpr.robot import Robot
 from cdpr.rotation import (
+    _rates_from_rpy_rates,
     angular_rates_from_rpy_rates,
     matrix_from_rpy,
     quaternion_from_matrix,
@@ -158,19 +159,24 @@ class TargetBuilder:
         self.home_rpy = np.array(robot.home_rpy, dtype=float)
         self._Rh = matrix_from_rpy(self.home_rpy)
         self._level = not bool(np.any(self.home_rpy))
+        self._home = tuple(self.home_position.tolist())
         self._zero = np.zeros(3)
         self.home = self.build(0.0, self._zero, self._zero, self._zero, (0.0, 0.0, 0.0),
                                (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), ())
 
-    def build(self, t: float, p: FloatArray, v: FloatArray, a: FloatArray,
+    def build(self, t: float, p: Sequence[float], v: ArrayLike, a: ArrayLike,
               rpy: tuple[float, float, float], rate: tuple[float, float, float],
               acc: tuple[float, float, float], limited: tuple[str, ...]) -> PlatformTarget:
         """The target for cue position p, velocity v, acceleration a (3, m, m/s, m/s^2,
-        vehicle-aligned platform axes) and cue angles, angle rates and their derivatives."""
-        omega, alpha = angular_rates_from_rpy_rates(rpy, rate, acc)
+        vehicle-aligned platform axes; v and a are kept as given when ndarrays) and cue
+        angles, angle rates and their derivatives."""
         if self._level:
-            return PlatformTarget(t, self.home_position + p, np.array(rpy),
-                                  quaternion_from_rpy(*rpy), v, omega, a, alpha, limited)
+            om, al = _rates_from_rpy_rates(rpy[1], rpy[2], rate, acc)
+            h = self._home
+            return PlatformTarget(t, np.array((h[0] + p[0], h[1] + p[1], h[2] + p[2])),
+                                  np.array(rpy), quaternion_from_rpy(*rpy), np.asarray(v),
+                                  np.array(om), np.asarray(a), np.array(al), limited)
+        omega, alpha = angular_rates_from_rpy_rates(rpy, rate, acc)
         Rh = self._Rh
         R = Rh @ matrix_from_rpy(rpy)
         return PlatformTarget(t, self.home_position + Rh @ p, rpy_from_matrix(R),

@@ -10,7 +10,6 @@ stage that acted (the sanitizer's "nan", "clamp", "spike", "stale" too).
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from pathlib import Path
 from time import perf_counter
 
@@ -94,7 +93,11 @@ class Washout:
         k0, q0 = limiter.kinematics_s, limiter.tensions_s
         target = limiter.apply(cue, dt)
         if acted:
-            target = replace(target, limited=tuple(dict.fromkeys(target.limited + acted)))
+            tg = target  # dataclasses.replace costs ~10 us a call; the constructor ~1 us
+            target = PlatformTarget(tg.t, tg.position, tg.rpy, tg.quaternion, tg.velocity,
+                                    tg.angular_velocity, tg.acceleration,
+                                    tg.angular_acceleration,
+                                    tuple(dict.fromkeys(tg.limited + acted)))
         c3 = perf_counter()
         kin, ten = limiter.kinematics_s - k0, limiter.tensions_s - q0
         self.last_stage_s = (c1 - c0, c2 - c1, c3 - c2 - kin - ten, kin, ten)

@@ -151,7 +151,7 @@ class PoseMapping:
         lim, acted = self._limit((roll, pitch, *hp.tolist()))
         y = self._lp.step(lim, dt).tolist()  # per axis: value, rate, acceleration
         self._t += dt
-        p = np.array((0.0, y[12], y[9]))
+        p = (0.0, y[12], y[9])
         v = np.array((0.0, y[13], y[10]))
         a = np.array((0.0, y[14], y[11]))
         target = self._builder.build(self._t, p, v, a, (y[0], y[3], y[6]),
