@@ -385,14 +385,16 @@ class CablePlant:
         if setpoint is not None:
             lengths = np.asarray(setpoint.lengths, dtype=float).tolist()
             velocities = np.asarray(setpoint.velocities, dtype=float).tolist()
-            tensions = np.asarray(setpoint.tensions, dtype=float)
-            if (len(lengths) != self._n or len(velocities) != self._n
-                    or tensions.shape != (self._n,)
-                    or not math.isfinite(sum(lengths) + sum(velocities) + tensions.sum())):
+            check = sum(lengths) + sum(velocities)
+            pid = self.drive == "robust-pid"
+            if pid:
+                tensions = np.asarray(setpoint.tensions, dtype=float)
+                check += float(tensions.sum()) if tensions.shape == (self._n,) else math.nan
+            if len(lengths) != self._n or len(velocities) != self._n or not math.isfinite(check):
                 self.rejected_setpoints += 1
             else:
                 self._cmd_lengths, self._cmd_velocities = lengths, velocities
-                if self.drive == "robust-pid":
+                if pid:
                     self._ff_tensions = tensions
                     self._set_target(setpoint, target)
         winch = self._winch
