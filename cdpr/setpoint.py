@@ -91,6 +91,7 @@ class SetpointGenerator:
         home = inverse_kinematics_rotation(robot, robot.home_position,
                                            matrix_from_rpy(robot.home_rpy))
         self.home_lengths = home.lengths.copy()
+        self._planar = robot.dof != 6
 
     def reset(self) -> None:
         """Forget the previous tensions (the QP continuity term)."""
@@ -116,7 +117,10 @@ class SetpointGenerator:
             geo, sol = solved
         A = geo.structure_matrix
         twist = np.concatenate([velocity, angular_velocity])
-        velocities = -(self.robot.reduce_vector(twist) @ A)
+        if self._planar:
+            twist = self.robot.reduce_vector(twist)
+        np.negative(twist, out=twist)  # l_dot = (-twist) A: the same numbers as -(twist A)
+        velocities = twist.dot(A)
         lengths = geo.lengths / (1.0 + sol.tensions * self._inv_ea)
         angles = (lengths - self.home_lengths) / self._kc
         return CableSetpoint(float(t), lengths, velocities, np.asarray(sol.tensions), angles,

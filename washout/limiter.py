@@ -58,6 +58,7 @@ from cdpr.tension import TensionDistributor, TensionSolution
 from washout.messages import PlatformTarget
 
 FloatArray = NDArray[np.float64]
+_F64 = np.dtype(np.float64)  # compared by identity in the hot path (5x cheaper than ==)
 
 DT_MIN = 1e-4
 """Smallest step the limiter integrates, s (a dt of 0 or below is clamped to this)."""
@@ -722,7 +723,7 @@ def _is_finite_scalar(value: object) -> bool:
 
 def _vec(value: object, n: int) -> list[float]:
     """``value`` as n floats; anything malformed becomes NaN (held or zeroed downstream)."""
-    if type(value) is np.ndarray and value.shape == (n,) and value.dtype == np.float64:
+    if type(value) is np.ndarray and value.shape == (n,) and value.dtype is _F64:
         return value.tolist()
     try:
         return np.asarray(value, dtype=float).reshape(n).tolist()

@@ -35,6 +35,7 @@ from cdpr.rotation import wrap_angle
 from washout.messages import AT_REST_SPECIFIC_FORCE, VehicleState
 
 FloatArray = NDArray[np.float64]
+_F64 = np.dtype(np.float64)  # compared by identity in the hot path (5x cheaper than ==)
 
 DEFAULT_CLAMPS: dict[str, float] = {"specific_force": 60.0, "angular_velocity": 10.0}
 """Per-axis limits: m/s^2 (about 6 g, beyond any road car and most crashes in games) and
@@ -53,7 +54,7 @@ def _hold_finite(value: object, last_good: list[float] | None,
                  names: set[str]) -> list[float]:
     """``value`` as 3 floats; non-finite (or unreadable) components take ``last_good``'s
     (0 when there is none yet) and add "nan" to ``names``."""
-    if type(value) is np.ndarray and value.shape == (3,) and value.dtype == np.float64:
+    if type(value) is np.ndarray and value.shape == (3,) and value.dtype is _F64:
         x = value.tolist()
         if math.isfinite(x[0] + x[1] + x[2]):  # the common case: all finite
             return x
