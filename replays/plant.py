@@ -602,25 +602,55 @@ class CablePlant:
 
 class PybulletRig:
     """The ``pybullet`` rig driver (:class:`bridge.rigs.base.RigDriver`): each setpoint
-    advances the plant one control period.
+    advances the plant by the time it stands for.
+
+    A replay's ticks are exactly one loop period apart, and each advances the plant one
+    ``dt``. A live loop's ticks are not: a tick that starts late (a loaded machine, a
+    deadline miss that skipped ahead) stands for more time. With ``follow_clock`` the
+    plant is advanced by the setpoints' own time stamps, ``n = round((t_k - t_{k-1}) /
+    dt)`` periods (at least 1, at most ``max_catch_up_s / dt``; the setpoint holds over
+    them), so the simulated rig moves in real time instead of seeing the motion faster
+    than it happened when ticks are missed.
 
     Parameters
     ----------
     robot : Robot
+    follow_clock : bool
+        Advance by the setpoints' time stamps (live) rather than one ``dt`` per setpoint.
+    max_catch_up_s : float
+        At most this much plant time per setpoint, s (a stalled loop does not make the
+        plant race through a backlog).
     **kwargs : passed to :class:`CablePlant` (dt, substeps, damping_ratio, gui, drive,
         estimate_every).
     """
 
     url = "pybullet"
 
-    def __init__(self, robot: Robot, **kwargs: float | int | bool | str) -> None:
+    def __init__(self, robot: Robot, follow_clock: bool = False, max_catch_up_s: float = 0.02,
+                 **kwargs: float | int | bool | str) -> None:
         self.plant = CablePlant(robot, **kwargs)  # type: ignore[arg-type]
+        self.follow_clock = bool(follow_clock)
+        self._max_steps = max(1, round(float(max_catch_up_s) / self.plant.dt))
+        self._last_t: float | None = None
         self._latest: RigState | None = None
+        self.catch_up_steps = 0
+        """Plant periods stepped beyond one per setpoint (late ticks caught up)."""
+
+    def _periods(self, t: float) -> int:
+        last, self._last_t = self._last_t, t
+        if not self.follow_clock or last is None or not math.isfinite(t - last):
+            return 1
+        n = round((t - last) / self.plant.dt)
+        return min(max(n, 1), self._max_steps)
 
     def send(self, setpoint: CableSetpoint, target: Target | None = None) -> None:
-        """Step the plant one dt with ``setpoint`` (and the desired platform state
-        ``target``, used by the robust-pid drive)."""
+        """Step the plant with ``setpoint`` (and the desired platform state ``target``,
+        used by the robust-pid drive) for the time it stands for (see the class)."""
+        n = self._periods(float(setpoint.t))
         self.plant.step(setpoint, target)
+        for _ in range(n - 1):
+            self.plant.step(None)
+        self.catch_up_steps += n - 1
         self._latest = self.plant.state()
 
     def feedback(self) -> RigState | None:

@@ -201,6 +201,32 @@ def test_pybullet_rig_driver(robot: Robot) -> None:
         rig.close()
 
 
+def test_pybullet_rig_follows_the_setpoint_clock(robot: Robot) -> None:
+    """Live ticks 1, 3 and 40 ms apart advance the plant 1, 3 and (capped) 20 periods."""
+    rig = PybulletRig(robot, follow_clock=True, max_catch_up_s=0.02)
+    try:
+        sp = _home_setpoint(robot)
+        elapsed = []
+        for t in (10.0, 10.001, 10.004, 10.044):
+            before = rig.plant.t
+            rig.send(replace(sp, t=t))
+            elapsed.append(rig.plant.t - before)
+        np.testing.assert_allclose(elapsed, [1e-3, 1e-3, 3e-3, 20e-3], atol=1e-12)
+        assert rig.catch_up_steps == 2 + 19
+        state = rig.feedback()
+        assert state is not None
+        np.testing.assert_allclose(state.true_position, robot.home_position, atol=1e-6)
+    finally:
+        rig.close()
+    rig = PybulletRig(robot)  # a replay's ticks: one period per setpoint, whatever t says
+    try:
+        for t in (0.0, 0.5, 0.9):
+            rig.send(replace(_home_setpoint(robot), t=t))
+        assert rig.plant.t == pytest.approx(3e-3) and rig.catch_up_steps == 0
+    finally:
+        rig.close()
+
+
 def test_rejects_planar_robot() -> None:
     with pytest.raises(ValueError, match="6-dof"):
         CablePlant(load("planar4"))
