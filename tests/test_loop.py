@@ -99,8 +99,9 @@ def test_fixed_rate_loop_steps_the_washout_on_its_schedule(vrms8: Robot) -> None
     steps = np.diff(rec.t) / loop.period
     # whole periods (1 after a punctual tick, more after a skip-ahead), to float precision
     assert np.all(np.abs(steps - np.round(steps)) < 1e-6) and np.all(np.round(steps) >= 1)
-    # while the tick times themselves are the measured ones, never before the schedule
-    assert np.all(np.array(rec.ticks) - np.array(rec.t) >= -1e-9)
+    # while the tick times themselves are the measured ones (jittery, not whole periods)
+    measured = np.diff(rec.ticks) / loop.period
+    assert np.any(np.abs(measured - np.round(measured)) > 1e-6)
     s = loop.stats.summary([])
     assert not s["wake_on_input"] and s["input_ticks"] == 0
     assert s["stages_us"]["decode"]["p50"] <= s["stages_us"]["decode"]["max"]
@@ -142,9 +143,12 @@ def test_wake_on_input_ticks_on_packets_on_a_dt_grid(vrms8: Robot) -> None:
     assert s["input_ticks"] >= 0.5 * s["decoded"], s
     # never closer than the minimum spacing: at most 4x the rate
     assert s["ticks"] <= elapsed / (0.25 * loop.period) + 1, s
-    grid = np.array(rec.t) / loop.dt_quantum_s
-    assert loop.dt_quantum_s == 5e-5 and np.all(np.abs(grid - np.round(grid)) < 1e-3)
-    assert np.all(np.abs(np.array(rec.ticks) - np.array(rec.t)) <= 0.5 * 5e-5 + 1e-9)
+    # the washout's dt (its target times may start from their own origin) is on the grid
+    q = loop.dt_quantum_s
+    steps = np.diff(rec.t) / q
+    assert q == 5e-5 and np.all(np.abs(steps - np.round(steps)) < 1e-3), steps
+    # and differs from the measured tick interval by at most one grid step
+    assert np.all(np.abs(np.diff(rec.t) - np.diff(rec.ticks)) <= q + 1e-9)
     assert set(s["stages_us"]) >= {"decode", "washout", "setpoint", "publish", "record"}
     assert set(s["stages_us"]) <= set(DETAIL_STAGES)
     for v in s["stages_us"].values():
