@@ -434,3 +434,62 @@ def test_bad_profile_file_names_file_and_key(tmp_path: Path) -> None:
         load_profile("nonexistent")
     with pytest.raises(ValueError, match="unknown cueing algorithm"):
         make_cueing("nonsense")
+
+
+# --------------------------------------------------------------------------- variable dt
+
+
+def _zoh_reference(f: LtiFilter, dt: float) -> np.ndarray:
+    """The step matrix as the first version built it: cont2discrete of the augmented model."""
+    n, m = f.n_states, f.n_inputs
+    Aa = np.zeros((n + m, n + m))
+    Aa[:n, :n], Aa[:n, n:] = f.A, f.B
+    Ba = np.zeros((n + m, m))
+    Ba[n:] = np.eye(m)
+    Ad, Bd, *_ = cont2discrete((Aa, Ba, np.zeros((1, n + m)), np.zeros((1, m))), dt,
+                               method="zoh")
+    G1 = Bd[:n] / dt
+    step = np.hstack([Ad[:n, :n], Ad[:n, n:] - G1, G1])
+    out = f.C @ step
+    out[:, n + m:] += f.D
+    return np.vstack([step, out])
+
+
+def test_discretisation_from_powers_of_two_matches_cont2discrete() -> None:
+    """M(dt) composed from expm(X 2^j us) equals the direct ZOH of the augmented model to
+    ~1e-13 relative, for dt from 1 us to beyond the composed range (direct expm)."""
+    f = translational_filter(2.0, 1.0, 0.5, 0.02)
+    n, m = f.n_states, f.n_inputs
+    for us in (1, 250, 999, 1000, 1001, 16667, 100_000, 2_000_000):
+        M = f.discrete(us * 1e-6)
+        ref = _zoh_reference(f, us * 1e-6)
+        got = np.vstack([M[:n], M[n + 2 * m:]])  # without the u[k+1] -> u[k] copy rows
+        assert np.max(np.abs(got - ref)) <= 1e-12 * np.max(np.abs(ref)), us
+        np.testing.assert_array_equal(M[n:n + m, n + m:], np.eye(m))
+
+
+def test_jittery_dt_keeps_the_cache_bounded_and_equals_fixed_filters() -> None:
+    """A loop with ticks 0.25-1 ms apart: every dt stays cached (no re-sampling once seen),
+    the cache never exceeds CACHE_SIZE, and the output equals that of a filter whose cache
+    is cleared every 100 steps (the LRU bookkeeping never hands out another dt's matrix)."""
+    from washout import filters
+
+    f = translational_filter(2.0, 1.0, 0.5, 0.02)
+    rng = np.random.default_rng(2)
+    dts = np.round(rng.uniform(0.25e-3, 1e-3, 3000), 6)
+    u = np.sin(np.cumsum(dts) * 7.0)
+    ref = translational_filter(2.0, 1.0, 0.5, 0.02)
+    for k, (dt, uk) in enumerate(zip(dts, u, strict=True)):
+        y = f.step([uk], dt).copy()
+        if k % 100 == 0:  # a fresh cache each time: the same numbers
+            ref._cache.clear()
+            ref._last_key = None
+        y_ref = ref.step([uk], dt)
+        np.testing.assert_allclose(y, y_ref, rtol=1e-12, atol=1e-15)
+        assert len(f._cache) <= filters.CACHE_SIZE
+    assert len(f._cache) == len(set(np.round(dts / 1e-6).astype(int)))  # all kept
+    # far more distinct steps than the cache holds: bounded, the most recent kept
+    for us in range(1, 3 * filters.CACHE_SIZE):
+        f.step([0.0], 1e-3 + us * 1e-6)
+    assert len(f._cache) == filters.CACHE_SIZE
+    assert round((1e-3 + (3 * filters.CACHE_SIZE - 1) * 1e-6) / 1e-6) in f._cache

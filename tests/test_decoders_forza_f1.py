@@ -332,3 +332,28 @@ def test_fuzz_mutated_real_packets(real_packets, data) -> None:
         _outcome_ok(dec, bytes(packet))
         if len(packet) in (f1.MOTION_SIZE, 237):  # let the F1 decoder hold state
             _outcome_ok(dec, bytes(packet))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-math.pi, math.pi), st.floats(-1.4, 1.4), st.floats(-math.pi, math.pi))
+def test_f1_body_matrix_equals_the_vector_formula(yaw: float, pitch: float,
+                                                  roll: float) -> None:
+    """body_matrix (scalar maths) equals the numpy form ex = f/|f|, ey = Gram-Schmidt of -r,
+    ez = ex x ey (GAME_TO_WORLD applied), and is a rotation."""
+    cy, sy, cp, sp, cr, sr = (math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch),
+                              math.cos(roll), math.sin(roll))
+    fwd_world = np.array([cy * cp, sy * cp, -sp])  # z-up world
+    right_world = np.array([sy * cr - cy * sp * sr, -cy * cr - sy * sp * sr, -cp * sr])
+    to_game = f1.GAME_TO_WORLD.T
+    fwd = tuple((to_game @ fwd_world * 32767).round().astype(int).tolist())
+    right = tuple((to_game @ right_world * 32767).round().astype(int).tolist())
+    R = f1.body_matrix(fwd, right)
+    f = f1.GAME_TO_WORLD @ np.array(fwd, dtype=float) / 32767.0
+    r = f1.GAME_TO_WORLD @ np.array(right, dtype=float) / 32767.0
+    ex = f / np.linalg.norm(f)
+    ey = -r - (ex @ -r) * ex
+    ey /= np.linalg.norm(ey)
+    ref = np.column_stack([ex, ey, np.cross(ex, ey)])
+    np.testing.assert_allclose(R, ref, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)

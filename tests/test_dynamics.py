@@ -112,3 +112,25 @@ def test_planar_rows(planar4) -> None:
                         angular_acceleration=[0.0, 0.0, 3.0])
     assert w.shape == (3,)
     assert np.allclose(w, [2.5 * 1.0, 2.5 * (2.0 + 9.8), 0.1 * 3.0])
+
+
+def test_wrench_model_is_required_wrench_of_the_robot_and_mass() -> None:
+    """WrenchModel.wrench (floats, the loop's path) equals the matrix form of Eqs. (11)-(16)
+    H [a; alpha] + C xd - w_g, for the robot's mass and a payload mass."""
+    from cdpr.dynamics import WrenchModel
+
+    robot = _offset_robot()  # com off P and a full inertia: every term of Eq. (19) acts
+    rng = np.random.default_rng(5)
+    for mass in (None, 1.7 * robot.mass):
+        model = WrenchModel(robot, mass)
+        m = robot.mass if mass is None else mass
+        for _ in range(20):
+            R = matrix_from_rpy(rng.uniform(-0.5, 0.5, 3))
+            a, w, al = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+            c = R @ robot.com
+            inertia = R @ (robot.inertia * (m / robot.mass)) @ R.T
+            ref = (spatial_inertia(m, c, inertia) @ np.concatenate([a, al])
+                   + coriolis_wrench(m, c, inertia, w) - gravity_wrench(m, c, robot.gravity))
+            got = model.wrench(tuple(map(tuple, R.tolist())), a.tolist(), w.tolist(),
+                               al.tolist())
+            np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-9)

@@ -291,3 +291,25 @@ def test_fk_returns_the_least_squares_pose_of_slightly_inconsistent_lengths(vrms
     assert np.max(np.abs(sol.pose(vrms8) - pose)) < 1e-4
     with pytest.raises(ForwardKinematicsError):
         forward_kinematics(vrms8, noisy, guess=pose)
+
+
+# --------------------------------------------------------------------------- single-pose fast path
+
+
+@pytest.mark.parametrize("name", ["vrms8", "hir8", "planar4"])
+def test_pose_kinematics_equals_inverse_kinematics_rotation(name: str) -> None:
+    """The loop's one-matmul IK (PoseKinematics) gives the reference geometry to round-off
+    (planar robots take the reference path itself)."""
+    from cdpr.kinematics import PoseKinematics
+
+    robot = load(name)
+    ik = PoseKinematics(robot)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        pose = robot.home_pose + rng.uniform(-0.2, 0.2, 6) * (1.0 if robot.dof == 6 else 0.0)
+        R = matrix_from_rpy(pose[3:])
+        fast = ik.geometry(tuple(pose[:3].tolist()), tuple(map(tuple, R.tolist())))
+        ref = inverse_kinematics_rotation(robot, pose[:3], R)
+        for field in ("lengths", "unit_vectors", "arms", "structure_matrix", "wrap_angles"):
+            np.testing.assert_allclose(getattr(fast, field), getattr(ref, field), rtol=0,
+                                       atol=1e-12, err_msg=f"{name} {field}")

@@ -160,3 +160,38 @@ def test_supervisor_gain_blends_towards_home() -> None:
         b = none.step(state(k / 1000, f=f, seq=k), k / 1000, gain=0.0)
         assert np.max(np.abs(b.pose - ROBOT.home_pose)) < 1e-12
     assert np.max(np.abs(a.pose - ROBOT.home_pose)) > 0.02
+
+
+def test_stage_times_name_every_stage_and_add_up_to_the_step() -> None:
+    """Washout.last_stage_s: one non-negative time per STAGE_NAMES entry, together no more
+    than the step's own wall time (the split is measured inside it)."""
+    import time
+
+    washout = Washout(ROBOT)
+    assert Washout.STAGE_NAMES == ("sanitize", "cueing", "limiter", "kinematics", "tensions")
+    for k, s in enumerate(_stream(200)):
+        start = time.perf_counter()
+        washout.step(s, k / 1000)
+        elapsed = time.perf_counter() - start
+        parts = washout.last_stage_s
+        assert len(parts) == len(Washout.STAGE_NAMES)
+        assert all(p >= 0.0 for p in parts), parts
+        assert sum(parts) <= elapsed
+        assert parts[3] > 0.0 and parts[4] > 0.0  # the gate solved this tick
+
+
+def test_held_sample_gives_the_same_cue_as_a_recomputed_one() -> None:
+    """Ticks between packets reuse the sanitizer's last output: the targets equal those of a
+    pipeline whose sanitizer recomputes its output on every tick (exactly)."""
+    held, fresh = Washout(ROBOT), Washout(ROBOT)
+    reused = 0
+    for k, s in enumerate(_stream(400)):
+        fresh.sanitizer._emitted = None  # forget the last output: recompute it
+        before = held.sanitizer._emitted
+        a, b = held.step(s, k / 1000), fresh.step(s, k / 1000)
+        reused += before is not None and held.sanitizer._emitted is before
+        np.testing.assert_array_equal(a.pose, b.pose)
+        np.testing.assert_array_equal(a.velocity, b.velocity)
+        np.testing.assert_array_equal(a.acceleration, b.acceleration)
+        assert a.limited == b.limited
+    assert reused > 300  # 60 Hz held at 1 kHz: most ticks reuse the output

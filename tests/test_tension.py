@@ -510,3 +510,24 @@ def test_feasible_batch_consistent_with_methods() -> None:
     got = feasible_batch(A, w, lo, hi)
     for k in range(80):
         assert qp(A[k], w[k], lo[k], hi[k]).feasible == got[k]
+
+
+# --- the loop's preallocated QP path -------------------------------------------------------
+
+
+def test_solve_prepared_equals_solve_along_a_path_and_when_infeasible() -> None:
+    """TensionDistributor.solve_prepared (QpWorkspace: buffers reused, linear term in two
+    calls) gives the tensions and status of solve() within 1e-9 N, continuity included."""
+    lo, hi = np.full(8, LO), np.full(8, HI)  # per-cable bounds: the workspace path
+    ref, fast = TensionDistributor(lo, hi), TensionDistributor(lo, hi)
+    rng = np.random.default_rng(11)
+    for k in range(60):
+        A = spatial_matrix(*POSES[k % len(POSES)])
+        w = W_HOVER * (1.0 + 0.2 * rng.normal()) if k % 13 else 50 * W_HOVER  # some infeasible
+        a, b = ref.solve(A, w), fast.solve_prepared(np.ascontiguousarray(A), tuple(w.tolist()))
+        assert a.feasible == b.feasible and a.status == b.status
+        np.testing.assert_allclose(b.tensions, a.tensions, rtol=0, atol=1e-9)
+        assert abs(a.residual - b.residual) <= 1e-9 * max(1.0, float(np.linalg.norm(w)))
+        assert np.all(b.tensions >= LO) and np.all(b.tensions <= HI)
+        assert not b.tensions.flags.writeable
+    assert fast._workspace is not None  # the preallocated path was the one exercised
