@@ -450,9 +450,14 @@ class SafetyLimiter:
         j = min(max(j, (-am - a) / dt), (am - a) / dt)
 
         xn, vn, an = integrate(x, v, a, j, dt, am)
-        bu, vu, bd, vd = _violation(xn, vn, an, lo, hi, vm, am, jm)
-        if max(bu, vu, bd, vd) <= 0.0:
+        # _violation(...) <= 0 written out, cheapest terms first (the common path)
+        ap = max(an, 0.0)
+        am_ = max(-an, 0.0)
+        if (vn + ap * ap / (2.0 * jm) - vm <= 0.0 and -vm - vn + am_ * am_ / (2.0 * jm) <= 0.0
+                and xn + stop_distance(vn, an, am, jm) - hi <= 0.0
+                and lo - xn + stop_distance(-vn, -an, am, jm) <= 0.0):
             return j, xn, vn, an
+        bu, vu, bd, vd = _violation(xn, vn, an, lo, hi, vm, am, jm)
         # The nominal jerk breaks the invariant: brake against the worse side.
         j_brake = -jm if max(bu, vu) >= max(bd, vd) else jm
         names.add("box" if max(bu, bd) > 0.0 else "velocity")
