@@ -146,10 +146,13 @@ def control_command(packets: list[Any]) -> str | None:
 
 
 def open_recorder(path: Path, robot: Robot, args: Any, decoder: str | None) -> Any:
-    """The session recorder of ``--record`` (the writer thread starts at once)."""
+    """The session recorder of ``--record`` (the writer thread starts at once; it writes
+    in the loop's idle time, ``period_s``, so that it does not hold the GIL when a tick
+    is due)."""
     from replays.recorder import McapRecorder
 
-    return McapRecorder(path, session_metadata(args), decoder=decoder, robot=robot)
+    return McapRecorder(path, session_metadata(args), decoder=decoder, robot=robot,
+                        period_s=1.0 / args.rate)
 
 
 def run_live(robot: Robot, args: Any) -> int:

@@ -42,18 +42,23 @@ from __future__ import annotations
 import json
 import os
 import struct
+import sys
 import threading
 import time
+import zlib
+from array import array
 from collections import deque
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
+import orjson
+import zstandard
 from mcap.exceptions import EndOfFile
-from mcap.records import Channel, Message, MessageIndex, Metadata, Schema
+from mcap.records import Channel, Chunk, ChunkIndex, Message, MessageIndex, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from replays.schemas import (
     SCENE_TOPIC,
@@ -77,6 +82,9 @@ LIBRARY = "cablesim replays.recorder"
 _YIELD_EVERY = 16  # the writer thread releases the GIL at least this often (items)
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, seq, log, pub
 _OPCODE_MESSAGE = 0x05
+_OPCODE_MESSAGE_INDEX = 0x07
+_INDEX_HEAD = struct.Struct("<HI")  # channel id, records length in bytes
+_LITTLE_ENDIAN = sys.byteorder == "little" and array("Q").itemsize == 8
 _MESSAGE_FIXED = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
 
 
@@ -119,31 +127,60 @@ class _RawFile:
         self._file.close()
 
 
-class _FastWriter(Writer):
-    """mcap's :class:`~mcap.writer.Writer` with a cheaper ``add_message``.
+class _MessageIndex(MessageIndex):
+    """mcap's MessageIndex whose entries (log time, offset) are kept flat in an
+    ``array('Q')`` and written with one ``tobytes()`` (the base class keeps a list of
+    tuples and makes two calls per entry: ~20k for a 1 MiB chunk, milliseconds holding
+    the GIL). ``records`` is filled only when read."""
 
-    The base method builds a ``Message`` dataclass and writes its five fields through
-    five calls each (struct.pack, BytesIO.write, seek to patch the length). Here the
-    record header is one ``struct.pack`` and the bookkeeping (statistics, the chunk's
-    message index, times) is the base class's, done inline; the bytes are identical
-    (tests/test_recorder.py compares whole files). Uses the base class's private
-    attributes: if an mcap version renames them, :attr:`fast` is False and the base
-    method runs.
+    def __init__(self, channel_id: int) -> None:
+        super().__init__(channel_id=channel_id, records=[])
+        self.flat = array("Q")
+
+    def write(self, stream: Any) -> None:
+        flat = self.flat
+        stream.start_record(_OPCODE_MESSAGE_INDEX)
+        stream.write(_INDEX_HEAD.pack(self.channel_id, 8 * len(flat)))
+        if _LITTLE_ENDIAN:
+            stream.write(flat.tobytes())
+        else:  # pragma: no cover - big-endian machines
+            stream.write(struct.pack(f"<{len(flat)}Q", *flat))
+        stream.finish_record()
+
+
+class _FastWriter(Writer):
+    """mcap's :class:`~mcap.writer.Writer`, cheaper where the recorder's thread spends
+    its time (it shares the GIL with the 1 kHz loop), writing the same bytes.
+
+    * ``add_message``: the record header in one ``struct.pack``; the base class's
+      bookkeeping (statistics, the chunk's message index, times) inline, instead of a
+      ``Message`` dataclass written field by field;
+    * chunk end: one reused ``ZstdCompressor`` (``zstandard.compress``, which mcap calls,
+      builds a compressor per call and holds the GIL for it: ~4 ms stalls of the loop
+      measured; a reused compressor releases the GIL while it compresses) and
+      :class:`_MessageIndex`.
+
+    Uses the base class's private attributes (``_Writer__*``); if an mcap version renames
+    them, :attr:`fast` is False and the base methods run. tests/test_recorder.py checks
+    that the files are byte-identical to mcap's.
     """
 
     def __init__(self, output: Any, **kwargs: Any) -> None:
         super().__init__(output, **kwargs)
-        self._stats = getattr(self, "_Writer__statistics", None)
-        self._chunk = getattr(self, "_Writer__chunk_builder", None)
-        self._chunk_limit = getattr(self, "_Writer__chunk_size", None)
-        self._finalize = getattr(self, "_Writer__finalize_chunk", None)
-        buffer = getattr(getattr(self._chunk, "record_writer", None), "_buffer", None)
-        self.fast = (None not in (self._stats, self._chunk, self._chunk_limit, self._finalize,
-                                  buffer)
-                     and all(hasattr(self._chunk, a) for a in (
+        names = ("statistics", "chunk_builder", "chunk_size", "compression", "flush",
+                 "stream", "record_builder", "index_types", "enable_crcs", "chunk_indices")
+        got = {n: getattr(self, f"_Writer__{n}", None) for n in names}
+        cb = got["chunk_builder"]
+        self.fast = (None not in got.values()
+                     and all(hasattr(cb, a) for a in (
                          "message_indices", "num_messages", "message_start_time",
-                         "message_end_time"))
-                     and hasattr(self._stats, "channel_message_counts"))
+                         "message_end_time", "record_writer", "reset", "end"))
+                     and hasattr(getattr(cb, "record_writer", None), "_buffer")
+                     and hasattr(got["statistics"], "channel_message_counts"))
+        self._stats = got["statistics"]
+        self._chunk = cb
+        self._chunk_limit = got["chunk_size"]
+        self._zstd = zstandard.ZstdCompressor(level=3)  # zstandard.compress's default
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
@@ -165,16 +202,55 @@ class _FastWriter(Writer):
         buf = cb.record_writer._buffer
         offset = buf.tell()
         index = cb.message_indices.get(channel_id)
-        if not index:  # as the base class: a new (or emptied) index per chunk
-            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
-                                                                  records=[])
-        index.records.append((log_time, offset))
+        if index is None:  # as the base class: a new index per channel and chunk
+            index = cb.message_indices[channel_id] = _MessageIndex(channel_id)
+        flat = index.flat
+        flat.append(log_time)
+        flat.append(offset)
         cb.num_messages += 1
         buf.write(_MESSAGE_HEADER.pack(_OPCODE_MESSAGE, _MESSAGE_FIXED + len(data), channel_id,
                                        sequence, log_time, publish_time))
         buf.write(data)
         if offset + 31 + len(data) > self._chunk_limit:
-            self._finalize()
+            self._Writer__finalize_chunk()
+
+    def _Writer__finalize_chunk(self) -> None:  # noqa: N802 - overrides the private method
+        if not self.fast or self._Writer__compression != CompressionType.ZSTD:
+            Writer._Writer__finalize_chunk(self)  # type: ignore[attr-defined]
+            return
+        cb = self._chunk
+        if cb.num_messages == 0:
+            return
+        self._stats.chunk_count += 1
+        chunk_data = cb.end()
+        compressed = self._zstd.compress(chunk_data)
+        chunk = Chunk(compression="zstd", data=compressed,
+                      message_start_time=cb.message_start_time,
+                      message_end_time=cb.message_end_time,
+                      uncompressed_crc=zlib.crc32(chunk_data) if self._Writer__enable_crcs
+                      else 0,
+                      uncompressed_size=len(chunk_data))
+        builder = self._Writer__record_builder
+        stream = self._Writer__stream
+        self._Writer__flush()
+        chunk_start_offset = stream.tell()
+        chunk.write(builder)
+        chunk_index = ChunkIndex(
+            message_start_time=chunk.message_start_time,
+            message_end_time=chunk.message_end_time, chunk_start_offset=chunk_start_offset,
+            chunk_length=builder.count, message_index_offsets={}, message_index_length=0,
+            compression=chunk.compression, compressed_size=len(compressed),
+            uncompressed_size=chunk.uncompressed_size)
+        self._Writer__flush()
+        index_start = stream.tell()
+        if self._Writer__index_types & IndexType.MESSAGE:
+            for channel_id, index in cb.message_indices.items():
+                chunk_index.message_index_offsets[channel_id] = index_start + builder.count
+                index.write(builder)
+        chunk_index.message_index_length = builder.count
+        self._Writer__flush()
+        self._Writer__chunk_indices.append(chunk_index)
+        cb.reset()
 
 
 class McapRecorder:
@@ -207,6 +283,19 @@ class McapRecorder:
         Scenes per second of log time.
     poll_s : float
         How long the writer thread sleeps when it has nothing to do, s.
+    period_s : float, optional
+        The real-time loop's period, s. Given (``cablesim live`` does), the writer works
+        in the loop's idle time only: each ``/loop/timing`` item (the last of a tick,
+        logged at the tick's start ``t`` on ``time.monotonic``) wakes it, and it writes
+        until ``t + period_s - idle_margin_s``, then waits for the next tick's end; so
+        the two threads do not fight over the GIL (a waiting thread gets it only after
+        the 5 ms switch interval: five missed ticks). When the queue is more than half
+        full it also writes a few items past that time (progress before drops).
+    idle_margin_s : float
+        How long before the next tick's deadline the writer stops, s. The loop wakes
+        ``spin_s`` (0.2 ms) before its deadline and spins until it: a writer still busy
+        when the loop wakes delays only the spin, so the tick starts on time as long as
+        the writer's last item ends within ``spin_s - idle_margin_s`` of its stop time.
 
     Attributes
     ----------
@@ -222,7 +311,8 @@ class McapRecorder:
                  queue_size: int = 20000, *, chunk_size: int = 1 << 20,
                  flush_interval_s: float = 1.0, decoder: str | None = None,
                  frame_transforms: bool = True, robot: Robot | None = None,
-                 scene_rate_hz: float = 30.0, poll_s: float = 0.002) -> None:
+                 scene_rate_hz: float = 30.0, poll_s: float = 0.002,
+                 period_s: float | None = None, idle_margin_s: float = 1e-4) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
         if chunk_size < 1:
@@ -239,6 +329,16 @@ class McapRecorder:
         self.robot = robot
         self.scene_period_ns = round(1e9 / scene_rate_hz)
         self.poll_s = float(poll_s)
+        if period_s is not None and not period_s > 0.0:
+            raise ValueError(f"period_s must be > 0, got {period_s}")
+        self.period_s = None if period_s is None else float(period_s)
+        self.idle_margin_s = float(idle_margin_s)
+        self._tick = threading.Event()
+        self._tick_t = -1.0
+        self.late_windows = 0  # scheduled mode: windows that had already ended on waking
+        self.overruns = 0  # ... that the writer overran by more than 0.1 ms
+        self.overrun_max_s = 0.0
+        self._unflushed = 0
         self.written = 0
         self._dropped_caller = 0  # each counter has one writing thread
         self._dropped_writer = 0
@@ -256,7 +356,11 @@ class McapRecorder:
         self._target: Any = None
         self._rig_state: Any = None
         self._next_scene_ns = 0
-        self._frame: dict[str, Any] | None = None
+        self._setpoint: Any = None
+        self._setpoint_ns = 0
+        self._scene_due = False
+        self._scene_cost_s = 3e-4  # running estimate, s: a scene waits for a window this long
+        self._frame_json: bytes | None = None
         self._file = _RawFile(self.path)
         try:
             self._writer = _FastWriter(self._file, chunk_size=self.chunk_size,
@@ -288,6 +392,9 @@ class McapRecorder:
             self._dropped_caller += 1
             return
         q.append((topic, t, obj))
+        if topic == "/loop/timing" and self.period_s is not None:
+            self._tick_t = t
+            self._tick.set()
 
     @property
     def dropped(self) -> int:
@@ -310,6 +417,8 @@ class McapRecorder:
                 "errors": self.errors, "transforms": self.transforms, "scenes": self.scenes,
                 "queued": len(self._queue), "queue_size": self.queue_size,
                 "bytes": self.bytes_written, "closed": self.closed,
+                "late_windows": self.late_windows, "overruns": self.overruns,
+                "overrun_max_us": round(self.overrun_max_s * 1e6, 1),
                 "failed": None if self.failed is None else repr(self.failed),
                 "last_error": self.last_error}
 
@@ -364,6 +473,7 @@ class McapRecorder:
         seq = self._sequence[channel_id]
         self._sequence[channel_id] = seq + 1
         self._writer.add_message(channel_id, log_ns, data, publish_ns, seq)
+        self._unflushed += 1
 
     def _write(self, topic: str, t: float, obj: object) -> None:
         try:
@@ -388,9 +498,12 @@ class McapRecorder:
             self._rig_state = obj
             if self.frame_transforms:
                 self._derived(TF_PLANT_TOPIC, log_ns, plant_transform, obj)
-        elif topic == "/cdpr/setpoint" and self.robot is not None \
-                and log_ns >= self._next_scene_ns:
-            self._scene(log_ns, obj)
+        elif topic == "/cdpr/setpoint" and self.robot is not None:
+            self._setpoint, self._setpoint_ns = obj, log_ns
+            if log_ns >= self._next_scene_ns:
+                self._scene_due = True
+                if self.period_s is None or self._closing:  # else: when the window allows
+                    self._scene()
 
     def _derived(self, topic: str, log_ns: int, make: Any, obj: object) -> None:
         try:
@@ -403,16 +516,33 @@ class McapRecorder:
             self._add(topic, log_ns, log_ns, dumps(msg))
             self.transforms += 1
 
-    def _scene(self, log_ns: int, setpoint: Any) -> None:
-        from replays.scene import frame_entity, scene_update
+    def _frame_fragment(self, log_ns: int) -> Any:
+        """The static ``frame`` entity, serialised once; only its timestamp changes."""
+        from replays.scene import frame_entity, stamp
 
-        target = self._target
-        if target is None or self.robot is None:
+        if self._frame_json is None:
+            assert self.robot is not None
+            entity = frame_entity(self.robot, 0)
+            del entity["timestamp"]
+            self._frame_json = dumps(entity)
+        frame = self._frame_json
+        fragment = getattr(orjson, "Fragment", None)
+        if fragment is None:  # orjson < 3.9: the dict
+            return dict(orjson.loads(frame), timestamp=stamp(log_ns))
+        return fragment(b'{"timestamp":' + dumps(stamp(log_ns)) + b"," + frame[1:])
+
+    def _scene(self) -> None:
+        """The ``/scene/rig`` message of the latest target, setpoint and rig state, at
+        the setpoint's log time."""
+        from replays.scene import scene_update
+
+        self._scene_due = False
+        target, setpoint, log_ns = self._target, self._setpoint, self._setpoint_ns
+        if target is None or setpoint is None or self.robot is None:
             return
         self._next_scene_ns = log_ns + self.scene_period_ns
+        started = time.perf_counter()
         try:
-            if self._frame is None:
-                self._frame = frame_entity(self.robot, log_ns)
             plant = None
             state = self._rig_state
             if state is not None:
@@ -420,51 +550,95 @@ class McapRecorder:
                 if pose is not None:
                     plant = (pose[0], pose[1], getattr(state, "tensions", None))
             msg = scene_update(self.robot, log_ns, target.position, target.rpy,
-                               getattr(setpoint, "tensions", None), plant, self._frame)
+                               getattr(setpoint, "tensions", None), plant,
+                               self._frame_fragment(log_ns))
+            data = dumps(msg)
         except Exception as exc:
             self.errors += 1
             self.last_error = f"{SCENE_TOPIC}: {type(exc).__name__}: {exc}"
             return
-        self._add(SCENE_TOPIC, log_ns, log_ns, dumps(msg))
+        self._add(SCENE_TOPIC, log_ns, log_ns, data)
         self.scenes += 1
+        cost = time.perf_counter() - started
+        self._scene_cost_s = max(0.8 * self._scene_cost_s + 0.2 * cost, 0.5 * cost)
+
+    def _write_one(self) -> None:
+        item = self._queue.popleft()
+        if self.failed is None:
+            try:
+                self._write(*item)
+            except Exception as exc:  # the file failed (disk full...)
+                self.failed = exc
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                self._dropped_writer += 1
+        else:
+            self._dropped_writer += 1
+
+    def _idle_window(self) -> None:
+        """Scheduled mode: wait for a tick's end, write until shortly before the next."""
+        period = self.period_s
+        assert period is not None
+        woke = self._tick.wait(max(4.0 * period, self.poll_s))
+        self._tick.clear()
+        q = self._queue
+        clock = time.monotonic
+        now = clock()
+        t_tick = self._tick_t
+        if woke and now - 2.0 * period <= t_tick <= now:
+            deadline = t_tick + period - self.idle_margin_s
+        else:  # no tick lately (the loop stalls or stopped ticking): a short slice
+            deadline = now + 0.25 * period
+        if now >= deadline:
+            self.late_windows += 1
+        while clock() < deadline:
+            if self._scene_due and (
+                    clock() + min(self._scene_cost_s, 0.25 * period) < deadline
+                    or self._setpoint_ns > self._next_scene_ns + 2 * self.scene_period_ns):
+                self._scene()  # when it fits, or once 3 periods late (a late tick start
+                # is no miss unless the tick's compute is long too)
+            elif q:
+                self._write_one()
+            else:
+                break
+        over = clock() - deadline
+        if over > self.overrun_max_s:
+            self.overrun_max_s = over
+        if over > 1e-4:
+            self.overruns += 1
+        if len(q) > self.queue_size // 2:  # falling behind: progress before drops
+            for _ in range(min(len(q), _YIELD_EVERY)):
+                self._write_one()
 
     def _run(self) -> None:
         q = self._queue
         last_size = self._file.tell()
         last_chunk = time.monotonic()
-        pending = 0
         count = 0
         sleep = time.sleep
         try:
             while True:
-                if q:
-                    item = q.popleft()
-                    if self.failed is None:
-                        try:
-                            self._write(*item)
-                        except Exception as exc:  # the file failed (disk full...)
-                            self.failed = exc
-                            self.last_error = f"{type(exc).__name__}: {exc}"
-                            self._dropped_writer += 1
-                    else:
-                        self._dropped_writer += 1
-                    pending += 1
+                if q and (self.period_s is None or self._closing):
+                    self._write_one()
                     count += 1
                     if count % _YIELD_EVERY:
                         continue
                     sleep(0)  # let the real-time loop take the GIL
                 elif self._closing:
+                    if self._scene_due:
+                        self._scene()
                     break
+                elif self.period_s is not None:
+                    self._idle_window()
                 else:
                     sleep(self.poll_s)
                 now = time.monotonic()
                 size = self._file.tell()
                 if size != last_size:  # a chunk was finished
-                    last_size, last_chunk, pending = size, now, 0
-                elif (pending and self.flush_interval_s > 0 and self.failed is None
+                    last_size, last_chunk, self._unflushed = size, now, 0
+                elif (self._unflushed and self.flush_interval_s > 0 and self.failed is None
                       and now - last_chunk >= self.flush_interval_s):
                     self._writer.flush()
-                    last_size, last_chunk, pending = self._file.tell(), now, 0
+                    last_size, last_chunk, self._unflushed = self._file.tell(), now, 0
         finally:
             self._finish()
 

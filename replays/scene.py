@@ -79,6 +79,40 @@ def tension_color(tension: float, tension_min: float, tension_max: float,
     return {"r": s, "g": 0.0, "b": 1.0 - s, "a": alpha}
 
 
+def tension_colors(tensions: ArrayLike, tension_min: ArrayLike, tension_max: ArrayLike,
+                   alpha: float = 1.0) -> list[dict[str, float]]:
+    """:func:`tension_color` of each cable."""
+    return [tension_color(t, lo, hi, alpha) for t, lo, hi in zip(
+        _floats(tensions), _floats(tension_min), _floats(tension_max), strict=True)]
+
+
+def _floats(value: Any) -> list[float]:
+    if isinstance(value, np.ndarray):
+        return value.ravel().tolist()  # type: ignore[no-any-return]
+    return [float(v) for v in value]
+
+
+def rotation_rows(rpy: Sequence[float]) -> tuple[tuple[float, float, float], ...]:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) as three row tuples (Python floats: a scene is a
+    few dozen small products, cheaper than numpy calls)."""
+    roll, pitch, yaw = rpy
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return ((cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+            (-sp, cp * sr, cp * cr))
+
+
+def _apply(p: Sequence[float], R: tuple[tuple[float, float, float], ...],
+           b: Sequence[float]) -> dict[str, float]:
+    """p + R b as a foxglove point."""
+    (r0, r1, r2) = R
+    return {"x": p[0] + r0[0] * b[0] + r0[1] * b[1] + r0[2] * b[2],
+            "y": p[1] + r1[0] * b[0] + r1[1] * b[1] + r1[2] * b[2],
+            "z": p[2] + r2[0] * b[0] + r2[1] * b[1] + r2[2] * b[2]}
+
+
 def cabin_box(robot: Robot) -> tuple[FloatArray, FloatArray]:
     """The cabin's box: size (L, W, H, m) and its centre in the platform frame F_p (m).
 
@@ -137,30 +171,34 @@ def frame_entity(robot: Robot, t_ns: int) -> dict[str, Any]:
 def _box_and_cables(robot: Robot, position: ArrayLike, rpy: ArrayLike,
                     tensions: ArrayLike | None, box_color: dict[str, float],
                     cable_alpha: float) -> tuple[dict[str, Any], dict[str, Any]]:
-    p = np.asarray(position, dtype=float)
-    rpy = np.asarray(rpy, dtype=float)
-    R = matrix_from_rpy(rpy)
+    """The cabin box and the cables (LINE_LIST a_i -> B_i = p + R b_i, coloured by
+    tension)."""
+    p = _floats(position)
+    angles = _floats(rpy)
+    R = rotation_rows(angles)
     size, centre = cabin_box(robot)
-    cube = {"pose": {"position": _vec(p + R @ centre),
-                     "orientation": _quat(quaternion_from_rpy(*rpy))},
+    q = quaternion_from_rpy(*angles)
+    cube = {"pose": {"position": _apply(p, R, centre.tolist()), "orientation": _quat(q)},
             "size": _vec(size), "color": box_color}
-    B = attachment_points(robot, p, rpy)
+    m = robot.n_cables
+    tau = [math.nan] * m
+    if tensions is not None:
+        given = _floats(tensions)[:m]
+        tau[: len(given)] = given
+    colors = tension_colors(tau, robot.tension_min, robot.tension_max, cable_alpha)
     points: list[dict[str, float]] = []
-    colors: list[dict[str, float]] = []
-    tau = (np.full(robot.n_cables, np.nan) if tensions is None
-           else np.asarray(tensions, dtype=float))
-    for i, (a, b) in enumerate(zip(robot.anchors, B, strict=True)):
-        c = tension_color(float(tau[i]) if i < len(tau) else math.nan,
-                          float(robot.tension_min[i]), float(robot.tension_max[i]), cable_alpha)
-        points += [_vec(a), _vec(b)]
-        colors += [c, c]
-    return cube, _line(LINE_LIST, points, GREY, colors)
+    doubled: list[dict[str, float]] = []
+    for a, b, c in zip(robot.anchors.tolist(), robot.attachments.tolist(), colors,
+                       strict=True):
+        points += [{"x": a[0], "y": a[1], "z": a[2]}, _apply(p, R, b)]
+        doubled += [c, c]
+    return cube, _line(LINE_LIST, points, GREY, doubled)
 
 
 def scene_update(robot: Robot, t_ns: int, position: ArrayLike, rpy: ArrayLike,
                  tensions: ArrayLike | None,
                  plant: tuple[ArrayLike, ArrayLike, ArrayLike | None] | None = None,
-                 frame: dict[str, Any] | None = None) -> dict[str, Any]:
+                 frame: Any = None) -> dict[str, Any]:
     """The ``foxglove.SceneUpdate`` of one instant.
 
     Parameters
@@ -174,23 +212,25 @@ def scene_update(robot: Robot, t_ns: int, position: ArrayLike, rpy: ArrayLike,
         Commanded (feed-forward) tensions, N; None: grey cables.
     plant : (position, rpy, tensions), optional
         The plant's pose and tensions (RigState), drawn as the ``plant`` entity.
-    frame : dict, optional
-        A prebuilt :func:`frame_entity` (static: the recorder builds it once); its
-        timestamp is replaced.
+    frame : dict or orjson.Fragment, optional
+        A prebuilt :func:`frame_entity` (static: the recorder builds it once); a dict has
+        its timestamp replaced, anything else is used as it is (the recorder's
+        pre-serialised frame).
 
     Returns
     -------
     dict
         ``{"deletions": [], "entities": [frame, cabin, cables(, plant)]}``.
     """
-    frame = (frame_entity(robot, t_ns) if frame is None
-             else dict(frame, timestamp=stamp(t_ns)))
+    if frame is None:
+        frame = frame_entity(robot, t_ns)
+    elif isinstance(frame, dict):
+        frame = dict(frame, timestamp=stamp(t_ns))
     cube, cables = _box_and_cables(robot, position, rpy, tensions, CABIN_COLOR, 1.0)
     size, centre = cabin_box(robot)
-    R = matrix_from_rpy(np.asarray(rpy, dtype=float))
-    tail = np.asarray(position, dtype=float) + R @ (centre + np.array([0.0, 0.0, 0.5 * size[2]]))
-    arrow = {"pose": {"position": _vec(tail),
-                      "orientation": _quat(quaternion_from_rpy(*np.asarray(rpy, float)))},
+    top = [float(centre[0]), float(centre[1]), float(centre[2] + 0.5 * size[2])]  # on the roof
+    arrow = {"pose": {"position": _apply(_floats(position), rotation_rows(_floats(rpy)), top),
+                      "orientation": cube["pose"]["orientation"]},
              "shaft_length": float(0.6 * size[0]), "shaft_diameter": 0.03,
              "head_length": 0.12, "head_diameter": 0.08, "color": ARROW_COLOR}
     entities = [frame, _entity(t_ns, "cabin", cubes=[cube], arrows=[arrow]),

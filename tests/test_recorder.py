@@ -437,3 +437,41 @@ def test_fast_writer_writes_the_same_bytes_as_mcap(tmp_path: Path) -> None:
         outputs.append(out.getvalue())
     assert len(outputs[0]) > 100_000
     assert outputs[0] == outputs[1]
+
+
+def test_idle_window_mode_writes_everything_between_ticks(tmp_path: Path) -> None:
+    """With ``period_s`` the writer works only after each tick's /loop/timing: a 1 kHz
+    stand-in loop of 0.6 s loses nothing, and the scenes still come at 30 Hz."""
+    from cdpr.robot import load
+
+    robot = load("vrms8")
+    rng = np.random.default_rng(2)
+    path = tmp_path / "idle.mcap"
+    rec = McapRecorder(path, META, robot=robot, period_s=1e-3)
+    n, next_t = 600, time.monotonic()
+    for _ in range(n):
+        while time.monotonic() < next_t:
+            time.sleep(1e-4)
+        t = time.monotonic()
+        rec.record("/washout/target", t, PlatformTarget.from_pose(t, robot.home_pose))
+        rec.record("/cdpr/setpoint", t, CableSetpoint(
+            t=t, lengths=np.full(8, 3.0), velocities=np.zeros(8),
+            tensions=rng.uniform(40, 800, 8), motor_angles=np.zeros(8), feasible=True,
+            method="qp"))
+        rec.record("/rig/state", t, _plant_state(t, rng))
+        rec.record("/loop/timing", t, LoopTiming(t, 1e-4, 0.0, True, 0.01, (0.0,) * 5))
+        next_t += 1e-3
+    rec.close()
+    assert rec.dropped == 0 and rec.errors == 0, rec.as_dict()
+    assert rec.written == 4 * n and rec.transforms == 2 * n
+    counts: dict[str, int] = {}
+    times = []
+    for topic, log_t, _ in read_session(path):
+        counts[topic] = counts.get(topic, 0) + 1
+        if topic == SCENE_TOPIC:
+            times.append(log_t)
+    assert counts["/loop/timing"] == n and counts[TF_PLANT_TOPIC] == n
+    duration = rec._setpoint_ns * 1e-9 - times[0]
+    assert len(times) == rec.scenes
+    assert 30 * duration * 0.5 <= rec.scenes <= 30 * duration + 1, (rec.scenes, duration)
+    assert np.all(np.diff(times) >= 1 / 30 - 1e-9)

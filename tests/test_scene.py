@@ -23,8 +23,10 @@ from replays.scene import (
     LINE_LIST,
     cabin_box,
     frame_entity,
+    rotation_rows,
     scene_update,
     tension_color,
+    tension_colors,
 )
 from replays.schemas import (
     ARROW_PRIMITIVE_SCHEMA,
@@ -183,3 +185,17 @@ def test_scene_without_tensions_or_plant() -> None:
     assert [e["id"] for e in msg["entities"]] == ["frame", "cabin", "cables"]
     colors = msg["entities"][2]["lines"][0]["colors"]
     assert all(c["r"] == c["g"] == c["b"] == 0.5 for c in colors)  # grey: unknown
+
+
+@given(st.lists(st.one_of(st.floats(-1e4, 1e4), st.just(math.nan)), min_size=8, max_size=8))
+def test_tension_colours_of_all_cables_match_one_by_one(tensions: list[float]) -> None:
+    robot = load("vrms8")
+    got = tension_colors(tensions, robot.tension_min, robot.tension_max, 0.7)
+    assert got == [tension_color(t, float(lo), float(hi), 0.7) for t, lo, hi in
+                   zip(tensions, robot.tension_min, robot.tension_max, strict=True)]
+
+
+@given(st.tuples(*[st.floats(-3.0, 3.0)] * 3))
+def test_rotation_rows_is_the_rotation_matrix(rpy: tuple[float, float, float]) -> None:
+    np.testing.assert_allclose(np.array(rotation_rows(rpy)), matrix_from_rpy(rpy),
+                               atol=1e-15)
