@@ -1,13 +1,24 @@
 """The session recorder: the loop's objects into one MCAP file, off the real-time loop.
 
 :class:`McapRecorder` implements :class:`bridge.loop.Recorder`. ``record()`` only appends
-``(topic, t, obj)`` to a bounded deque (an atomic ``append`` under the GIL, ~0.1 us: no
+``(topic, t, obj)`` to a bounded deque (an atomic ``append`` under the GIL, ~1 us: no
 lock, no condition variable waking the writer per item; when the deque holds
 ``queue_size`` items the item is dropped and counted, the caller never blocks). A writer
-thread wakes every ``poll_s`` (2 ms), takes what has accumulated, converts it to JSON
-(:mod:`replays.schemas`, orjson), registers each schema and channel on first use and
-writes the messages: log time = ``t`` (the tick's monotonic time) in ns, publish time =
-the game's time where known (``VehicleState.t_game``), else the log time.
+thread takes the items off, converts them to JSON (:mod:`replays.schemas`, orjson),
+registers each schema and channel on first use and writes the messages: log time = ``t``
+(the tick's monotonic time) in ns, publish time = the game's time where known
+(``VehicleState.t_game``), else the log time.
+
+When the writer works. The writer shares the GIL with the real-time loop, and CPython
+hands the GIL to a waiting thread only when the holder blocks or after the 5 ms switch
+interval: a busy writer makes the loop's tick start up to 5 ms late (measured: 1149
+deadline misses in 22k ticks with the first version of this recorder). With
+``period_s`` (``cablesim live`` passes the loop period) the writer works in the loop's
+idle time only: each tick's ``/loop/timing`` (its last item, logged at the tick's start
+on ``time.monotonic``) wakes it, and it writes until ``t + period_s - idle_margin_s``,
+then blocks until the next tick's end (6 misses in 22k ticks, 4 without recording).
+Without ``period_s`` (replay, tests) it writes as items come, polling every ``poll_s``
+and releasing the GIL every :data:`_YIELD_EVERY` items.
 
 Derived in the writer thread (never in the loop):
 
@@ -15,15 +26,17 @@ Derived in the writer thread (never in the loop):
 * ``/tf/plant``: base -> plant per ``/rig/state`` (the plant's true pose when the state has
   one, else the pose the rig reports; :func:`replays.schemas.rig_pose`);
 * ``/scene/rig`` (with ``robot=``): a ``foxglove.SceneUpdate`` (:mod:`replays.scene`) at
-  ``scene_rate_hz`` of log time (30 Hz: a 3D view needs no more), made when a
-  ``/cdpr/setpoint`` arrives, from it, the latest ``/washout/target`` and the latest
-  ``/rig/state`` (at most one tick older).
+  ``scene_rate_hz`` of log time (30 Hz: a 3D view needs no more): due when a
+  ``/cdpr/setpoint`` arrives 1 / scene_rate_hz after the last scene, made from the latest
+  setpoint, ``/washout/target`` and ``/rig/state`` (one tick older) at the setpoint's log
+  time; with ``period_s`` when an idle window has room for it (~0.1-0.2 ms), at the
+  latest three scene periods late.
 
-Cost: the writer shares the GIL with the loop. Per message it does one orjson call and
-one ``struct.pack`` into the chunk (:class:`_FastWriter`, byte-identical to mcap's own
-``Writer.add_message``, which costs ~10x more in Python calls), and it releases the GIL
-(``time.sleep(0)``) every :data:`_YIELD_EVERY` items. zstd compression of a finished chunk
-runs in C with the GIL released.
+Cost: per message one orjson call and one ``struct.pack`` into the chunk
+(:class:`_FastWriter`, byte-identical to mcap's own Writer, which costs several times
+more in Python calls); zstd compression of a finished chunk runs in C with the GIL
+released. ~55k messages/s on one core here; a 1 kHz session with the plant writes ~10k/s
+(0.2 core).
 
 The file is chunked (zstd, ~1 MiB chunks) and written without a user-space buffer: each
 complete chunk is in the file as soon as it is finished, and a chunk is finished at the
@@ -395,6 +408,11 @@ class McapRecorder:
         if topic == "/loop/timing" and self.period_s is not None:
             self._tick_t = t
             self._tick.set()
+
+    @property
+    def queued(self) -> int:
+        """Items waiting for the writer thread."""
+        return len(self._queue)
 
     @property
     def dropped(self) -> int:
