@@ -21,6 +21,10 @@ acted. Stages, per channel component, in this order:
   (0, 0, 9.81) m/s^2, zero rates, level roll/pitch, yaw held) over ``fade_s`` with the
   C1 smoothstep ``s(u) = 3u^2 - 2u^3``; when samples return it fades back in over
   ``fade_in_s``, so that neither the loss nor the return of the stream is a step.
+
+Between packets (the loop holds the last state at 1 kHz) a repeated sample with an
+unchanged blend weight gets the previous output object back: the same values, without
+rebuilding them (scalar maths throughout; the 3-vectors are lists of floats inside).
 """
 
 from __future__ import annotations
