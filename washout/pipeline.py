@@ -16,6 +16,7 @@ from time import perf_counter
 import numpy as np
 
 from cdpr.robot import Robot
+from cdpr.rotation import quaternion_from_rpy
 from washout.cueing import DEFAULT_ALGORITHM, make_cueing
 from washout.limiter import DT_NOMINAL, SafetyLimiter
 from washout.messages import PlatformTarget, VehicleState
@@ -23,13 +24,15 @@ from washout.profile import DEFAULT_PROFILE, Profile
 from washout.sanitize import InputSanitizer
 
 
-def _blend(cue: PlatformTarget, home: np.ndarray, gain: float) -> PlatformTarget:
+def _blend(cue: PlatformTarget, home: tuple[float, ...], gain: float) -> PlatformTarget:
     """home + gain (cue - home), rates and accelerations times gain (rpy blended per angle,
-    fine for the small angles of a motion platform)."""
-    pose = home + gain * (cue.pose - home)
-    return PlatformTarget.from_pose(cue.t, pose, gain * cue.velocity,
-                                    gain * cue.angular_velocity, gain * cue.acceleration,
-                                    gain * cue.angular_acceleration, cue.limited)
+    fine for the small angles of a motion platform); floats, home as 6 floats."""
+    pose = [h + gain * (c - h) for h, c in zip(home, cue.position.tolist() + cue.rpy.tolist(),
+                                                strict=True)]
+    return PlatformTarget(float(cue.t), np.array(pose[:3]), np.array(pose[3:]),
+                          quaternion_from_rpy(pose[3], pose[4], pose[5]), gain * cue.velocity,
+                          gain * cue.angular_velocity, gain * cue.acceleration,
+                          gain * cue.angular_acceleration, tuple(cue.limited))
 
 
 class Washout:
@@ -57,6 +60,7 @@ class Washout:
         self.cueing = make_cueing(algorithm, robot, profile)
         self.sanitizer = InputSanitizer()
         self.limiter = SafetyLimiter(robot)
+        self._home = tuple(robot.home_pose.tolist())
         self._t: float | None = None
         self.last_stage_s: tuple[float, ...] = (0.0,) * len(self.STAGE_NAMES)
 
@@ -87,7 +91,7 @@ class Washout:
         c1 = perf_counter()
         cue = self.cueing.step(clean, max(dt, 0.0))
         if gain < 1.0:
-            cue = _blend(cue, self.robot.home_pose, max(gain, 0.0))
+            cue = _blend(cue, self._home, max(gain, 0.0))
         c2 = perf_counter()
         limiter = self.limiter
         k0, q0 = limiter.kinematics_s, limiter.tensions_s
