@@ -6,6 +6,7 @@ bridge), on an ephemeral loopback port, for a few seconds.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import select
@@ -17,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import zmq
 
 from bridge.rigs.zmq_pub import unpack_setpoint
@@ -310,3 +312,37 @@ def test_bad_record_path_is_one_line_before_anything_starts(tmp_path: Path) -> N
         assert len(err.strip().splitlines()) == 1 and words in err and str(bad) in err, err
         assert "listening" not in err
     assert not (tmp_path / "missing").exists()
+
+
+def test_open_rig_pybullet_is_the_plant_at_the_loop_period() -> None:
+    from bridge.rigs import open_rig
+    from cdpr.kinematics import inverse_kinematics
+    from cdpr.robot import load
+    from cdpr.setpoint import SetpointGenerator
+    from washout.messages import PlatformTarget
+
+    robot = load("vrms8")
+    with pytest.raises(ValueError, match="needs the robot"):
+        open_rig("pybullet")
+    with pytest.raises(ValueError, match=r"pybullet.*zmq\+pub"):
+        open_rig("pybullet+serial")
+    for dt, substeps in ((1e-3, 1), (4e-3, 4)):
+        rig = open_rig("pybullet", robot=robot, dt=dt)
+        try:
+            assert rig.url == "pybullet" and rig.plant.dt == dt
+            assert rig.plant.substeps == substeps
+            assert rig.feedback() is None  # nothing before the first setpoint
+            sp = SetpointGenerator(robot).compute_target(
+                PlatformTarget.from_pose(0.0, robot.home_pose))
+            for k in range(50):  # hold home: the plant stays there
+                rig.send(dataclasses.replace(sp, t=k * dt))
+            state = rig.feedback()
+            assert state is not None and rig.feedback() is None
+            pose = state.true_position if state.true_position is not None else state.position
+            np.testing.assert_allclose(pose, robot.home_position, atol=2e-3)
+            assert np.all(state.tensions > 0.0)
+            np.testing.assert_allclose(state.lengths,
+                                       inverse_kinematics(robot, robot.home_pose).lengths,
+                                       atol=0.01)
+        finally:
+            rig.close()

@@ -11,6 +11,8 @@ if TYPE_CHECKING:
     from cdpr.robot import Robot
 
 RIG_URLS = "none, pybullet, pybullet+gui or zmq+pub://HOST:PORT"
+PHYSICS_DT_S = 1e-3
+"""The plant's longest physics step, s (sub-steps for slower loops)."""
 
 
 def open_rig(url: str, feedback_url: str | None = None, robot: Robot | None = None,
@@ -29,7 +31,9 @@ def open_rig(url: str, feedback_url: str | None = None, robot: Robot | None = No
         The robot the plant simulates (required by ``pybullet``).
     dt : float, optional
         ``pybullet`` only: the plant's step per setpoint, s (the loop period; default the
-        plant's own, 1 ms).
+        plant's own, 1 ms), in sub-steps of at most :data:`PHYSICS_DT_S`; with it the
+        plant also follows the setpoints' clock (``follow_clock``: a late tick advances
+        it by the time it stands for), as a live loop needs.
 
     Raises
     ------
@@ -43,11 +47,19 @@ def open_rig(url: str, feedback_url: str | None = None, robot: Robot | None = No
     if url in ("pybullet", "pybullet+gui"):
         if robot is None:
             raise ValueError(f"--rig {url}: the plant needs the robot (open_rig(..., robot=))")
+        import inspect
+        import math
+
         from replays.plant import PybulletRig
 
-        options: dict[str, float | bool] = {"gui": url == "pybullet+gui"}
+        options: dict[str, float | int | bool] = {"gui": url == "pybullet+gui"}
         if dt is not None:
             options["dt"] = float(dt)
+            # physics at 1 ms or finer whatever the loop rate (the stiff cables make a
+            # coarser explicit step unstable)
+            options["substeps"] = max(1, math.ceil(float(dt) / PHYSICS_DT_S - 1e-9))
+            if "follow_clock" in inspect.signature(PybulletRig).parameters:
+                options["follow_clock"] = True  # a late live tick stands for more time
         return PybulletRig(robot, **options)
     if url.startswith("zmq+pub://"):
         from bridge.rigs.zmq_pub import ZmqPubRig
