@@ -447,12 +447,17 @@ class SafetyLimiter:
         if abs(j) > jm:
             j = math.copysign(jm, j)
             names.add("jerk")
-        j = min(max(j, (-am - a) / dt), (am - a) / dt)
+        j_lo = (-am - a) / dt  # min(max(j, j_lo), j_hi) without the builtin calls
+        if j_lo > j:
+            j = j_lo
+        j_hi = (am - a) / dt
+        if j_hi < j:
+            j = j_hi
 
         xn, vn, an = integrate(x, v, a, j, dt, am)
         # _violation(...) <= 0 written out, cheapest terms first (the common path)
-        ap = max(an, 0.0)
-        am_ = max(-an, 0.0)
+        ap = an if an > 0.0 else 0.0  # max(an, 0) and max(-an, 0): squared below
+        am_ = -an if an < 0.0 else 0.0
         if (vn + ap * ap / (2.0 * jm) - vm <= 0.0 and -vm - vn + am_ * am_ / (2.0 * jm) <= 0.0
                 and xn + stop_distance(vn, an, am, jm) - hi <= 0.0
                 and lo - xn + stop_distance(-vn, -an, am, jm) <= 0.0):
@@ -712,9 +717,13 @@ def _rpy_rates(pitch: float, yaw: float, omega: Sequence[float],
     ``r_dot = E^-1 (alpha - E_dot r)`` (``|pitch| < pi/2``)."""
     cb, sb, cg, sg = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
     ra = (cg * omega[0] + sg * omega[1]) / cb
-    r = (ra, -sg * omega[0] + cg * omega[1], omega[2] + sb * ra)
-    _, edot_r = _rates_from_rpy_rates(pitch, yaw, r, (0.0, 0.0, 0.0))
-    wx, wy, wz = alpha[0] - edot_r[0], alpha[1] - edot_r[1], alpha[2] - edot_r[2]
+    rb = -sg * omega[0] + cg * omega[1]
+    rg = omega[2] + sb * ra
+    r = (ra, rb, rg)
+    # E_dot r (the alpha of _rates_from_rpy_rates with zero angle accelerations)
+    wx = alpha[0] - ((-cg * sb * rb - sg * cb * rg) * ra - cg * rg * rb)
+    wy = alpha[1] - ((-sg * sb * rb + cg * cb * rg) * ra - sg * rg * rb)
+    wz = alpha[2] - (-cb * rb * ra)
     qa = (cg * wx + sg * wy) / cb
     return list(r), [qa, -sg * wx + cg * wy, wz + sb * qa]
 
