@@ -26,9 +26,14 @@ packet wait on average half a period (500 us at 1 kHz) before a tick uses it. Wi
 option the loop waits on the listener (``select`` on the UDP socket, or on the ZeroMQ
 socket's ``ZMQ_FD`` with ``ZMQ_EVENTS``; microsecond timeouts) instead of sleeping, and
 a packet starts a tick at once; the schedule then restarts from that tick (the next
-timer tick is one period later), and ticks are never closer than ``wake_min_spacing``
-periods (default 0.25), so a flood raises the tick rate to at most 4x and the rest is
-superseded, never queued.
+timer tick is one period later). Two input-started ticks are never closer than
+``wake_min_spacing`` periods (default 0.25; a timer tick does not delay the next
+packet), so a flood raises the tick rate to at most 4x and the rest is superseded,
+never queued. The trade-off, measured with ``cablesim bench`` under SCHED_FIFO: 0.25
+gives a 1 kHz game p50 ~550 us end to end, but in a 10 kHz flood ticks run back to back
+while compute exceeds a quarter period (a whole core; RT throttling showed one 53 ms
+stall); 0.9 keeps a flood at ~1 kHz but makes the second packet of a burst wait (1 kHz
+p50 ~800 us).
 
 The washout's filters are discretised per dt and cached per dt rounded to 1 us
 (``washout.filters``, 256 entries, ~200-350 us per new dt). Handing the washout the
@@ -312,7 +317,7 @@ class RealTimeLoop:
         Tick as soon as a packet arrives (see the module docstring); needs a listener
         with ``wait(timeout)``, ``fileno()`` (UDP) or a ZeroMQ ``socket``.
     wake_min_spacing : float
-        Least time between two tick starts in that mode, in periods.
+        Least time between the starts of two input-started ticks in that mode, periods.
     dt_quantum_s : float, optional
         Grid (s) the washout's time is snapped to; default period / 20 (rounded to 1 us)
         with ``wake_on_input``, 0 (no snapping) otherwise.
@@ -516,7 +521,7 @@ class RealTimeLoop:
         start = clock()
         next_t = start
         last_status = start
-        last_tick = -math.inf
+        last_input_tick = -math.inf
         window: list[float] = []
         limits: Counter[str] = Counter()
         wait, spin_s, spacing = self._waiter, self.spin_s, self.wake_min_spacing
@@ -531,14 +536,14 @@ class RealTimeLoop:
                     while clock() < next_t:
                         pass
                 else:
-                    woke = self._wait_for_input(wait, next_t, last_tick + spacing)
+                    woke = self._wait_for_input(wait, next_t, last_input_tick + spacing)
                 now = clock()
                 # the washout's dt on a grid: its filters are cached per dt (1 us keys)
                 t_washout = next_t if wait is None else \
                     round(now / quantum) * quantum if quantum > 0.0 else now
                 timing = self.tick(now, 0.0 if woke else now - next_t, t_washout)
-                last_tick = now
                 if woke:
+                    last_input_tick = now
                     self.stats.input_ticks += 1
                 window.append(now)
                 if len(window) > 1000:

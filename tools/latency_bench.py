@@ -52,6 +52,7 @@ import argparse
 import json
 import os
 import select
+import shutil
 import signal
 import socket
 import subprocess
@@ -184,9 +185,23 @@ def _env() -> dict[str, str]:
     return env
 
 
-def _spawn(args: Sequence[str], text: bool = True) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=_env(),
+def _spawn(args: Sequence[str], text: bool = True, prefix: Sequence[str] = ()
+           ) -> subprocess.Popen[str]:
+    return subprocess.Popen([*prefix, sys.executable, *args], cwd=ROOT, env=_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=text)
+
+
+def realtime_prefix(priority: int | None) -> list[str]:
+    """``chrt -f PRIORITY`` (SCHED_FIFO, as a rig PC runs the bridge) or nothing; a
+    ValueError if chrt is missing or the priority is out of 1-99."""
+    if priority is None:
+        return []
+    if not 1 <= priority <= 99:
+        raise ValueError(f"--rt-priority must be within 1-99, got {priority}")
+    chrt = shutil.which("chrt")
+    if chrt is None:
+        raise ValueError("--rt-priority needs chrt (util-linux)")
+    return [chrt, "-f", str(priority)]
 
 
 def free_udp_port() -> int:
@@ -233,8 +248,11 @@ def live_has_option(option: str) -> bool:
 
 def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrms8",
                  progress: Callable[[str], None] | None = None,
-                 wake_min_spacing: float = 0.25) -> dict[str, Any]:
-    """One scenario: start rig probe, bridge and sender; return its result row."""
+                 wake_min_spacing: float = 0.25, rt_priority: int | None = None
+                 ) -> dict[str, Any]:
+    """One scenario: start rig probe, bridge and sender; return its result row.
+    ``rt_priority`` runs the bridge and the rig probe (the rig side; not the game) under
+    SCHED_FIFO at that priority."""
     say = progress or (lambda text: None)
     in_port, rig_port = (free_udp_port() if sc.transport == "udp" else free_tcp_port(),
                          free_tcp_port())
@@ -254,8 +272,8 @@ def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrm
     try:
         say(f"{sc.name}: starting the rig probe and the bridge")
         rig = _spawn(["-m", "tools.latency_probes", "rig", "--connect", rig_url,
-                      "--log", str(rig_log)])
-        live = _spawn(cmd)
+                      "--log", str(rig_log)], prefix=realtime_prefix(rt_priority))
+        live = _spawn(cmd, prefix=realtime_prefix(rt_priority))
         line = _readline(live, live.stderr, START_TIMEOUT_S, "cablesim live")
         if not line.startswith("cablesim live: listening on"):
             raise BenchError(f"cablesim live: unexpected first line {line.strip()!r}")
@@ -481,11 +499,13 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
               modes: Sequence[str] = MODES, robot: str = "vrms8", out_dir: Path | None = None,
               plot: Path | None = None, floor: bool = True, baseline: bool = True,
               progress: Callable[[str], None] | None = None,
-              wake_min_spacing: float = 0.25) -> dict[str, Any]:
+              wake_min_spacing: float = 0.25, rt_priority: int | None = None
+              ) -> dict[str, Any]:
     """The whole benchmark; returns the JSON-ready result (module docstring)."""
     if not (0.5 <= duration <= 600.0):
         raise ValueError(f"--duration must be within 0.5-600 s per scenario, got {duration}")
     plan = scenarios(bases, modes)
+    realtime_prefix(rt_priority)  # refuse a bad priority before anything starts
     load_start = os.getloadavg()[0]  # a shared machine: say how busy it was
     say = progress or (lambda text: None)
     rows: list[dict[str, Any]] = []
@@ -499,7 +519,7 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
                 continue
             rows.append(run_scenario(sc, duration, Path(tmp), robot,
                                      lambda text, i=i: say(f"[{i}/{len(plan)}] {text}"),
-                                     wake_min_spacing))
+                                     wake_min_spacing, rt_priority))
         if floor:
             say("floor: bare UDP echo on loopback")
             result["floor_us"] = measure_floor(1000 if duration < 5.0 else 3000)
@@ -531,6 +551,7 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
     result["config"] = {
         "duration_s": duration, "robot": robot, "modes": list(modes),
         "wake_min_spacing_periods": wake_min_spacing,
+        "bridge_scheduling": "other" if rt_priority is None else f"SCHED_FIFO {rt_priority}",
         "load_average_1min": {"start": load_start, "end": os.getloadavg()[0]},
         "cpus": os.cpu_count(),
         "clock": "time.monotonic (CLOCK_MONOTONIC, shared by all processes of a Linux host)",
@@ -568,6 +589,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-baseline", action="store_true", help="skip the SLSQP baseline")
     parser.add_argument("--wake-min-spacing", type=float, default=0.25, metavar="PERIODS",
                         help="the wake mode's least tick spacing (live --wake-min-spacing)")
+    parser.add_argument("--rt-priority", type=int, metavar="1-99",
+                        help="run the bridge and the rig probe under chrt -f (SCHED_FIFO), as "
+                        "on a rig PC; "
+                        "default: normal scheduling")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -585,7 +610,8 @@ def run_from_args(args: argparse.Namespace) -> int:
     try:
         result = run_bench(args.duration, bases, modes, args.robot, Path(args.out),
                            Path(args.plot) if args.plot else None, not args.no_floor,
-                           not args.no_baseline, progress, args.wake_min_spacing)
+                           not args.no_baseline, progress, args.wake_min_spacing,
+                           args.rt_priority)
     except (BenchError, subprocess.TimeoutExpired) as exc:
         if progress is not None:
             sys.stderr.write("\n")
