@@ -264,5 +264,6 @@ def print_summary(s: dict[str, Any]) -> None:
         print(f"  event     t={e['t']:.3f} s  {e['from']} -> {e['to']}: {e['reason']}")
     r = s.get("recording")
     if r:
-        print(f"  recorded  {r['path']}: {r['written']} messages ({r['bytes'] / 1e6:.1f} MB), "
+        print(f"  recorded  {r['path']}: {r['written']} messages + {r['transforms']} "
+              f"transforms + {r['scenes']} scenes ({r['bytes'] / 1e6:.1f} MB), "
               f"{r['dropped']} dropped, {r['errors']} unconvertible")

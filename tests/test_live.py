@@ -346,3 +346,24 @@ def test_open_rig_pybullet_is_the_plant_at_the_loop_period() -> None:
                                        atol=0.01)
         finally:
             rig.close()
+
+
+def test_kill_9_during_a_recorded_session_leaves_the_chunks_written(tmp_path: Path) -> None:
+    from replays.recorder import RecordingError, read_metadata, read_session
+
+    port = free_udp_port()
+    path = tmp_path / "killed.mcap"
+    bridge = live(port, "--record", str(path))
+    wait_for_line(bridge, "cablesim live: listening on")
+    time.sleep(3.0)  # a chunk is finished at least once a second
+    bridge.kill()
+    bridge.communicate(timeout=30)
+    assert bridge.returncode == -signal.SIGKILL
+    with pytest.raises(RecordingError, match=r"killed\.mcap"):
+        list(read_session(path))
+    messages = list(read_session(path, allow_truncated=True))
+    timing = [m for topic, _, m in messages if topic == "/loop/timing"]
+    assert len(timing) >= 500, len(timing)  # ~1 s or more of ticks at 1 kHz
+    ticks = np.array([m["t"] for m in timing])
+    assert np.all(np.diff(ticks) > 0)
+    assert read_metadata(path, allow_truncated=True)["cablesim"]["source"] == "live"
