@@ -336,6 +336,9 @@ class RealTimeLoop:
         self.washout = washout
         self.setpoints = setpoints
         self.rig = rig
+        # a rig that servos on the platform pose (the plant's robust-pid drive) also gets
+        # the tick's PlatformTarget: rig.send(setpoint, target)
+        self._rig_takes_target = bool(getattr(rig, "takes_target", False))
         self.supervisor = supervisor
         self.recorder = recorder or NullRecorder()
         self.period = 1.0 / rate_hz
@@ -426,7 +429,10 @@ class RealTimeLoop:
         c2 = clock()
         setpoint = self.setpoints.compute_target(target, self.washout.limiter.last_gate)
         c3 = clock()
-        self.rig.send(setpoint)
+        if self._rig_takes_target:
+            self.rig.send(setpoint, target)  # type: ignore[call-arg]
+        else:
+            self.rig.send(setpoint)
         feedback = self.rig.feedback()
         if feedback is not None:
             self.rig_state = feedback

@@ -636,6 +636,11 @@ class PybulletRig:
         self.catch_up_steps = 0
         """Plant periods stepped beyond one per setpoint (late ticks caught up)."""
 
+    @property
+    def takes_target(self) -> bool:
+        """The robust-pid drive servos on the pose: the loop then sends the target too."""
+        return self.plant.drive == "robust-pid"
+
     def _periods(self, t: float) -> int:
         last, self._last_t = self._last_t, t
         if not self.follow_clock or last is None or not math.isfinite(t - last):

@@ -610,6 +610,7 @@ class _TensionWatch:
     def __init__(self, rig: Any) -> None:
         self.rig = rig
         self.url = rig.url
+        self.takes_target = bool(getattr(rig, "takes_target", False))
         self.low, self.high, self.count = math.inf, -math.inf, 0
 
     def send(self, setpoint: Any, *args: Any, **kwargs: Any) -> None:

@@ -153,3 +153,29 @@ def test_wake_on_input_ticks_on_packets_on_a_dt_grid(vrms8: Robot) -> None:
     assert set(s["stages_us"]) <= set(DETAIL_STAGES)
     for v in s["stages_us"].values():
         assert 0.0 <= v["p50"] <= v["p99"] <= v["max"]
+
+
+def test_robust_pid_plant_servos_on_the_ticks_target(vrms8: Robot) -> None:
+    """A rig that takes targets (the plant's robust-pid drive) gets the tick's
+    PlatformTarget with each setpoint: its desired pose is the washout's, not an FK guess."""
+    from replays.plant import PybulletRig
+
+    loop = build_loop(vrms8, "udp://127.0.0.1:0", "native", "none")
+    loop.rig.close()
+    rig = PybulletRig(vrms8, drive="robust-pid", estimate_every=0)
+    loop.rig = rig
+    loop._rig_takes_target = rig.takes_target
+    drive = synthetic_drive(0.5)
+    try:
+        servo = PybulletRig(vrms8)
+        assert rig.takes_target and not servo.takes_target
+        servo.close()
+        for k in range(300):
+            loop.state = drive[k // 17]
+            loop.tick(k * 1e-3)
+            assert loop.target is not None
+            np.testing.assert_allclose(rig.plant._target_pose, loop.target.pose, atol=1e-12)
+        assert rig.plant.rejected_setpoints == 0
+    finally:
+        loop.listener.close()
+        rig.close()
