@@ -364,7 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", default="max", help="max (as fast as it goes, default), 1 "
                    "(real time) or any positive factor")
     p.add_argument("--rate", type=float, help="loop and plant rate, Hz (default: recorded)")
-    p.add_argument("--drive", help="winch drive model of the plant (replays.plant)")
+    p.add_argument("--drive", choices=["servo", "double-loop", "robust-pid"],
+                   help="drive model of the plant's winches (default servo; replays.winch)")
     p.add_argument("--out", metavar="OUT.mcap", help="record the replay to this MCAP file")
     p.add_argument("--report", metavar="DIR", help="write plots, summary.json and a table "
                    "of the replay into DIR")
