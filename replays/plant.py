@@ -244,6 +244,7 @@ class CablePlant:
         self._arms_in = [tuple(map(float, evecs.T @ (b - robot.com)))
                          for b in robot.attachments]  # Q^T (b_i - c)
         self._com_in = tuple(map(float, evecs.T @ robot.com))  # Q^T c
+        self._qt = tuple(map(float, evecs.T.ravel()))  # Q^T, row-major
         self._attach_p = [tuple(map(float, b)) for b in robot.attachments]  # b_i in F_p
         self._ea = [float(e) for e in self.ea]
         self._inv_ea = [1.0 / e for e in self._ea]
@@ -291,9 +292,25 @@ class CablePlant:
         return p, R, np.asarray(vel), np.asarray(omega)
 
     def true_pose(self) -> FloatArray:
-        """The platform pose from pybullet: x, y, z, roll, pitch, yaw (m, rad)."""
-        p, R, _, _ = self._body_state()
-        return np.concatenate([p, rpy_from_matrix(R)])
+        """The platform pose from pybullet: x, y, z, roll, pitch, yaw (m, rad).
+
+        In floats (once per tick in the loop): R = R_in Q^T, p = p_com - R_in (Q^T c),
+        roll = atan2(R21, R22), pitch = asin(-R20), yaw = atan2(R10, R00) (DESIGN.md)."""
+        (cx, cy, cz), (qx, qy, qz, qw) = pb.getBasePositionAndOrientation(
+            self._body, physicsClientId=self._client)
+        m00, m01, m02, m10, m11, m12, m20, m21, m22 = _matrix_from_quaternion(qx, qy, qz, qw)
+        kx, ky, kz = self._com_in
+        px = cx - (m00 * kx + m01 * ky + m02 * kz)
+        py = cy - (m10 * kx + m11 * ky + m12 * kz)
+        pz = cz - (m20 * kx + m21 * ky + m22 * kz)
+        q00, q01, q02, q10, q11, q12, q20, q21, q22 = self._qt
+        r00 = m00 * q00 + m01 * q10 + m02 * q20
+        r10 = m10 * q00 + m11 * q10 + m12 * q20
+        r20 = m20 * q00 + m21 * q10 + m22 * q20
+        r21 = m20 * q01 + m21 * q11 + m22 * q21
+        r22 = m20 * q02 + m21 * q12 + m22 * q22
+        return np.array([px, py, pz, math.atan2(r21, r22),
+                         math.asin(min(1.0, max(-1.0, -r20))), math.atan2(r10, r00)])
 
     # ------------------------------------------------------------------ simulation
 

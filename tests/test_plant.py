@@ -11,7 +11,7 @@ import pytest
 
 from bridge.rigs.base import RigState
 from cdpr.robot import Robot, load
-from cdpr.rotation import matrix_from_rpy
+from cdpr.rotation import matrix_from_rpy, rpy_from_matrix
 from cdpr.setpoint import CableSetpoint, SetpointGenerator
 from replays.plant import (
     DEFAULT_DRIVE,
@@ -90,6 +90,10 @@ def test_holds_rotated_pose_with_non_diagonal_inertia(robot: Robot) -> None:
         assert np.abs(sim.true_pose() - pose).max() < 1e-12
         sim.run(0.5)
         assert np.abs(sim.true_pose() - pose).max() < 1e-6
+        # the float pose equals the matrix bookkeeping of the body state
+        p, R, _, _ = sim._body_state()
+        np.testing.assert_allclose(sim.true_pose(), np.concatenate([p, rpy_from_matrix(R)]),
+                                   atol=1e-13)
     finally:
         sim.close()
 
