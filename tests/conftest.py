@@ -8,6 +8,9 @@ from pathlib import Path
 import pytest
 
 from cdpr.robot import Robot, load
+from tools.ports import free_tcp_port, free_udp_port
+
+__all__ = ["free_tcp_port", "free_udp_port", "shared_data"]
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -35,3 +38,4 @@ def shared_data(name: str) -> Path:
             pytest.fail(f"CI needs {path} (the team's shared data) but it is missing")
         pytest.skip(f"{path} is missing (a fresh clone has no ../shared/data)")
     return path
+

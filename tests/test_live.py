@@ -22,16 +22,10 @@ import pytest
 import zmq
 
 from bridge.rigs.zmq_pub import unpack_setpoint
-from tests.conftest import shared_data
+from tests.conftest import free_tcp_port, free_udp_port, shared_data
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start(*args: str) -> subprocess.Popen[str]:
@@ -72,9 +66,7 @@ def send(port: int, *args: str) -> tuple[int, str, str]:
 def test_synthetic_drive_end_to_end_with_zmq_rig_and_signal_loss() -> None:
     port = free_udp_port()
     ctx = zmq.Context.instance()
-    probe = ctx.socket(zmq.PUB)
-    rig_port = probe.bind_to_random_port("tcp://127.0.0.1")
-    probe.close()
+    rig_port = free_tcp_port()
     bridge = live(port, "--duration", "6", "--rig", f"zmq+pub://127.0.0.1:{rig_port}")
     controller = ctx.socket(zmq.SUB)
     controller.setsockopt(zmq.SUBSCRIBE, b"")

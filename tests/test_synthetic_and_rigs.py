@@ -3,7 +3,6 @@ sockets."""
 
 from __future__ import annotations
 
-import socket
 import time
 
 import numpy as np
@@ -26,14 +25,7 @@ from bridge.rigs.zmq_pub import (
 )
 from bridge.synthetic import synthetic_drive
 from cdpr.setpoint import CableSetpoint
-
-
-def free_tcp_port() -> int:
-    """A free loopback TCP port (a plain socket: closed at once, unlike a ZeroMQ probe
-    whose close is asynchronous and may still hold the port when the rig binds it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tests.conftest import free_tcp_port
 
 
 def test_synthetic_drive_is_plausible_and_keeps_the_sign_sense() -> None:

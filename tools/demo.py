@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -31,6 +30,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from cdpr.robot import DEFAULT_ROBOT, load
+from tools.ports import free_udp_port
 
 READY_LINE = "cablesim live: listening on"
 STARTUP_TIMEOUT_S = 60.0
@@ -45,13 +45,6 @@ FOXGLOVE_HINT = """\
 
 class DemoError(RuntimeError):
     """A demo process that failed (the message carries its stderr)."""
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that nobody is bound to right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _cablesim(*args: str) -> list[str]:

@@ -54,7 +54,6 @@ import os
 import select
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -65,6 +64,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from tools.ports import free_tcp_port, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 MODES = ("fixed", "wake")
@@ -202,18 +203,6 @@ def realtime_prefix(priority: int | None) -> list[str]:
     if chrt is None:
         raise ValueError("--rt-priority needs chrt (util-linux)")
     return [chrt, "-f", str(priority)]
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _readline(proc: subprocess.Popen[str], stream: Any, timeout: float, what: str) -> str:
