@@ -131,8 +131,8 @@ def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | P
     summary = session_report(mcap, report_dir, robot=robot)
     print(format_summary(summary))
     elapsed = time.monotonic() - started
-    print(f"  files    {mcap} ({mcap.stat().st_size / 1e6:.1f} MB), {report_dir}/*.png, "
-          f"{report_dir / 'summary.json'}  ({elapsed:.0f} s in all)")
+    print(f"  recorded {mcap} ({mcap.stat().st_size / 1e6:.1f} MB); the demo took "
+          f"{elapsed:.0f} s in all")
     print(FOXGLOVE_HINT.format(mcap=mcap.resolve()))
     print(f"  replay   cablesim replay {mcap} --report {out / 'replay'}")
     commanded_ok = (session["tension_min_n"] is not None
