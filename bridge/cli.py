@@ -296,6 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guess", help="start pose x,y,z,roll,pitch,yaw (m, deg); default home")
 
     from cdpr.tension import DEFAULT_METHOD, METHODS
+    from replays.winch import DRIVES
 
     p = add("tensions", cmd_tensions, "tension distribution at a pose")
     p.add_argument("--pose", required=True, help="x,y,z,roll,pitch,yaw in m and deg")
@@ -315,6 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
                    choices=["auto", "forza", "f1", "dirt", "beamng", "outsim", "native"])
     p.add_argument("--rig", default="none", help="none, pybullet (the simulated plant; "
                    "pybullet+gui opens its window) or zmq+pub://HOST:PORT")
+    p.add_argument("--drive", choices=DRIVES,
+                   help="--rig pybullet: the plant's winch drive model (default servo)")
     p.add_argument("--feedback", help="zmq+sub://HOST:PORT where the rig publishes RigState")
     p.add_argument("--control", help="zmq+sub://HOST:PORT of an operator console; the "
                    "message 'estop' parks the rig and stops")
@@ -364,7 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", default="max", help="max (as fast as it goes, default), 1 "
                    "(real time) or any positive factor")
     p.add_argument("--rate", type=float, help="loop and plant rate, Hz (default: recorded)")
-    p.add_argument("--drive", choices=["servo", "double-loop", "robust-pid"],
+    p.add_argument("--drive", choices=DRIVES,
                    help="drive model of the plant's winches (default servo; replays.winch)")
     p.add_argument("--out", metavar="OUT.mcap", help="record the replay to this MCAP file")
     p.add_argument("--report", metavar="DIR", help="write plots, summary.json and a table "

@@ -39,11 +39,12 @@ def build_loop(robot: Robot, listen: str, fmt: str = "auto", rig: str = "none",
                profile: str = "default", algorithm: str = "classical",
                rate_hz: float = 1000.0, method: str = "qp", feedback: str | None = None,
                allow_remote: bool = False, allow_sources: list[str] | None = None,
-               recorder: Recorder | None = None) -> RealTimeLoop:
+               recorder: Recorder | None = None, drive: str | None = None) -> RealTimeLoop:
     """Everything a live session needs, wired (raises ValueError / OSError on bad input).
 
     The rig gets the robot (the ``pybullet`` plant simulates it) and the loop period as
-    its time step; ``recorder`` takes every tick's objects (None: nothing recorded)."""
+    its time step (and ``drive``, its winch drive model); ``recorder`` takes every
+    tick's objects (None: nothing recorded)."""
     from bridge.listeners import open_listener
 
     options: dict[str, Any] = {"latest_only": True}
@@ -59,7 +60,7 @@ def build_loop(robot: Robot, listen: str, fmt: str = "auto", rig: str = "none",
         decoder = make_decoder(fmt)
         washout = Washout(robot, profile, algorithm)
         setpoints = SetpointGenerator(robot, method)
-        driver = open_rig(rig, feedback, robot=robot, dt=1.0 / rate_hz)
+        driver = open_rig(rig, feedback, robot=robot, dt=1.0 / rate_hz, drive=drive)
         return RealTimeLoop(listener, decoder, washout, setpoints, driver, Supervisor(),
                             recorder=recorder, rate_hz=rate_hz)
     except Exception:
@@ -161,7 +162,7 @@ def run_live(robot: Robot, args: Any) -> int:
     record_path = check_record_path(record) if record else None
     loop = build_loop(robot, args.listen, args.format, args.rig, args.profile, args.algorithm,
                       args.rate, args.method, args.feedback, args.allow_remote,
-                      args.allow_source)
+                      args.allow_source, drive=getattr(args, "drive", None))
     if getattr(args, "wake_on_input", False):  # H4: tick as soon as a packet arrives
         loop.enable_wake_on_input(getattr(args, "wake_min_spacing", 0.25))
     recorder = None

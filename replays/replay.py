@@ -40,7 +40,6 @@ writer thread (whose CPU time is reported apart: ``cpu_s``).
 from __future__ import annotations
 
 import gc
-import inspect
 import json
 import math
 import sys
@@ -73,8 +72,6 @@ VEHICLE_TOPIC = "/vehicle/state"
 EVENTS_TOPIC = "/events"
 QUEUE_SIZE = 50_000
 """Recorder queue of a replay (items); the replay waits when it is half full."""
-PHYSICS_DT_S = 1e-3
-"""The plant's physics step at most, s (sub-steps per tick below 1 kHz)."""
 PARK_MARGIN_S = 0.1
 """A replay with recorded e-stops may run this long past the last message (s) to finish
 its park (it stops as soon as the supervisor has)."""
@@ -353,27 +350,17 @@ def _version() -> str:
 
 def _open_recorder(out: str | Path, metadata: dict[str, str], decoder: str,
                    robot: Robot) -> McapRecorder:
-    """The output recorder; passes ``robot`` where the recorder takes one (scene drawing)."""
-    kwargs: dict[str, Any] = {"queue_size": QUEUE_SIZE, "decoder": decoder}
-    if "robot" in inspect.signature(McapRecorder).parameters:
-        kwargs["robot"] = robot
-    return McapRecorder(out, metadata, **kwargs)
+    """The output recorder (with the robot: it draws the /scene/rig scenes)."""
+    return McapRecorder(out, metadata, queue_size=QUEUE_SIZE, decoder=decoder, robot=robot)
 
 
 def _make_rig(robot: Robot, rate_hz: float, drive: str | None) -> Any:
-    from replays.plant import PybulletRig
+    """The pybullet plant as live opens it (:func:`bridge.rigs.open_rig`: physics in steps
+    of at most 1 ms whatever the loop rate); the replay's ticks are exactly one period
+    apart, so each setpoint advances it one period."""
+    from bridge.rigs import open_rig
 
-    # physics at PHYSICS_DT_S or finer whatever the loop rate (the stiff cables make a
-    # coarser explicit step unstable: at 200 Hz without sub-steps tensions swing 0-1200 N)
-    substeps = max(1, math.ceil(1.0 / (rate_hz * PHYSICS_DT_S) - 1e-9))
-    kwargs: dict[str, Any] = {"dt": 1.0 / rate_hz, "substeps": substeps}
-    if drive is not None:
-        kwargs["drive"] = drive
-    try:
-        return PybulletRig(robot, **kwargs)
-    except TypeError as exc:
-        raise ValueError(f"the pybullet plant does not take these options {kwargs}: {exc}"
-                         ) from exc
+    return open_rig("pybullet", robot=robot, dt=1.0 / rate_hz, drive=drive)
 
 
 # --------------------------------------------------------------------------- the schedule
@@ -662,7 +649,7 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
         Simulated seconds per wall second; ``math.inf``: as fast as it goes.
     rate_hz : float, optional
         Loop rate (default: the recorded one, else 1000 Hz); the plant advances 1 / rate
-        per tick, its physics in sub-steps of at most :data:`PHYSICS_DT_S`.
+        per tick, its physics in sub-steps of at most :data:`bridge.rigs.PHYSICS_DT_S`.
     drive : str, optional
         The plant's winch drive model (:class:`replays.plant.PybulletRig` ``drive``).
     allow_truncated : bool

@@ -9,6 +9,7 @@ import time
 from typing import Any
 
 import numpy as np
+import pytest
 import zmq
 
 from bridge.decoders.native import encode_native
@@ -179,3 +180,24 @@ def test_robust_pid_plant_servos_on_the_ticks_target(vrms8: Robot) -> None:
     finally:
         loop.listener.close()
         rig.close()
+
+
+def test_live_pybullet_rig_takes_the_drive_and_follows_the_clock(vrms8: Robot) -> None:
+    loop = build_loop(vrms8, "udp://127.0.0.1:0", "native", "pybullet", rate_hz=500.0,
+                      drive="double-loop")
+    try:
+        plant = loop.rig.plant  # type: ignore[attr-defined]
+        assert plant.drive == "double-loop" and loop.rig.follow_clock  # type: ignore[attr-defined]
+        # 500 Hz loop: 2 ms per tick in physics steps of 1 ms
+        assert plant.dt == pytest.approx(2e-3) and plant.substeps == 2
+        for k in range(50):
+            loop.tick(k * 2e-3)
+        assert plant.t == pytest.approx(0.1)
+        assert loop.rig_state is not None and loop.rig_state.true_position is not None
+        np.testing.assert_allclose(loop.rig_state.true_position, vrms8.home_position,
+                                   atol=1e-4)
+    finally:
+        loop.listener.close()
+        loop.rig.close()
+    with pytest.raises(ValueError, match="drive"):
+        build_loop(vrms8, "udp://127.0.0.1:0", "native", "pybullet", drive="warp")

@@ -16,7 +16,7 @@ PHYSICS_DT_S = 1e-3
 
 
 def open_rig(url: str, feedback_url: str | None = None, robot: Robot | None = None,
-             dt: float | None = None) -> RigDriver:
+             dt: float | None = None, drive: str | None = None) -> RigDriver:
     """The rig driver of a ``--rig`` URL.
 
     Parameters
@@ -34,6 +34,9 @@ def open_rig(url: str, feedback_url: str | None = None, robot: Robot | None = No
         plant's own, 1 ms), in sub-steps of at most :data:`PHYSICS_DT_S`; with it the
         plant also follows the setpoints' clock (``follow_clock``: a late tick advances
         it by the time it stands for), as a live loop needs.
+    drive : str, optional
+        ``pybullet`` only: the winch drive model (:data:`replays.winch.DRIVES`; default
+        the plant's, ``servo``).
 
     Raises
     ------
@@ -47,19 +50,20 @@ def open_rig(url: str, feedback_url: str | None = None, robot: Robot | None = No
     if url in ("pybullet", "pybullet+gui"):
         if robot is None:
             raise ValueError(f"--rig {url}: the plant needs the robot (open_rig(..., robot=))")
-        import inspect
         import math
 
         from replays.plant import PybulletRig
 
-        options: dict[str, float | int | bool] = {"gui": url == "pybullet+gui"}
+        options: dict[str, float | int | bool | str] = {"gui": url == "pybullet+gui"}
+        if drive is not None:
+            options["drive"] = drive
         if dt is not None:
             options["dt"] = float(dt)
             # physics at 1 ms or finer whatever the loop rate (the stiff cables make a
-            # coarser explicit step unstable)
+            # coarser explicit step unstable: at 200 Hz without sub-steps tensions swing
+            # 0-1200 N)
             options["substeps"] = max(1, math.ceil(float(dt) / PHYSICS_DT_S - 1e-9))
-            if "follow_clock" in inspect.signature(PybulletRig).parameters:
-                options["follow_clock"] = True  # a late live tick stands for more time
+            options["follow_clock"] = True  # a late live tick stands for more time
         return PybulletRig(robot, **options)
     if url.startswith("zmq+pub://"):
         from bridge.rigs.zmq_pub import ZmqPubRig
