@@ -339,6 +339,9 @@ class RealTimeLoop:
         # a rig that servos on the platform pose (the plant's robust-pid drive) also gets
         # the tick's PlatformTarget: rig.send(setpoint, target)
         self._rig_takes_target = bool(getattr(rig, "takes_target", False))
+        prepare = getattr(washout, "prepare", None)
+        if prepare is not None:  # the filters' matrices now, not in the first ticks
+            prepare(1.0 / rate_hz)
         self.supervisor = supervisor
         self.recorder = recorder or NullRecorder()
         self.period = 1.0 / rate_hz

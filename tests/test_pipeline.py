@@ -195,3 +195,24 @@ def test_held_sample_gives_the_same_cue_as_a_recomputed_one() -> None:
         np.testing.assert_array_equal(a.acceleration, b.acceleration)
         assert a.limited == b.limited
     assert reused > 300  # 60 Hz held at 1 kHz: most ticks reuse the output
+
+
+@pytest.mark.parametrize("algorithm", ["classical", "pose"])
+def test_prepare_builds_the_filters_and_changes_no_output(algorithm: str) -> None:
+    """prepare(dt) moves the filters' matrix exponentials out of the first ticks; a
+    prepared washout gives exactly the outputs of an unprepared one."""
+    from bridge.synthetic import synthetic_drive
+    from washout.filters import LtiFilter
+
+    robot = load("vrms8")
+    drive = synthetic_drive(1.0)
+    plain, prepared = Washout(robot, algorithm=algorithm), Washout(robot, algorithm=algorithm)
+    prepared.prepare(5e-4)
+    filters = [f for f in vars(prepared.cueing).values() if isinstance(f, LtiFilter)]
+    assert filters and all(round(5e-4 / 1e-6) in f._cache for f in filters)
+    for k in range(400):
+        t = k * 5e-4
+        state = drive[int(t * 60)] if k > 3 else None
+        a, b = plain.step(state, t), prepared.step(state, t)
+        np.testing.assert_array_equal(a.pose, b.pose)
+        np.testing.assert_array_equal(a.acceleration, b.acceleration)

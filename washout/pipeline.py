@@ -64,6 +64,17 @@ class Washout:
         self._t: float | None = None
         self.last_stage_s: tuple[float, ...] = (0.0,) * len(self.STAGE_NAMES)
 
+    def prepare(self, dt: float) -> None:
+        """Build the cueing filters' step matrices for ticks ``dt`` (s) apart and for the
+        first tick (:data:`DT_NOMINAL`) now, not in the first ticks of a session (~3 ms of
+        matrix exponentials, three deadlines at 1 kHz). Changes no state."""
+        from washout.filters import LtiFilter
+
+        for value in vars(self.cueing).values():
+            if isinstance(value, LtiFilter):
+                value.discrete(dt)
+                value.discrete(DT_NOMINAL)
+
     @property
     def algorithm(self) -> str:
         """Name of the cueing algorithm."""
