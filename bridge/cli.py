@@ -247,7 +247,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         summary = replay_session(args.input, out=out, robot=args.robot, profile=args.profile,
                                  algorithm=args.algorithm, source=args.source, speed=speed,
                                  rate_hz=args.rate, drive=args.drive,
-                                 allow_truncated=args.allow_truncated, progress=progress)
+                                 allow_truncated=args.allow_truncated, progress=progress,
+                                 gui=args.gui)
         if progress is not None:
             sys.stderr.write("\n")
         report = None
@@ -367,6 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", default="max", help="max (as fast as it goes, default), 1 "
                    "(real time) or any positive factor")
     p.add_argument("--rate", type=float, help="loop and plant rate, Hz (default: recorded)")
+    p.add_argument("--gui", action="store_true",
+                   help="watch the plant in pybullet's window (with --speed 1)")
     p.add_argument("--drive", choices=DRIVES,
                    help="drive model of the plant's winches (default servo; replays.winch)")
     p.add_argument("--out", metavar="OUT.mcap", help="record the replay to this MCAP file")

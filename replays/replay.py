@@ -354,13 +354,14 @@ def _open_recorder(out: str | Path, metadata: dict[str, str], decoder: str,
     return McapRecorder(out, metadata, queue_size=QUEUE_SIZE, decoder=decoder, robot=robot)
 
 
-def _make_rig(robot: Robot, rate_hz: float, drive: str | None) -> Any:
+def _make_rig(robot: Robot, rate_hz: float, drive: str | None, gui: bool = False) -> Any:
     """The pybullet plant as live opens it (:func:`bridge.rigs.open_rig`: physics in steps
     of at most 1 ms whatever the loop rate); the replay's ticks are exactly one period
     apart, so each setpoint advances it one period."""
     from bridge.rigs import open_rig
 
-    return open_rig("pybullet", robot=robot, dt=1.0 / rate_hz, drive=drive)
+    return open_rig("pybullet+gui" if gui else "pybullet", robot=robot, dt=1.0 / rate_hz,
+                    drive=drive)
 
 
 # --------------------------------------------------------------------------- the schedule
@@ -497,7 +498,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
                 metadata: dict[str, str] | None = None, record_raw: bool = True,
                 record_topics: Collection[str] | None = None,
                 drive: str | None = None, progress: ProgressCallback | None = None,
-                clock: Callable[[], float] = time.thread_time) -> dict[str, Any]:
+                clock: Callable[[], float] = time.thread_time, gui: bool = False
+                ) -> dict[str, Any]:
     """The live pipeline on packets, into the pybullet plant, on the simulated clock.
 
     The core of :func:`replay_session` (and of the test fixtures' generator).
@@ -517,6 +519,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         Record ``/game/raw`` (False when the packets are not datagrams).
     record_topics : collection of str, optional
         Record only these topics (default all).
+    gui : bool
+        Open pybullet's window on the plant.
     clock : callable
         The loop's clock for its stage times (default the main thread's CPU time; pass
         ``time.perf_counter`` for wall time).
@@ -538,7 +542,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
     if not (speed > 0.0):
         raise ValueError(f"--speed must be positive (or max), got {speed}")
     source = ReplaySource(packets)
-    rig = _make_rig(robot, rate_hz, drive)
+    rig = _make_rig(robot, rate_hz, drive, gui)
     recorder: McapRecorder | None = None
     cpu_start = time.process_time()
     try:
@@ -631,7 +635,8 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
                    speed: float = math.inf, rate_hz: float | None = None,
                    drive: str | None = None, method: str | None = None,
                    allow_truncated: bool = False,
-                   progress: ProgressCallback | None = None) -> dict[str, Any]:
+                   progress: ProgressCallback | None = None, gui: bool = False
+                   ) -> dict[str, Any]:
     """Replay a session file through the live pipeline into the pybullet plant.
 
     Parameters
@@ -652,6 +657,8 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
         per tick, its physics in sub-steps of at most :data:`bridge.rigs.PHYSICS_DT_S`.
     drive : str, optional
         The plant's winch drive model (:class:`replays.plant.PybulletRig` ``drive``).
+    gui : bool
+        Open pybullet's window on the plant (GUI instead of DIRECT; best with speed 1).
     allow_truncated : bool
         Replay a file whose writer was killed up to its last complete chunk.
     progress : callable, optional
@@ -706,7 +713,7 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
                           t_end=t_end, profile=profile, algorithm=algorithm,
                           method=method, rate_hz=rate, speed=speed, estops=session.estops,
                           out=out, metadata=metadata, record_raw=source == "raw",
-                          drive=drive, progress=progress)
+                          drive=drive, progress=progress, gui=gui)
     summary.update({"input": str(p), "out": None if out is None else str(out),
                     "source": source, "robot": robot_obj.name, "profile": str(profile),
                     "algorithm": algorithm, "method": method, "format": fmt,
