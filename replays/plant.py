@@ -83,7 +83,7 @@ from cdpr.control import RobustPID, rotation_error
 from cdpr.dynamics import static_wrench
 from cdpr.errors import ForwardKinematicsError
 from cdpr.forward import forward_kinematics
-from cdpr.kinematics import inverse_kinematics_rotation
+from cdpr.kinematics import PoseKinematics, inverse_kinematics_rotation
 from cdpr.robot import Robot
 from cdpr.rotation import (
     matrix_from_rotation_vector,
@@ -245,7 +245,7 @@ class CablePlant:
                          for b in robot.attachments]  # Q^T (b_i - c)
         self._com_in = tuple(map(float, evecs.T @ robot.com))  # Q^T c
         self._qt = tuple(map(float, evecs.T.ravel()))  # Q^T, row-major
-        self._attach_p = [tuple(map(float, b)) for b in robot.attachments]  # b_i in F_p
+        self._ik = PoseKinematics(robot)  # the pose estimate's Gauss-Newton steps
         self._ea = [float(e) for e in self.ea]
         self._inv_ea = [1.0 / e for e in self._ea]
         self._cfac = [2.0 * self.damping_ratio * math.sqrt(e * robot.mass / n)
@@ -572,30 +572,12 @@ class CablePlant:
         ``tol`` (m, rad) with a residual below ``residual_tol``; the estimate is then set."""
         px, py, pz = (float(v) for v in self._estimate[:3])
         R = self._estimate_rotation
+        measured = np.asarray(lengths)
         for _ in range(iterations):
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
-            rows: list[list[float]] = [[], [], [], [], [], []]
-            resid: list[float] = []
-            worst = 0.0
-            for (bx, by, bz), (ax, ay, az), lm in zip(self._attach_p, self._anchors, lengths,
-                                                       strict=True):
-                rx = r00 * bx + r01 * by + r02 * bz  # R b_i
-                ry = r10 * bx + r11 * by + r12 * bz
-                rz = r20 * bx + r21 * by + r22 * bz
-                dx, dy, dz = ax - px - rx, ay - py - ry, az - pz - rz
-                length = math.sqrt(dx * dx + dy * dy + dz * dz)
-                inv = 1.0 / length
-                ux, uy, uz = dx * inv, dy * inv, dz * inv
-                rows[0].append(ux)
-                rows[1].append(uy)
-                rows[2].append(uz)
-                rows[3].append(ry * uz - rz * uy)
-                rows[4].append(rz * ux - rx * uz)
-                rows[5].append(rx * uy - ry * ux)
-                res = length - lm
-                resid.append(res)
-                worst = max(worst, abs(res))
-            A = np.array(rows)
+            geo = self._ik.geometry((px, py, pz), R.tolist())  # cdpr's single-pose IK
+            A = geo.structure_matrix
+            resid = geo.lengths - measured
+            worst = float(np.abs(resid).max())
             _, delta, info = _posv(A.dot(A.T), A.dot(resid))
             d = delta.tolist()
             size = max(abs(v) for v in d)

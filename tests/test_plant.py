@@ -426,3 +426,32 @@ def test_bad_setpoint_is_held_not_applied(robot: Robot, drive: str) -> None:
         assert np.all(np.isfinite(sim.tensions))
     finally:
         sim.close()
+
+
+def test_pose_estimate_tracker_matches_forward_kinematics_while_moving(robot: Robot) -> None:
+    """The warm Gauss-Newton tracker (cdpr's single-pose IK) and the full LM forward
+    kinematics give the same pose for the same stretch-corrected encoder lengths."""
+    from cdpr.forward import forward_kinematics
+
+    sim = CablePlant(robot, estimate_every=0)
+    gen = SetpointGenerator(robot)
+    z3 = np.zeros(3)
+    try:
+        pose = np.array([0.1, -0.05, 1.05, 0.1, -0.05, 0.02])
+        sim.reset(pose)
+        sim.estimated_pose()
+        for k in range(60):  # a 2 cm/s heave ramp, estimated every 10 ms
+            z = pose[2] + 0.02 * k * sim.dt
+            sim.step(gen.compute(k * sim.dt, np.array([pose[0], pose[1], z]), pose[3:],
+                                 np.array([0.0, 0.0, 0.02]), z3, z3, z3))
+            if k % 10 == 9:
+                lengths = sim.encoder_lengths * (1.0 + sim.tensions / sim.ea)
+                full = forward_kinematics(robot, lengths, guess=sim._estimate,
+                                          residual_tol=1e-3)
+                assert sim._track(lengths.tolist(), 1e-3)  # converged: no LM fallback
+                est = sim._estimate
+                np.testing.assert_allclose(est, full.pose(robot), atol=1e-8)
+                assert abs(est[2] - sim.true_pose()[2]) < 5e-4
+        assert sim.estimate_failures == 0
+    finally:
+        sim.close()
