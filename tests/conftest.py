@@ -30,6 +30,24 @@ def planar4() -> Robot:
     return load("planar4")
 
 
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Compile the numba kernels (:mod:`cdpr.jit`) in this process before any test starts a
+    ``cablesim`` subprocess: the subprocesses then load the machine code from the cache in
+    milliseconds instead of each compiling it (seconds, inside the tests' time limits)."""
+    from bridge.synthetic import synthetic_drive
+    from cdpr.setpoint import SetpointGenerator
+    from washout.pipeline import Washout
+
+    for name in ("vrms8", "planar4"):
+        robot = load(name)
+        washout = Washout(robot)
+        washout.prepare(1e-3)
+        setpoints = SetpointGenerator(robot)
+        for i, state in enumerate(synthetic_drive(0.1)):
+            target = washout.step(state, 1e-3 * (i + 1), 0.5 if i < 2 else 1.0)
+            setpoints.compute_target(target, washout.limiter.last_gate)
+
+
 def shared_data(name: str) -> Path:
     """A file of ../shared/data; skip where it is missing, except under CI, where it fails."""
     path = SHARED_DATA / name
