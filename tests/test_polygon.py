@@ -196,6 +196,7 @@ def test_kernel_runs_as_python_too(monkeypatch: pytest.MonkeyPatch) -> None:
     status = project_tensions(A, w, lo, hi, target, out_jit)
     monkeypatch.setattr(polygon, "_clip", polygon._clip.py_func)
     monkeypatch.setattr(polygon, "_nearest_point", polygon._nearest_point.py_func)
+    monkeypatch.setattr(polygon, "project", polygon.project.py_func)
     assert polygon.project_tensions.py_func(A, w, lo, hi, target, out_py) == status == 1
     np.testing.assert_allclose(out_py, out_jit, atol=1e-9)
 

@@ -531,3 +531,52 @@ def test_solve_prepared_equals_solve_along_a_path_and_when_infeasible() -> None:
         assert np.all(b.tensions >= LO) and np.all(b.tensions <= HI)
         assert not b.tensions.flags.writeable
     assert fast._workspace is not None  # the preallocated path was the one exercised
+
+
+# --- the compiled n + 2 path (cdpr.tension.polygon) ---------------------------------------
+
+def test_n_plus_2_qp_is_the_kernel_and_agrees_with_daqp() -> None:
+    """qp_prepared and QpWorkspace.solve solve 6 x 8 problems with the compiled projection:
+    the DAQP minimiser within 1e-6 N, continuity included; method stays "qp"."""
+    from cdpr.tension.qp import QpWorkspace, _solve_daqp, solve_kernel
+    from cdpr.tension.solution import make_box
+
+    box = make_box(LO, HI, 8)
+    ws = QpWorkspace(box, 6)
+    rng = np.random.default_rng(4)
+    prev = None
+    for k in range(40):
+        A = spatial_matrix(*POSES[k % len(POSES)])
+        w = W_HOVER + rng.normal(size=6) * 150.0
+        target = box.mid if prev is None else (box.mid + 1.0 * prev) / 2.0
+        x = _solve_daqp(A, w, box.lo, box.hi, target)
+        sol = ws.solve(np.ascontiguousarray(A), w, prev, 1.0)
+        assert sol.method == "qp" and sol.feasible == (x is not None)
+        if x is not None:
+            np.testing.assert_allclose(sol.tensions, np.clip(x, LO, HI), rtol=0, atol=1e-6)
+            ref = qp(A, w, LO, HI, previous=prev)
+            np.testing.assert_allclose(ref.tensions, sol.tensions, rtol=0, atol=1e-9)
+            prev = sol.tensions
+        check_solution(sol, A, w, LO, HI)
+    assert len(solve_kernel.signatures) <= 2  # warm_up's types: no compile on a live tick
+
+
+def test_n_plus_2_refused_problems_go_to_daqp() -> None:
+    """The kernel refuses rank-deficient A (status -1): DAQP and the fallback answer, as
+    before; 4 x 8 problems (m != n + 2) are DAQP's."""
+    from cdpr.tension.qp import QpWorkspace
+    from cdpr.tension.solution import make_box
+
+    A = spatial_matrix(np.array([0.0, 0.0, 1.5]), np.zeros(3), ATTACH_PARALLEL)
+    assert np.linalg.matrix_rank(A) < 6
+    sol = qp(A, W_HOVER, LO, HI)
+    check_solution(sol, A, W_HOVER, LO, HI)
+    ws = QpWorkspace(make_box(LO, HI, 8), 6)
+    fast = ws.solve(np.ascontiguousarray(A), W_HOVER)
+    assert fast.feasible == sol.feasible
+    np.testing.assert_allclose(fast.tensions, sol.tensions, atol=1e-6)
+    A4 = spatial_matrix(*POSES[0])[:4].copy()
+    w4 = W_HOVER[:4]
+    sol4 = qp(A4, w4, LO, HI)
+    check_solution(sol4, A4, w4, LO, HI)
+    assert sol4.feasible

@@ -4,7 +4,9 @@ Holds the validated tension bounds and the previous feasible tensions so that
 successive QP solves (:mod:`cdpr.tension.qp`) stay continuous along a trajectory: each
 tick minimises ``||tau - tau_mid||^2 + c ||tau - tau_prev||^2``. The other methods are
 memoryless; the distributor just forwards to them. Bounds are validated once (per
-cable count), so :meth:`TensionDistributor.solve` skips that work on every tick.
+cable count), so :meth:`TensionDistributor.solve` skips that work on every tick. QP
+problems with m = n + 2 cables are solved by the compiled exact projection
+(:func:`cdpr.tension.qp.solve_kernel`), others by DAQP.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from numpy.typing import ArrayLike
 from cdpr.tension.closed_form import closed_form_prepared
 from cdpr.tension.improved_closed_form import improved_closed_form_prepared
 from cdpr.tension.lp import lp_prepared
-from cdpr.tension.qp import DEFAULT_CONTINUITY, QpWorkspace, qp_prepared
+from cdpr.tension.qp import DEFAULT_CONTINUITY, QpWorkspace, qp_prepared, warm_up
 from cdpr.tension.solution import (
     DEFAULT_METHOD,
     Box,
@@ -71,6 +73,8 @@ class TensionDistributor:
         self.continuity = float(continuity)
         self._previous: FloatArray | None = None
         self._workspace: QpWorkspace | None = None
+        if method == "qp":
+            warm_up()  # the n + 2 kernel compiles (or loads) now, not on the first tick
 
     @property
     def previous(self) -> FloatArray | None:

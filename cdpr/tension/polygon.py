@@ -168,52 +168,28 @@ def _nearest_point(Q: FloatArray, n: int, lo: FloatArray, hi: FloatArray,
 
 
 @kernel
-def project_tensions(A: FloatArray, w: FloatArray, lo: FloatArray, hi: FloatArray,
-                     target: FloatArray, out: FloatArray) -> int:
-    """Tensions nearest to ``target`` that exert ``w`` within ``[lo, hi]`` (m = n + 2).
-
-    Solves ``min ||tau - target||^2 s.t. A tau = w, lo <= tau <= hi`` exactly (module
-    notes: Gouttefarde et al. 2015; seed 000 Eqs. (23)-(26)).
-
-    Parameters
-    ----------
-    A : ndarray, shape (n, m), m = n + 2
-        Structure matrix (float64), column i = wrench of a unit tension in cable i.
-    w : ndarray, shape (n,)
-        Wrench the cables must exert [N, N·m].
-    lo, hi : ndarray, shape (m,)
-        Tension bounds [N], validated upstream (finite, ``lo <= hi``).
-    target : ndarray, shape (m,)
-        Tensions to stay near [N] (mid-range, or the QP's continuity blend).
-    out : ndarray, shape (m,)
-        Written: the minimiser [N], inside ``[lo, hi]`` (only meaningful for status 1).
-
-    Returns
-    -------
-    int
-        1: feasible, ``out`` is the minimiser, clipped into the bounds, with
-        ``||A out - w|| <= FEASIBILITY_RTOL max(1, ||w||)``; 0: no admissible tensions
-        (``out`` unspecified); -1: non-finite input, wrong shapes, ``A`` rank-deficient
-        or so ill-conditioned that the answer fails the residual test.
-    """
+def project(A: FloatArray, w: FloatArray, lo: FloatArray, hi: FloatArray,
+            target: FloatArray, out: FloatArray) -> tuple[int, float]:
+    """:func:`project_tensions` with the residual: ``(status, ||A out - w||)`` [N, N·m]
+    (NaN when no answer was computed)."""
     n = A.shape[0]
     m = A.shape[1]
     if (m != n + 2 or w.shape[0] != n or lo.shape[0] != m or hi.shape[0] != m
             or target.shape[0] != m or out.shape[0] != m):
-        return -1
+        return -1, math.nan
     scale = 1.0
     for i in range(m):
         if not (math.isfinite(lo[i]) and math.isfinite(hi[i]) and math.isfinite(target[i])):
-            return -1
+            return -1, math.nan
         scale = max(scale, abs(lo[i]), abs(hi[i]))
     wnorm2 = 0.0
     for r in range(n):
         if not math.isfinite(w[r]):
-            return -1
+            return -1, math.nan
         wnorm2 += w[r] * w[r]
         for i in range(m):
             if not math.isfinite(A[r, i]):
-                return -1
+                return -1, math.nan
     btol = BOUND_RTOL * scale
 
     # A^T = Q_1 R_1 from the QR factorisation of the m x m matrix [A^T 0]: the two zero
@@ -229,7 +205,7 @@ def project_tensions(A: FloatArray, w: FloatArray, lo: FloatArray, hi: FloatArra
         rmax = max(rmax, abs(R[k, k]))
         rmin = min(rmin, abs(R[k, k]))
     if not rmin > RANK_RTOL * rmax:
-        return -1
+        return -1, math.nan
     # tau_p = target + A^T (A A^T)^-1 (w - A target) = target + Q_1 R_1^-T (w - A target)
     z = np.empty(n)
     for r in range(n):
@@ -260,7 +236,7 @@ def project_tensions(A: FloatArray, w: FloatArray, lo: FloatArray, hi: FloatArra
     if not inside:
         lam0, lam1, count = _nearest_point(Q, n, lo, hi, tau_p, radius, btol)
         if count <= 0:
-            return 0 if count == 0 else -1
+            return (0 if count == 0 else -1), math.nan
     for i in range(m):
         v = tau_p[i] + Q[i, n] * lam0 + Q[i, n + 1] * lam1
         out[i] = min(max(v, lo[i]), hi[i])
@@ -270,21 +246,39 @@ def project_tensions(A: FloatArray, w: FloatArray, lo: FloatArray, hi: FloatArra
         for i in range(m):
             acc += A[r, i] * out[i]
         r2 += acc * acc
-    if not math.sqrt(r2) <= FEASIBILITY_RTOL * max(1.0, math.sqrt(wnorm2)):
-        return -1
-    return 1
+    res = math.sqrt(r2)
+    if not res <= FEASIBILITY_RTOL * max(1.0, math.sqrt(wnorm2)):
+        return -1, res
+    return 1, res
 
 
-def warm_up() -> None:
-    """Compile (or load from the cache) :func:`project_tensions` for float64 arrays,
-    writable and read-only bounds (objects that hold the kernel call this when built)."""
-    A = np.zeros((1, 3))
-    A[0, 0] = 1.0
-    w = np.zeros(1)
-    lo = np.zeros(3)
-    hi = np.ones(3)
-    out = np.empty(3)
-    project_tensions(A, w, lo, hi, hi, out)
-    ro = hi.copy()
-    ro.flags.writeable = False
-    project_tensions(A, w, ro, ro, ro, out)
+@kernel
+def project_tensions(A: FloatArray, w: FloatArray, lo: FloatArray, hi: FloatArray,
+                     target: FloatArray, out: FloatArray) -> int:
+    """Tensions nearest to ``target`` that exert ``w`` within ``[lo, hi]`` (m = n + 2).
+
+    Solves ``min ||tau - target||^2 s.t. A tau = w, lo <= tau <= hi`` exactly (module
+    notes: Gouttefarde et al. 2015; seed 000 Eqs. (23)-(26)).
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, m), m = n + 2
+        Structure matrix (float64), column i = wrench of a unit tension in cable i.
+    w : ndarray, shape (n,)
+        Wrench the cables must exert [N, N·m].
+    lo, hi : ndarray, shape (m,)
+        Tension bounds [N], validated upstream (finite, ``lo <= hi``).
+    target : ndarray, shape (m,)
+        Tensions to stay near [N] (mid-range, or the QP's continuity blend).
+    out : ndarray, shape (m,)
+        Written: the minimiser [N], inside ``[lo, hi]`` (only meaningful for status 1).
+
+    Returns
+    -------
+    int
+        1: feasible, ``out`` is the minimiser, clipped into the bounds, with
+        ``||A out - w|| <= FEASIBILITY_RTOL max(1, ||w||)``; 0: no admissible tensions
+        (``out`` unspecified); -1: non-finite input, wrong shapes, ``A`` rank-deficient
+        or so ill-conditioned that the answer fails the residual test.
+    """
+    return project(A, w, lo, hi, target, out)[0]

@@ -40,6 +40,17 @@ costs 1-3 us there and a 6x6 ``np.linalg.solve`` ~12 us.) Without DAQP the modul
 ``qpsolvers.solve_qp(..., solver="quadprog")``. A solver failure (infeasible problem,
 ``None``) gives an infeasible result with the nearest admissible tensions (~0.25 ms
 extra for the bounded least squares).
+
+For m = n + 2 cables (the 6 x 8 robots vrms8 and hir8) the same problem is solved
+exactly by :func:`cdpr.tension.polygon.project` (the minimum-norm point of the
+null-space polygon, Gouttefarde et al. 2015; one compiled call, ~6 us against ~17 us for
+``daqp.solve``): :class:`QpWorkspace` and :func:`qp_prepared` call :func:`solve_kernel`,
+which forms the continuity target and projects it. The result is still ``method ==
+"qp"`` (the name of the problem, not of the solver). DAQP solves every other shape and
+the problems the kernel refuses (status -1: non-finite input, rank-deficient or
+ill-conditioned ``A``), and is the cross-check of the kernel in tests/test_polygon.py.
+An infeasible problem (status 0) takes the slow path as before:
+:func:`cdpr.tension.solution.finish` with no candidate (the nearest admissible tensions).
 """
 
 from __future__ import annotations
@@ -55,6 +66,8 @@ import numpy as np
 import qpsolvers
 from numpy.typing import ArrayLike
 
+from cdpr.jit import kernel
+from cdpr.tension.polygon import project
 from cdpr.tension.solution import (
     FEASIBILITY_RTOL,
     FEASIBLE,
@@ -157,10 +170,84 @@ def qp(
     return qp_prepared(A, w, box, prev, continuity)
 
 
+LO, HI, MID, WRENCH, TARGET = range(5)
+"""Rows of the (5, m) problem array of :func:`solve_kernel`: bounds, mid-range [N], the
+wrench (first n entries) [N, N·m] and the continuity target (scratch) [N]."""
+
+
+def problem_array(box: Box) -> FloatArray:
+    """The (5, m) problem array of :func:`solve_kernel` for ``box`` (wrench row unset)."""
+    P = np.zeros((5, box.lo.shape[0]))
+    P[LO], P[HI], P[MID] = box.lo, box.hi, box.mid
+    return P
+
+
+@kernel
+def solve_kernel(A: FloatArray, P: FloatArray, previous: FloatArray, continuity: float,
+                 out: FloatArray) -> tuple[int, float]:
+    """The QP for m = n + 2 cables: target ``t* = (tau_mid + c tau_prev) / (1 + c)``
+    (``tau_mid`` alone when ``c == 0``), then :func:`cdpr.tension.polygon.project`.
+
+    Parameters
+    ----------
+    A : ndarray (n, m), C-contiguous float64 structure matrix.
+    P : ndarray (5, m), :func:`problem_array` with the wrench in ``P[WRENCH, :n]``.
+    previous : ndarray (m,), previous feasible tensions [N] (read only when c > 0).
+    continuity : float, c >= 0.
+    out : ndarray (m,), written: the tensions [N] (status 1).
+
+    Returns
+    -------
+    (int, float)
+        The status of :func:`cdpr.tension.polygon.project_tensions` and the residual
+        ``||A out - w||``.
+    """
+    n = A.shape[0]
+    m = P.shape[1]
+    target = P[TARGET]
+    if continuity > 0.0:
+        for i in range(m):
+            target[i] = (P[MID, i] + continuity * previous[i]) / (1.0 + continuity)
+    else:
+        for i in range(m):
+            target[i] = P[MID, i]
+    return project(A, P[WRENCH, :n], P[LO], P[HI], target, out)
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) :func:`solve_kernel` for the argument types the
+    solvers pass (previous tensions read-only, as solutions hold them, or writable)."""
+    A = np.zeros((1, 3))
+    A[0, 0] = 1.0
+    P = np.zeros((5, 3))
+    P[HI] = 1.0
+    out = np.empty(3)
+    previous = np.zeros(3)
+    solve_kernel(A, P, previous, 1.0, out)
+    previous.flags.writeable = False
+    solve_kernel(A, P, previous, 1.0, out)
+
+
 def qp_prepared(A: FloatArray, w: FloatArray, box: Box, previous: FloatArray | None = None,
                 continuity: float = DEFAULT_CONTINUITY) -> TensionSolution:
     """:func:`qp` on float64 ``A`` (n, m), ``w`` (n,), validated ``box`` and ``previous`` (m,)."""
     t0 = perf_counter()
+    n, m = A.shape
+    if m == n + 2:
+        P = problem_array(box)
+        P[WRENCH, :n] = w
+        if not (A.flags.c_contiguous and A.flags.writeable):
+            A = np.array(A, order="C")
+        out = np.empty(m)
+        if previous is not None and continuity > 0.0:
+            status, res = solve_kernel(A, P, previous, continuity, out)
+        else:
+            status, res = solve_kernel(A, P, box.mid, 0.0, out)
+        if status == 1:
+            out.flags.writeable = False
+            return TensionSolution(out, True, FEASIBLE, res, METHOD, perf_counter() - t0)
+        if status == 0:
+            return finish(A, w, box, None, METHOD, t0)
     if previous is not None and continuity > 0.0:
         target = (box.mid + continuity * previous) / (1.0 + continuity)
     else:
@@ -173,11 +260,12 @@ def qp_prepared(A: FloatArray, w: FloatArray, box: Box, previous: FloatArray | N
 
 
 class QpWorkspace:
-    """Preallocated DAQP inputs for one problem size: the real-time loop's per-tick solve.
+    """Preallocated inputs for one problem size: the real-time loop's per-tick solve.
 
     :meth:`solve` is :func:`qp_prepared` (the same objective, bounds and result) with the
-    bound vectors ``[tau_max; w]``, ``[tau_min; w]`` and the linear term written into
-    buffers kept between calls instead of concatenated anew.
+    problem written into buffers kept between calls: for m = n + 2 the
+    :func:`problem_array` of :func:`solve_kernel` (one compiled call), otherwise DAQP's
+    bound vectors ``[tau_max; w]``, ``[tau_min; w]`` and linear term.
 
     Parameters
     ----------
@@ -187,12 +275,14 @@ class QpWorkspace:
         Rows of the structure matrix (wrench components).
     """
 
-    __slots__ = ("_c", "_eye", "_f", "_k", "_lower", "_m", "_mid_k", "_sense", "_upper", "box",
-                 "n")
+    __slots__ = ("_P", "_c", "_exact", "_eye", "_f", "_k", "_lower", "_m", "_mid_k", "_sense",
+                 "_upper", "box", "n")
 
     def __init__(self, box: Box, n: int) -> None:
         m = box.lo.shape[0]
         self.box, self._m, self.n = box, m, n
+        self._exact = m == n + 2
+        self._P = problem_array(box)
         self._upper = np.empty(m + n)
         self._upper[:m] = box.hi
         self._lower = np.empty(m + n)
@@ -200,20 +290,37 @@ class QpWorkspace:
         self._f = np.empty(m)
         self._eye, self._sense = _eye(m), _sense(m, n)
         self._c, self._k, self._mid_k = math.nan, 0.0, box.mid
+        if self._exact:
+            warm_up()
 
     def solve(self, A: FloatArray, w: Sequence[float], previous: FloatArray | None = None,
               continuity: float = DEFAULT_CONTINUITY) -> TensionSolution:
         """:func:`qp_prepared` for a C-contiguous float64 ``A`` (n, m) and ``w`` (n floats or
         an ndarray), both finite.
 
-        The linear term ``-(tau_mid + c tau_prev) / (1 + c)`` is evaluated as
+        For m = n + 2: one :func:`solve_kernel` call (~8 us with this wrapper). Otherwise,
+        DAQP's linear term ``-(tau_mid + c tau_prev) / (1 + c)`` is evaluated as
         ``tau_prev (-c / (1 + c)) + (-tau_mid / (1 + c))`` (two calls; it differs from
         :func:`qp_prepared`'s by round-off, ~1e-16 relative).
         """
         box = self.box
+        t0 = perf_counter()
+        if self._exact:
+            P = self._P
+            n = self.n
+            P[WRENCH, :n] = w
+            out = np.empty(self._m)
+            if previous is not None and continuity > 0.0:
+                status, res = solve_kernel(A, P, previous, continuity, out)
+            else:
+                status, res = solve_kernel(A, P, box.mid, 0.0, out)
+            if status == 1:
+                out.flags.writeable = False
+                return TensionSolution(out, True, FEASIBLE, res, METHOD, perf_counter() - t0)
+            if status == 0:
+                return finish(A, P[WRENCH, :n].copy(), box, None, METHOD, t0)
         if _daqp is None:  # pragma: no cover - depends on the environment
             return qp_prepared(A, np.asarray(w, dtype=np.float64), box, previous, continuity)
-        t0 = perf_counter()
         f = self._f
         if previous is not None and continuity > 0.0:
             if continuity != self._c:
