@@ -9,8 +9,11 @@ l0 = l / (1 + tau / EA) (seed 001 paper 3 Eqs. (26)-(28), see
 (paper 9 Eq. (6), :func:`cdpr.cable.motor_angles_from_lengths`).
 
 :class:`SetpointGenerator` evaluates the per-cable constants (1 / EA, k_c, home lengths)
-once through those functions, so the tick itself is a few array operations: the checked
-functions of :mod:`cdpr.cable` cost ~40-60 us a call here, their arithmetic ~3 us.
+once through those functions; the tick's arithmetic (rates, compensation, motor angles)
+is one compiled call, :func:`setpoint_kernel`, writing one (3, m) array whose rows are the
+setpoint's lengths, rates and angles (a fresh array per tick: a setpoint is never
+changed after it is made). The checked functions of :mod:`cdpr.cable` cost ~40-60 us a
+call here, the numpy form of their arithmetic ~12 us, the kernel ~3 us.
 """
 
 from __future__ import annotations
@@ -23,12 +26,57 @@ from numpy.typing import NDArray
 
 from cdpr.cable import length_per_motor_radian
 from cdpr.dynamics import required_wrench
+from cdpr.jit import kernel
 from cdpr.kinematics import CableGeometry, inverse_kinematics_rotation
 from cdpr.robot import Robot
 from cdpr.rotation import matrix_from_rpy
 from cdpr.tension import DEFAULT_METHOD, TensionDistributor, TensionSolution
 
 FloatArray = NDArray[np.float64]
+
+INV_EA, HOME, KC, ROWS = range(4)
+"""Rows of the (4, m) constants of :func:`setpoint_kernel`: 1 / EA [1/N], home lengths
+[m], k_c [m/rad] and the twist components of A's rows (first n entries, as floats:
+0-2 linear, 3-5 angular)."""
+
+
+@kernel
+def setpoint_kernel(A: FloatArray, lengths: FloatArray, tensions: FloatArray,
+                    velocity: FloatArray, angular_velocity: FloatArray, C: FloatArray,
+                    out: FloatArray) -> None:
+    """One tick's cable commands from the geometry and tensions of a platform state.
+
+    For each cable i (m cables, A of shape (n, m)):
+
+    * rate ``l_dot_i = -sum_r A[r, i] t_r`` with ``t`` the twist ``[v; omega]`` reduced to
+      A's rows (seed 000 Eq. (10), ``l_dot = -A^T t``), m/s;
+    * compensated (unstrained) length ``l0_i = l_i / (1 + tau_i / EA_i)`` (seed 001
+      paper 3 Eqs. (26)-(28)), m;
+    * motor angle ``q_i = (l0_i - l_h,i) / k_c,i`` (paper 9 Eq. (6), q_h = 0), rad.
+
+    Parameters
+    ----------
+    A : ndarray (n, m), structure matrix.
+    lengths : ndarray (m,), geometric cable lengths l_i, m.
+    tensions : ndarray (m,), N.
+    velocity, angular_velocity : ndarray (3,), m/s and rad/s, base frame.
+    C : ndarray (4, m), the constants (rows :data:`INV_EA`, :data:`HOME`, :data:`KC`,
+        :data:`ROWS`).
+    out : ndarray (3, m), written: rows l0 (m), l_dot (m/s), q (rad).
+    """
+    n = A.shape[0]
+    m = A.shape[1]
+    for i in range(m):
+        out[1, i] = 0.0
+    for r in range(n):
+        k = int(C[ROWS, r])
+        t = -(velocity[k] if k < 3 else angular_velocity[k - 3])
+        for i in range(m):
+            out[1, i] += t * A[r, i]
+    for i in range(m):
+        l0 = lengths[i] / (1.0 + tensions[i] * C[INV_EA, i])
+        out[0, i] = l0
+        out[2, i] = (l0 - C[HOME, i]) / C[KC, i]
 
 
 class PlatformState(Protocol):
@@ -85,13 +133,19 @@ class SetpointGenerator:
         self.robot = robot
         self.method = method
         self._distributor = TensionDistributor(robot.tension_min, robot.tension_max, method)
-        self._inv_ea = 1.0 / robot.stiffness if compensate else np.zeros(robot.n_cables)
-        self._kc = length_per_motor_radian(robot.drum_radius, robot.groove_pitch,
-                                           robot.gear_ratio)
+        inv_ea = 1.0 / robot.stiffness if compensate else np.zeros(robot.n_cables)
+        kc = length_per_motor_radian(robot.drum_radius, robot.groove_pitch, robot.gear_ratio)
         home = inverse_kinematics_rotation(robot, robot.home_position,
                                            matrix_from_rpy(robot.home_rpy))
         self.home_lengths = home.lengths.copy()
-        self._planar = robot.dof != 6
+        self._shape = (3, robot.n_cables)
+        C = self._constants = np.zeros((4, robot.n_cables))
+        C[INV_EA], C[HOME], C[KC] = inv_ea, self.home_lengths, kc
+        rows = robot.wrench_rows if robot.dof != 6 else range(6)
+        C[ROWS, :len(rows)] = rows
+        zero = np.zeros(3)
+        self.compute(0.0, robot.home_position, robot.home_rpy, zero, zero, zero, zero)
+        self.reset()  # the warm-up call compiled the kernels; its tensions are forgotten
 
     def reset(self) -> None:
         """Forget the previous tensions (the QP continuity term)."""
@@ -115,21 +169,54 @@ class SetpointGenerator:
             sol = self._distributor.solve(geo.structure_matrix, wrench)
         else:
             geo, sol = solved
-        A = geo.structure_matrix
-        twist = np.concatenate([velocity, angular_velocity])
-        if self._planar:
-            twist = self.robot.reduce_vector(twist)
-        np.negative(twist, out=twist)  # l_dot = (-twist) A: the same numbers as -(twist A)
-        velocities = twist.dot(A)
-        lengths = geo.lengths / (1.0 + sol.tensions * self._inv_ea)
-        angles = (lengths - self.home_lengths) / self._kc
-        return CableSetpoint(float(t), lengths, velocities, np.asarray(sol.tensions), angles,
-                             bool(sol.feasible), self.method)
+        return self._setpoint(float(t), np.asarray(velocity, dtype=np.float64),
+                              np.asarray(angular_velocity, dtype=np.float64), geo, sol)
 
     def compute_target(self, target: PlatformState,
                        solved: tuple[CableGeometry, TensionSolution] | None = None,
                        ) -> CableSetpoint:
-        """:meth:`compute` for a :class:`washout.messages.PlatformTarget`."""
-        return self.compute(target.t, target.position, target.rpy, target.velocity,
-                            target.angular_velocity, target.acceleration,
-                            target.angular_acceleration, solved)
+        """:meth:`compute` for a :class:`washout.messages.PlatformTarget` (float64 arrays)."""
+        if solved is None:
+            return self.compute(target.t, target.position, target.rpy, target.velocity,
+                                target.angular_velocity, target.acceleration,
+                                target.angular_acceleration)
+        geo, sol = solved
+        out = np.empty(self._shape)
+        setpoint_kernel(geo.structure_matrix, geo.lengths, sol.tensions, target.velocity,
+                        target.angular_velocity, self._constants, out)
+        return _new_setpoint(float(target.t), out[0], out[1], sol.tensions, out[2],
+                             bool(sol.feasible), self.method)
+
+    def _setpoint(self, t: float, velocity: FloatArray, angular_velocity: FloatArray,
+                  geo: CableGeometry, sol: TensionSolution) -> CableSetpoint:
+        """One :func:`setpoint_kernel` call and the :class:`CableSetpoint` of its rows
+        (:meth:`compute_target` writes the same three statements out: one Python call
+        less per tick)."""
+        out = np.empty(self._shape)
+        setpoint_kernel(geo.structure_matrix, geo.lengths, sol.tensions, velocity,
+                        angular_velocity, self._constants, out)
+        return _new_setpoint(float(t), out[0], out[1], sol.tensions, out[2],
+                             bool(sol.feasible), self.method)
+
+
+_new = object.__new__
+_SET_FIELDS = tuple(CableSetpoint.__dict__[name].__set__ for name in (
+    "t", "lengths", "velocities", "tensions", "motor_angles", "feasible", "method"))
+
+
+def _new_setpoint(t: float, lengths: FloatArray, velocities: FloatArray,
+                  tensions: FloatArray, motor_angles: FloatArray, feasible: bool,
+                  method: str) -> CableSetpoint:
+    """``CableSetpoint(...)`` with the slots filled directly: the frozen dataclass's
+    generated ``__init__`` (one ``object.__setattr__`` per field) costs ~2 us a tick on
+    the dev box, this ~1 us. Same object, same (frozen) behaviour afterwards."""
+    sp = _new(CableSetpoint)
+    st, sl, sv, sten, sm, sf, smeth = _SET_FIELDS
+    st(sp, t)
+    sl(sp, lengths)
+    sv(sp, velocities)
+    sten(sp, tensions)
+    sm(sp, motor_angles)
+    sf(sp, feasible)
+    smeth(sp, method)
+    return sp

@@ -7,7 +7,7 @@ import pytest
 
 from cdpr.cable import compensated_lengths, lengths_from_motor_angles, motor_angles_from_lengths
 from cdpr.dynamics import required_wrench
-from cdpr.kinematics import cable_velocities, inverse_kinematics
+from cdpr.kinematics import cable_velocities, inverse_kinematics, inverse_kinematics_rotation
 from cdpr.rotation import matrix_from_rpy
 from cdpr.setpoint import SetpointGenerator
 from cdpr.tension import distribute
@@ -86,3 +86,47 @@ def test_reusing_the_limiters_gate_gives_the_same_setpoint(vrms8) -> None:
         assert np.allclose(geo.structure_matrix @ a.tensions, w, atol=1e-6 * 1e3)
         assert np.all((a.tensions >= 40.0) & (a.tensions <= 800.0))
     assert hits > 1400  # the gate's solution is there on (almost) every tick
+
+
+def test_planar_setpoint_matches_the_reference_functions(planar4) -> None:
+    """The kernel's twist rows follow the robot's wrench rows (vx, vy, wz for planar)."""
+    gen = SetpointGenerator(planar4)
+    rng = np.random.default_rng(8)
+    for k in range(10):
+        pose = planar4.home_pose + rng.uniform(-1, 1, 6) * [0.05, 0.05, 0, 0, 0, 0.05]
+        v = np.array([rng.normal() * 0.2, rng.normal() * 0.2, 0.0])
+        w = np.array([0.0, 0.0, rng.normal() * 0.3])
+        sp = gen.compute(k * 1e-3, pose[:3], pose[3:], v, w, np.zeros(3), np.zeros(3))
+        geo = inverse_kinematics_rotation(planar4, pose[:3], matrix_from_rpy(pose[3:]))
+        twist = planar4.reduce_vector(np.concatenate([v, w]))
+        np.testing.assert_allclose(sp.velocities, cable_velocities(geo.structure_matrix, twist),
+                                   atol=1e-12)
+        np.testing.assert_allclose(
+            sp.lengths, compensated_lengths(geo.lengths, sp.tensions, planar4.stiffness),
+            atol=1e-12)
+
+
+def test_setpoints_are_never_rewritten_and_the_first_tick_does_not_compile(vrms8) -> None:
+    """Each setpoint owns fresh arrays (a later tick does not change an earlier one), and
+    the kernels were compiled by the constructor: the loop adds no signature."""
+    from cdpr.setpoint import setpoint_kernel
+    from cdpr.tension.qp import solve_kernel
+    from washout.messages import VehicleState
+    from washout.pipeline import Washout
+
+    washout = Washout(vrms8)
+    washout.prepare(1e-3)
+    gen = SetpointGenerator(vrms8)
+    before = (len(setpoint_kernel.signatures), len(solve_kernel.signatures))
+    kept = []
+    for k in range(300):
+        state = VehicleState(t_recv=k / 1000, specific_force=np.array((3.0, -1.0, 9.81)),
+                             angular_velocity=np.array([0.0, 0.1, 0.3]), seq=k)
+        target = washout.step(state, k / 1000)
+        sp = gen.compute_target(target, washout.limiter.last_gate if k % 2 else None)
+        kept.append((sp, sp.lengths.copy(), sp.velocities.copy(), sp.motor_angles.copy()))
+    for sp, lengths, velocities, angles in kept:
+        assert np.array_equal(sp.lengths, lengths)
+        assert np.array_equal(sp.velocities, velocities)
+        assert np.array_equal(sp.motor_angles, angles)
+    assert (len(setpoint_kernel.signatures), len(solve_kernel.signatures)) == before
