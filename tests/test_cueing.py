@@ -60,6 +60,7 @@ def _internal_state(cue: Cueing) -> np.ndarray:
     parts = [np.asarray(v, dtype=float).ravel() for v in vars(cue).values()
              if isinstance(v, list) and v and isinstance(v[0], float)]
     parts += [v._z for v in vars(cue).values() if isinstance(v, LtiFilter)]
+    parts += [v for k, v in vars(cue).items() if k == "_tracker"]  # the tilt tracker's array
     parts += [np.array([v]) for k, v in vars(cue).items()
               if k in ("_yaw_rel", "_z_rel") and isinstance(v, float)]
     return np.concatenate(parts)

@@ -34,7 +34,9 @@ must give the same platform motion within 1 % of its range):
   transient; only the matrices change.
 
 The matrices are cached per dt rounded to 1 us, so a steady loop rate costs one
-matrix-vector product per step (the state update and all outputs in a single product).
+matrix-vector product per step (the state update and all outputs in a single product, the
+compiled :func:`foh_step`, which kernels of the cueing algorithms call inside their own
+step with the matrix of :meth:`LtiFilter.step_matrix`).
 The cache is a bounded LRU (:data:`CACHE_SIZE` entries per filter, enough for every dt of a
 jittery 1 kHz loop with ticks 0.25-1 ms apart), and a new dt is sampled without a matrix
 exponential: with ``X`` the augmented generator above (``[x; u; w]``, size n + 2m) and
@@ -53,6 +55,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import block_diag, expm
+
+from cdpr.jit import kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -132,14 +136,13 @@ class LtiFilter:
             raise ValueError(f"inconsistent state-space shapes A {self.A.shape}, "
                              f"B {self.B.shape}, C {self.C.shape}, D {self.D.shape}")
         self.n_states, self.n_inputs, self.n_outputs = n, m, p
-        # two buffers [x; u[k]; u[k+1]; y], swapped every step: the product of one writes the
-        # other's [x[k+1]; u[k+1]; 0; y[k+1]], so a step is one write and one product
-        self._bufs = []
-        for _ in range(2):
-            buf = np.zeros(n + 2 * m + p)
-            self._bufs.append((buf, buf[:n + 2 * m], buf[n + m:n + 2 * m], buf[n + 2 * m:]))
-        self._cur = 0
-        self._z = self._bufs[0][1]  # [x; u[k]; u[k+1]] of the current buffer
+        # row 0 [x; u[k]; u[k+1]; y], row 1 scratch: a step writes u[k+1] into row 0 and
+        # :func:`foh_step` takes [x[k+1]; u[k+1]; 0; y[k+1]] = M z back into row 0
+        self._buf = np.zeros((2, n + 2 * m + p))
+        self._z = self._buf[0, :n + 2 * m]  # [x; u[k]; u[k+1]], always this view
+        self._u_next = self._buf[0, n + m:n + 2 * m]
+        self._y = self._buf[0, n + 2 * m:]
+        foh_step(np.zeros((n + 2 * m + p, n + 2 * m), order="F"), np.zeros((2, n + 2 * m + p)))
         self._cache: dict[int, FloatArray] = {}
         self._last_key: int | None = None  # the most recently used cache key
         self._powers: list[FloatArray] = []  # expm(X 2^j us), j = 0, 1, ...
@@ -263,7 +266,7 @@ class LtiFilter:
         out[:, n + m:] += self.D
         copy = np.zeros((2 * m, n + 2 * m))  # u[k+1] moves to u[k]; the new-input slot is 0
         copy[:m, n + m:] = np.eye(m)
-        M = np.ascontiguousarray(np.vstack([step, copy, out]))
+        M = np.asfortranarray(np.vstack([step, copy, out]))  # columns contiguous: foh_step
         if len(self._cache) >= CACHE_SIZE:
             del self._cache[next(iter(self._cache))]  # the least recently used
         self._cache[key] = M
@@ -316,23 +319,24 @@ class LtiFilter:
             The outputs at the end of the interval: a view of an internal buffer, valid
             until the next step (copy or ``tolist()`` it to keep it).
         """
+        M = self.step_matrix(dt)
+        self._u_next[:] = u
+        foh_step(M, self._buf)
+        return self._y
+
+    def step_matrix(self, dt: float) -> FloatArray:
+        """:meth:`discrete` for a step that uses it now: the entry becomes the most recently
+        used one of the LRU (a compiled step that takes ``M(dt)`` as an argument gets it
+        here)."""
         key = round(dt / DT_RESOLUTION)
-        if key != self._last_key:
-            M = self._cache.pop(key, None)  # re-inserted below: the most recent entry
-            if M is None:
-                M = self._build(key)
-            else:
-                self._cache[key] = M
-                self._last_key = key
-        else:
-            M = self._cache[key]
-        cur = self._cur
-        self._bufs[cur][2][:] = u
-        nxt = self._bufs[1 - cur]
-        np.dot(M, self._z, out=nxt[0])
-        self._cur = 1 - cur
-        self._z = nxt[1]
-        return nxt[3]
+        if key == self._last_key:
+            return self._cache[key]
+        M = self._cache.pop(key, None)  # re-inserted below: the most recent entry
+        if M is None:
+            return self._build(key)
+        self._cache[key] = M
+        self._last_key = key
+        return M
 
     def output(self) -> FloatArray:
         """y for the current state and the last input, without stepping."""
@@ -340,6 +344,37 @@ class LtiFilter:
         return self.C @ self._z[:n] + self.D @ self._z[n:n + m]
 
 
+@kernel
+def foh_step(M: FloatArray, buf: FloatArray) -> None:
+    """One FOH step in place: ``buf[0] <- M buf[0, :K]`` (K = columns of M).
+
+    Parameters
+    ----------
+    M : ndarray, shape (n + 2 m + p, n + 2 m), Fortran order
+        :meth:`LtiFilter.discrete`'s step matrix (module notes: ``x[k+1] = Phi x[k] +
+        Gamma0 u[k] + Gamma1 u[k+1]``, ``y[k+1] = C x[k+1] + D u[k+1]``).
+    buf : ndarray, shape (2, n + 2 m + p)
+        Row 0 ``[x[k]; u[k]; u[k+1]; y]`` becomes ``[x[k+1]; u[k+1]; 0; y[k+1]]``; row 1 is
+        scratch.
+
+    Notes
+    -----
+    Column by column (``sum_j M[:, j] z_j``, j ascending): every output is summed in the
+    order of a row-by-row dot product, while the inner loop runs down a contiguous column.
+    """
+    rows, cols = M.shape
+    acc = buf[1]
+    for i in range(rows):
+        acc[i] = 0.0
+    for j in range(cols):
+        zj = buf[0, j]
+        for i in range(rows):
+            acc[i] += M[i, j] * zj
+    for i in range(rows):
+        buf[0, i] = acc[i]
+
+
+@kernel
 def substeps(dt: float, h_max: float) -> int:
     """Number of equal sub-intervals of dt no longer than h_max (>= 1)."""
     return max(1, math.ceil(dt / h_max - 1e-9))
