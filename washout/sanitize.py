@@ -24,7 +24,9 @@ acted. Stages, per channel component, in this order:
 
 Between packets (the loop holds the last state at 1 kHz) a repeated sample with an
 unchanged blend weight gets the previous output object back: the same values, without
-rebuilding them (scalar maths throughout; the 3-vectors are lists of floats inside).
+rebuilding them. The stages run as one compiled kernel (:func:`_sanitize_kernel`) on
+the sanitizer's state held in one float64 array; the output's vectors are views of one
+new 15-vector per output (an emitted state is never written again).
 """
 
 from __future__ import annotations
@@ -35,8 +37,8 @@ from collections.abc import Mapping
 import numpy as np
 from numpy.typing import NDArray
 
-from cdpr.rotation import wrap_angle
-from washout.messages import AT_REST_SPECIFIC_FORCE, VehicleState
+from cdpr.jit import kernel
+from washout.messages import AT_REST_SPECIFIC_FORCE, GRAVITY, VehicleState
 
 FloatArray = NDArray[np.float64]
 _F64 = np.dtype(np.float64)  # compared by identity in the hot path (5x cheaper than ==)
@@ -50,62 +52,157 @@ DEFAULT_SPIKE_THRESHOLD: dict[str, float] = {"specific_force": 20.0,
 """Sample-to-sample jumps that need confirmation: m/s^2 (about 2 g in one sample) and rad/s."""
 
 _CHANNELS = ("specific_force", "angular_velocity")
-_NEUTRAL = {"specific_force": AT_REST_SPECIFIC_FORCE, "angular_velocity": np.zeros(3)}
-_NEUTRAL_F = tuple(AT_REST_SPECIFIC_FORCE.tolist())
 
 
-def _hold_finite(value: object, last_good: list[float] | None,
-                 names: set[str]) -> list[float]:
-    """``value`` as 3 floats; non-finite (or unreadable) components take ``last_good``'s
-    (0 when there is none yet) and add "nan" to ``names``."""
-    if type(value) is np.ndarray and value.shape == (3,) and value.dtype is _F64:
-        x = value.tolist()
-        if math.isfinite(x[0] + x[1] + x[2]):  # the common case: all finite
-            return x
-    else:
-        try:
-            x = np.asarray(value, dtype=float).reshape(3).tolist()
-        except (TypeError, ValueError):
-            x = [math.nan] * 3
+# ---------------------------------------------------------------------------- the kernel
+# The sanitizer's state, one float64 array (flags are 0.0 / 1.0):
+_GATE = 0        # [0:6]   spike gates' last accepted values (specific force, angular velocity)
+_PENDING = 6     # [6:12]  the jumps waiting for confirmation
+_HAS_PENDING = 12  # [12:18]
+_GOOD = 18       # [18:24] last finite values of the two channels
+_OUT = 24        # [24:30] the two channels after clamp and spike gate
+_RPY_GOOD = 30   # [30:33] last finite rpy (raw yaw), [33] set
+_YAW_RAW = 34    # [34] last raw yaw, [35] set, [36] unwrapped yaw
+_RPY_OUT = 37    # [37:40] rpy with the unwrapped yaw, [40] set
+_VEL = 41        # [41:44] velocity, [44] set
+_POS = 45        # [45:48] position, [48] set
+_STATE_SIZE = 49
+_OUT_SIZE = 15
+"""The output block: specific force [0:3], angular velocity [3:6], rpy [6:9], velocity
+[9:12], position [12:15]."""
+_NAN, _CLAMP, _SPIKE = 1, 2, 4
+"""Bits of the kernel's "acted" mask."""
+_HAS_RPY, _HAS_VEL, _HAS_POS = 1, 2, 4
+"""Bits of the kernel's "present" mask (which optional fields the sample has)."""
+_TWO_PI = 2.0 * math.pi
+
+
+@kernel
+def _hold_into(mem: FloatArray, at: int, has: int, x: FloatArray) -> int:
+    """Copy ``x`` (3) to ``mem[at:at+3]``; non-finite components keep the value held there
+    (0 when ``mem[has]`` says nothing is held yet; ``has < 0``: always held). Returns
+    :data:`_NAN` if one was replaced, else 0."""
+    acted = 0
+    held = has < 0 or mem[has] != 0.0
     for k in range(3):
-        if not math.isfinite(x[k]):
-            names.add("nan")
-            x[k] = 0.0 if last_good is None else last_good[k]
-    return x
+        v = x[k]
+        if math.isfinite(v):
+            mem[at + k] = v
+        else:
+            acted = _NAN
+            mem[at + k] = mem[at + k] if held else 0.0
+    if has >= 0:
+        mem[has] = 1.0
+    return acted
+
+
+@kernel
+def _sanitize_kernel(mem: FloatArray, params: FloatArray, sf: FloatArray, w: FloatArray,
+                     rpy: FloatArray, vel: FloatArray, pos: FloatArray, present: int,
+                     is_new: bool, s: float, out: FloatArray) -> int:
+    """One tick of :class:`InputSanitizer` (the stages of the module docstring).
+
+    With ``is_new``, a new sample goes through hold-finite ("nan"), the per-axis clamp
+    ``|x_k| <= lim`` ("clamp"), the jump gate with one-sample confirmation ("spike": a jump
+    ``|x - x_acc| > th`` is held back; the next sample confirms it if it is still beyond
+    ``th / 2`` on the same side), and the yaw unwrap ``psi_u += wrap(psi - psi_prev)``;
+    ``rpy``, ``vel``, ``pos`` are read only when their bit of ``present`` is set (absent
+    velocity or position forgets the held one). Then, in every case, the output is
+    blended with the neutral state by the smoothstep weight ``s``: ``f = n + s (f_o - n)``
+    (n = (0, 0, 9.81) m/s^2), ``omega = s omega_o``, roll and pitch times ``s``, yaw kept,
+    ``v = s v_o``, position as held. ``params``: clamps (specific force m/s^2, angular
+    velocity rad/s), then the spike thresholds (same units). Returns the "acted" bits of
+    the new sample (0 when not ``is_new``).
+    """
+    acted = 0
+    if is_new:
+        for c in range(2):
+            x = sf if c == 0 else w
+            lim, th = params[c], params[2 + c]
+            base = 3 * c
+            acted |= _hold_into(mem, _GOOD + base, -1, x)
+            clamp = False
+            for k in range(3):
+                if abs(mem[_GOOD + base + k]) > lim:
+                    clamp = True
+            for k in range(3):
+                j = base + k
+                v = mem[_GOOD + j]
+                if clamp:
+                    v = min(max(v, -lim), lim)
+                d = v - mem[_GATE + j]
+                if mem[_HAS_PENDING + j] != 0.0:
+                    p = mem[_PENDING + j] - mem[_GATE + j]
+                    mem[_HAS_PENDING + j] = 0.0
+                    if abs(d) > 0.5 * th and d * p > 0.0:  # the jump persists: a step
+                        mem[_GATE + j] = v
+                        mem[_OUT + j] = v
+                        continue
+                if abs(d) > th:  # a jump: held back for confirmation
+                    mem[_PENDING + j] = v
+                    mem[_HAS_PENDING + j] = 1.0
+                    mem[_OUT + j] = mem[_GATE + j]
+                    acted |= _SPIKE
+                else:
+                    mem[_GATE + j] = v
+                    mem[_OUT + j] = v
+            if clamp:
+                acted |= _CLAMP
+        if present & _HAS_RPY:
+            acted |= _hold_into(mem, _RPY_GOOD, _RPY_GOOD + 3, rpy)
+            yaw = mem[_RPY_GOOD + 2]
+            if mem[_YAW_RAW + 1] == 0.0:
+                mem[_YAW_RAW + 2] = yaw
+            else:
+                mem[_YAW_RAW + 2] += (yaw - mem[_YAW_RAW] + math.pi) % _TWO_PI - math.pi
+            mem[_YAW_RAW] = yaw
+            mem[_YAW_RAW + 1] = 1.0
+            mem[_RPY_OUT] = mem[_RPY_GOOD]
+            mem[_RPY_OUT + 1] = mem[_RPY_GOOD + 1]
+            mem[_RPY_OUT + 2] = mem[_YAW_RAW + 2]
+            mem[_RPY_OUT + 3] = 1.0
+        if present & _HAS_VEL:
+            acted |= _hold_into(mem, _VEL, _VEL + 3, vel)
+        else:
+            mem[_VEL + 3] = 0.0
+        if present & _HAS_POS:
+            acted |= _hold_into(mem, _POS, _POS + 3, pos)
+        else:
+            mem[_POS + 3] = 0.0
+    for k in range(3):
+        n = GRAVITY if k == 2 else 0.0
+        out[k] = n + s * (mem[_OUT + k] - n)
+        out[3 + k] = s * mem[_OUT + 3 + k]
+        out[9 + k] = s * mem[_VEL + k]
+        out[12 + k] = mem[_POS + k]
+    out[6] = mem[_RPY_OUT] * s
+    out[7] = mem[_RPY_OUT + 1] * s
+    out[8] = mem[_RPY_OUT + 2]
+    return acted
+
+
+_NO_VALUE = np.full(3, math.nan)
+"""Stands in for an absent optional field (never read: its ``present`` bit is clear)."""
+
+
+def _as3(value: object) -> FloatArray:
+    """``value`` as a float64 (3,) array (itself when it is one: the common case); NaNs
+    when it cannot be read as 3 numbers (the kernel then holds the last good values)."""
+    if type(value) is np.ndarray and value.shape == (3,) and value.dtype is _F64:
+        flags = value.flags
+        if flags.c_contiguous and flags.writeable:  # the kernel's compiled array type
+            return value
+        return value.copy()
+    try:
+        return np.ascontiguousarray(np.asarray(value, dtype=float).reshape(3))
+    except (TypeError, ValueError):
+        return _NO_VALUE.copy()
 
 
 def smoothstep(u: float) -> float:
     """3u^2 - 2u^3 on [0, 1] (clamped): C1, zero slope at both ends, max slope 1.5."""
     u = min(max(u, 0.0), 1.0)
     return u * u * (3.0 - 2.0 * u)
-
-
-class _SpikeGate:
-    """Jump gate with one-sample confirmation for one scalar channel component."""
-
-    __slots__ = ("pending", "threshold", "value")
-
-    def __init__(self, threshold: float, value: float) -> None:
-        self.threshold = threshold
-        self.value = value  # last accepted value
-        self.pending: float | None = None  # a jump waiting for confirmation
-
-    def step(self, x: float) -> tuple[float, bool]:
-        """Feed one new sample; returns (output, acted)."""
-        th = self.threshold
-        d = x - self.value
-        if self.pending is not None:
-            p = self.pending - self.value
-            self.pending = None
-            if abs(d) > 0.5 * th and d * p > 0.0:  # the jump persists: a step, confirmed
-                self.value = x
-                return x, False
-            # the jump did not persist: the held-back sample was a spike
-        if abs(d) > th:
-            self.pending = x
-            return self.value, True
-        self.value = x
-        return x, False
 
 
 class InputSanitizer:
@@ -146,63 +243,32 @@ class InputSanitizer:
         self.fade_in_s = float(fade_in_s)
         self.reset()
 
+        self._params = np.array([self.clamps[ch] for ch in _CHANNELS]
+                                + [self.spike_threshold[ch] for ch in _CHANNELS])
+        self.reset()
+        self.prepare()
+
+    def prepare(self) -> None:
+        """Compile (or load) the kernel now, on a scratch state: no tick pays for it."""
+        mem = np.zeros(_STATE_SIZE)
+        x = np.zeros(3)
+        _sanitize_kernel(mem, self._params, x, x, x, x, x, _HAS_RPY | _HAS_VEL | _HAS_POS,
+                         True, 1.0, np.empty(_OUT_SIZE))
+
     def reset(self) -> None:
         """Forget everything: the next sample starts from the neutral state."""
-        self._gates = {ch: [_SpikeGate(self.spike_threshold[ch], float(v))
-                            for v in _NEUTRAL[ch]] for ch in _CHANNELS}
-        self._good = {ch: _NEUTRAL[ch].tolist() for ch in _CHANNELS}
-        self._out = {ch: _NEUTRAL[ch].tolist() for ch in _CHANNELS}
-        self._rpy_good: list[float] | None = None
-        self._yaw_raw: float | None = None
-        self._yaw_unwrapped = 0.0
-        self._rpy_out: list[float] | None = None
-        self._velocity: list[float] | None = None
-        self._position: list[float] | None = None
+        mem = np.zeros(_STATE_SIZE)
+        for base in (_GATE, _GOOD, _OUT):
+            mem[base:base + 3] = AT_REST_SPECIFIC_FORCE
+        self._mem = mem
         self._last: VehicleState | None = None
         self._last_key: tuple[float, int | None] | None = None
         self._t_last_new = -math.inf
         self._t_prev: float | None = None
         self._w = 1.0  # blend weight, 0 = neutral, 1 = live (before the smoothstep)
-        self._names_new: tuple[str, ...] = ()
+        self._acted_new = 0  # the kernel's "acted" bits of the last new sample
         # the last output, returned again while neither the sample nor the blend changes
         self._emitted: tuple[VehicleState, tuple[str, ...], float] | None = None
-
-    # ------------------------------------------------------------------ stages
-
-    def _channel(self, ch: str, value: object, names: set[str]) -> list[float]:
-        x = _hold_finite(value, self._good[ch], names)
-        self._good[ch] = list(x)
-        lim = self.clamps[ch]
-        if abs(x[0]) > lim or abs(x[1]) > lim or abs(x[2]) > lim:
-            names.add("clamp")
-            x = [min(max(v, -lim), lim) for v in x]
-        out = [0.0] * 3
-        for k, gate in enumerate(self._gates[ch]):
-            out[k], acted = gate.step(x[k])
-            if acted:
-                names.add("spike")
-        return out
-
-    def _rpy(self, value: object, names: set[str]) -> list[float] | None:
-        if value is None:
-            return self._rpy_out
-        x = _hold_finite(value, self._rpy_good, names)
-        self._rpy_good = list(x)
-        yaw = x[2]
-        if self._yaw_raw is None:
-            self._yaw_unwrapped = yaw
-        else:
-            self._yaw_unwrapped += wrap_angle(yaw - self._yaw_raw)
-        self._yaw_raw = yaw
-        x[2] = self._yaw_unwrapped
-        return x
-
-    @staticmethod
-    def _optional(value: object, previous: list[float] | None,
-                  names: set[str]) -> list[float] | None:
-        if value is None:
-            return None
-        return _hold_finite(value, previous, names)
 
     # ------------------------------------------------------------------ main
 
@@ -224,69 +290,96 @@ class InputSanitizer:
             A finite state and the names of the stages that acted ("nan", "clamp",
             "spike", "stale"). A repeated sample reports the names of its first pass.
         """
-        names: set[str] = set()
-        t_now = float(t_now) if _finite(t_now) else (self._t_prev or 0.0)
-        dt = 0.0 if self._t_prev is None else max(t_now - self._t_prev, 0.0)
+        if type(t_now) is not float:
+            t_now = float(t_now) if _finite(t_now) else (self._t_prev or 0.0)
+        elif t_now - t_now != 0.0:  # inf or nan
+            t_now = self._t_prev or 0.0
+        prev = self._t_prev
+        dt = 0.0 if prev is None else (t_now - prev if t_now > prev else 0.0)
         self._t_prev = t_now
 
-        key = None
+        is_new = False
         if state is not None:
-            t_recv = float(state.t_recv) if _finite(state.t_recv) else math.nan
+            t_recv = state.t_recv
+            if type(t_recv) is not float or t_recv - t_recv != 0.0:
+                t_recv = float(t_recv) if _finite(t_recv) else math.nan
             key = (t_recv, state.seq)
-        is_new = state is not None and (key != self._last_key or math.isnan(key[0]))
-        if is_new:
-            assert state is not None and key is not None
-            self._last_key = key
-            self._t_last_new = key[0] if math.isfinite(key[0]) else t_now
-            for ch in _CHANNELS:
-                self._out[ch] = self._channel(ch, getattr(state, ch), names)
-            self._rpy_out = self._rpy(state.rpy, names)
-            self._velocity = self._optional(state.velocity, self._velocity, names)
-            self._position = self._optional(state.position, self._position, names)
-            self._last = state
-            self._names_new = tuple(sorted(names))
-        else:
-            names.update(self._names_new)
+            if key != self._last_key or t_recv != t_recv:
+                is_new = True
+                self._last_key = key
+                self._t_last_new = t_recv if t_recv - t_recv == 0.0 else t_now
+                self._last = state
 
         # Stale input: fade the blend weight (linear in time, smoothstep on output).
-        fresh = self._last is not None and t_now - self._t_last_new <= self.stale_after_s
-        if fresh:
-            self._w = min(1.0, self._w + dt / self.fade_in_s)
+        stale = False
+        if self._last is not None and t_now - self._t_last_new <= self.stale_after_s:
+            w = self._w + dt / self.fade_in_s
+            self._w = w if w < 1.0 else 1.0
         else:
-            self._w = max(0.0, self._w - dt / self.fade_s)
-            names.add("stale")
+            w = self._w - dt / self.fade_s
+            self._w = w if w > 0.0 else 0.0
+            stale = True
         s = smoothstep(self._w)
         if s < 1.0:
-            names.add("stale")
+            stale = True
 
-        acted = tuple(n for n in ("nan", "clamp", "spike", "stale") if n in names)
         emitted = self._emitted
-        if not is_new and emitted is not None and emitted[2] == s and emitted[1] == acted:
-            return emitted[0], acted  # the same sample and blend: the same output
-        fo = self._out["specific_force"]
-        f = np.array([n + s * (o - n) for n, o in zip(_NEUTRAL_F, fo, strict=True)])
-        wo = self._out["angular_velocity"]
-        w = np.array((s * wo[0], s * wo[1], s * wo[2]))
-        ro = self._rpy_out
-        # level the vehicle (roll, pitch faded), keep the heading
-        rpy = None if ro is None else np.array((ro[0] * s, ro[1] * s, ro[2]))
-        vo = self._velocity
-        vel = None if vo is None else np.array((s * vo[0], s * vo[1], s * vo[2]))
+        if not is_new and emitted is not None and emitted[2] == s:
+            acted = _ACTED[self._acted_new | (_STALE if stale else 0)]
+            if emitted[1] == acted:
+                return emitted[0], acted  # the same sample and blend: the same output
+        out = np.empty(_OUT_SIZE)
+        mem = self._mem
+        if is_new:
+            assert state is not None
+            present = 0
+            rpy, vel, pos = state.rpy, state.velocity, state.position
+            if rpy is not None:
+                present |= _HAS_RPY
+                rpy = _as3(rpy)
+            if vel is not None:
+                present |= _HAS_VEL
+                vel = _as3(vel)
+            if pos is not None:
+                present |= _HAS_POS
+                pos = _as3(pos)
+            self._acted_new = _sanitize_kernel(
+                mem, self._params, _as3(state.specific_force), _as3(state.angular_velocity),
+                _NO_VALUE if rpy is None else rpy, _NO_VALUE if vel is None else vel,
+                _NO_VALUE if pos is None else pos, present, True, s, out)
+        else:
+            _sanitize_kernel(mem, self._params, _NO_VALUE, _NO_VALUE, _NO_VALUE, _NO_VALUE,
+                             _NO_VALUE, 0, False, s, out)
+        acted = _ACTED[self._acted_new | (_STALE if stale else 0)]
         last = self._last
-        out = VehicleState(
-            t_recv=float(last.t_recv) if last is not None and _finite(last.t_recv) else t_now,
-            specific_force=f,
-            angular_velocity=w,
-            source=last.source if last is not None else "sanitizer",
-            t_game=last.t_game if last is not None else None,
-            seq=last.seq if last is not None else None,
-            rpy=rpy,
-            velocity=vel,
-            position=None if self._position is None else np.array(self._position),
-            extra=dict(last.extra) if last is not None else {},
+        if last is None:
+            out_state = VehicleState(t_recv=t_now, specific_force=out[0:3],
+                                     angular_velocity=out[3:6], source="sanitizer",
+                                     extra={})
+            return out_state, acted
+        t_recv = last.t_recv
+        out_state = VehicleState(
+            t_recv=float(t_recv) if _finite(t_recv) else t_now,
+            specific_force=out[0:3],
+            angular_velocity=out[3:6],
+            source=last.source,
+            t_game=last.t_game,
+            seq=last.seq,
+            # level the vehicle (roll, pitch faded), keep the heading
+            rpy=out[6:9] if mem[_RPY_OUT + 3] != 0.0 else None,
+            velocity=out[9:12] if mem[_VEL + 3] != 0.0 else None,
+            position=out[12:15] if mem[_POS + 3] != 0.0 else None,
+            extra=dict(last.extra),
         )
-        self._emitted = (out, acted, s) if last is not None else None
-        return out, acted
+        self._emitted = (out_state, acted, s)
+        return out_state, acted
+
+
+_STALE = 8
+_ACTED: tuple[tuple[str, ...], ...] = tuple(
+    tuple(name for bit, name in ((_NAN, "nan"), (_CLAMP, "clamp"), (_SPIKE, "spike"),
+                                 (_STALE, "stale")) if mask & bit) for mask in range(16))
+"""The names of the stages that acted, by bit mask (in the order the docstring lists)."""
 
 
 def _finite(value: object) -> bool:
