@@ -531,3 +531,31 @@ def test_an_outsim_packet_that_looks_like_an_f1_header_is_still_outsim() -> None
 
     datagram = outsim.encode(time_ms=24 * 65536 + 2024)
     assert detect(datagram) == "outsim"
+
+
+def test_native_kernel_arrays_and_buffer_types() -> None:
+    """One compiled call decodes a packet: the state's vectors are writable, contiguous
+    float64 (the type every later kernel was compiled for), any bytes-like datagram
+    decodes the same, and a bad quaternion or a non-finite block is still refused."""
+    pkt = native.encode_native(_state(rpy=np.array([0.3, -0.2, 2.5]),
+                                      velocity=np.array([3.0, 4.0, 0.0])), seq=5)
+    ref = native.NativeDecoder().decode(pkt, 1.0)
+    for data in (bytearray(pkt), memoryview(pkt)):
+        got = native.NativeDecoder().decode(data, 1.0)
+        for name in ("specific_force", "angular_velocity", "rpy", "velocity", "position"):
+            a = getattr(got, name)
+            assert a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
+            assert np.array_equal(a, getattr(ref, name))
+    assert ref.extra["speed"] == 5.0
+    bad = bytearray(pkt)
+    struct.pack_into("<4f", bad, 32, 0.5, 0.0, 0.0, 0.5)  # norm 0.71
+    with pytest.raises(DecodeError, match="unit quaternion"):
+        native.NativeDecoder().decode(bytes(bad), 1.0)
+    struct.pack_into("<f", bad, 72, math.nan)  # specific force x
+    with pytest.raises(DecodeError, match="0x10"):
+        native.NativeDecoder().decode(bytes(bad), 1.0)
+    # a non-finite value in a block whose flag is clear is ignored, as before
+    flags = native.FLAGS_ALL & ~native.FLAG_POSITION
+    pkt = bytearray(native.encode_native(_state(), seq=6, flags=flags))
+    struct.pack_into("<f", pkt, 20, math.inf)
+    assert native.NativeDecoder().decode(bytes(pkt), 1.0).position is None

@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from bridge.decoders.base import DecodeError
+from cdpr.jit import kernel
 from cdpr.rotation import quaternion_from_rpy
 from washout.messages import GRAVITY, VehicleState
 
@@ -120,13 +121,72 @@ def encode_native(state: VehicleState, seq: int | None = None,
                         *map(float, state.specific_force))
 
 
+_F4 = np.dtype("<f4")
+_HEADER = struct.Struct("<4sHHId")
+"""The header before the 16 float32 values (20 bytes)."""
+_OUT = 16
+"""The kernel's output: the 16 values as float64 [0:16], then R row-major [16:25], rpy
+[25:28], the quaternion's norm [28], the speed [29], the status [30]."""
+_OUT_SIZE = 31
+
+
+@kernel
+def _decode_kernel(values: NDArray[np.float32], flags: int) -> FloatArray:
+    """The 16 float32 values of a packet -> the output block of :data:`_OUT`.
+
+    Status: 0 ok; ``-bit`` for the first block (:data:`_BLOCKS` order) whose flag is set
+    and that holds a non-finite value; 1 for a non-unit quaternion (norm outside
+    0.9-1.1). The orientation block (x, y, z, w), normalised, gives the rotation matrix
+    world <- body of a unit quaternion, R = I + 2 w [q]x + 2 [q]x^2, and the ZYX Euler
+    angles roll = atan2(R21, R22), pitch = asin(-R20) (clamped to +-1), yaw = atan2(R10,
+    R00); the speed is |v| of the velocity block (m/s).
+    """
+    out = np.zeros(_OUT_SIZE)
+    finite = True
+    for i in range(16):
+        x = np.float64(values[i])
+        out[i] = x
+        if not math.isfinite(x):
+            finite = False
+    if not finite:
+        for b in range(len(_BLOCKS)):
+            bit, lo, hi = _BLOCKS[b]
+            if flags & bit:
+                for i in range(lo, hi):
+                    if not math.isfinite(out[i]):
+                        out[_OUT + 14] = -bit
+                        return out
+    if flags & FLAG_ORIENTATION:
+        qx, qy, qz, qw = out[3], out[4], out[5], out[6]
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        out[_OUT + 12] = norm
+        if not 0.9 < norm < 1.1:
+            out[_OUT + 14] = 1.0
+            return out
+        x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
+        r00, r10 = 1 - 2 * (y * y + z * z), 2 * (x * y + z * w)
+        r20, r21, r22 = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+        out[16], out[17], out[18] = r00, 2 * (x * y - z * w), 2 * (x * z + y * w)
+        out[19], out[20], out[21] = r10, 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+        out[22], out[23], out[24] = r20, r21, r22
+        out[25] = math.atan2(r21, r22)
+        out[26] = math.asin(min(1.0, max(-1.0, -r20)))
+        out[27] = math.atan2(r10, r00)
+    out[_OUT + 13] = math.sqrt(out[7] * out[7] + out[8] * out[8] + out[9] * out[9])
+    return out
+
+
 class NativeDecoder:
-    """``CSIM`` decoder (name ``native``); keeps the previous sample for derived fields."""
+    """``CSIM`` decoder (name ``native``); keeps the previous sample for derived fields.
+
+    The values are read and checked by one compiled call (:func:`_decode_kernel`); the
+    state's vectors are views of its output block (one new array per packet)."""
 
     name = SOURCE
 
     def __init__(self) -> None:
         self._prev: tuple[int, float, FloatArray | None, FloatArray | None] | None = None
+        _decode_kernel(np.zeros(16, dtype=_F4), FLAGS_ALL)  # compile (or load) it now
 
     def reset(self) -> None:
         """Forget the previous sample."""
@@ -151,7 +211,7 @@ class NativeDecoder:
         if len(datagram) != PACKET_SIZE:
             raise DecodeError(f"native CSIM datagram is {PACKET_SIZE} bytes, "
                               f"got {len(datagram)}")
-        magic, version, flags, seq, stamp, *v = _STRUCT.unpack(datagram)
+        magic, version, flags, seq, stamp = _HEADER.unpack_from(datagram)
         if magic != MAGIC:
             raise DecodeError(f"native magic is {MAGIC!r}, got {magic!r}")
         if version != VERSION:
@@ -159,12 +219,11 @@ class NativeDecoder:
                               f"(this bridge reads version {VERSION})")
         if not math.isfinite(stamp):
             raise DecodeError("native timestamp is not finite")
-        # hot path (1 kHz): scalar maths, a handful of small arrays at the end; the sum of
-        # 16 float32 values is finite exactly when all are (no overflow in float64)
-        if not math.isfinite(sum(v)):
-            for bit, lo, hi in _BLOCKS:
-                if flags & bit and not all(math.isfinite(x) for x in v[lo:hi]):
-                    raise DecodeError(f"native block 0x{bit:02x} has non-finite values")
+        # a writable copy: numba's dispatcher types a read-only array ~10 us slower
+        out = _decode_kernel(np.frombuffer(datagram, _F4, 16, _HEADER.size).copy(), flags)
+        status = out[_OUT + 14]
+        if status < 0.0:
+            raise DecodeError(f"native block 0x{int(-status):02x} has non-finite values")
         if self._prev is not None:
             behind = (self._prev[0] - seq) & 0xFFFFFFFF
             if behind < _LATE_WINDOW:
@@ -174,52 +233,45 @@ class NativeDecoder:
         R: FloatArray | None = None
         rpy: FloatArray | None = None
         if flags & FLAG_ORIENTATION:
-            qx, qy, qz, qw = v[3:7]
-            norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-            if not 0.9 < norm < 1.1:
+            if status > 0.0:
                 raise DecodeError(f"native orientation is not a unit quaternion "
-                                  f"(norm {norm:.3g})")
-            x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
-            r00, r10 = 1 - 2 * (y * y + z * z), 2 * (x * y + z * w)
-            r20, r21, r22 = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
-            R = np.array([[r00, 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                          [r10, 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                          [r20, r21, r22]])
-            rpy = np.array([math.atan2(r21, r22), math.asin(min(1.0, max(-1.0, -r20))),
-                            math.atan2(r10, r00)])
-        velocity = np.array(v[7:10], dtype=float) if flags & FLAG_VELOCITY else None
-        position = np.array(v[0:3], dtype=float) if flags & FLAG_POSITION else None
+                                  f"(norm {out[_OUT + 12]:.3g})")
+            R = out[16:25]  # row-major; reshaped only to derive a missing field
+            rpy = out[25:28]
+        velocity = out[7:10] if flags & FLAG_VELOCITY else None
+        position = out[0:3] if flags & FLAG_POSITION else None
         derived: dict[str, str] = {}
         if flags & FLAG_ANGULAR_VELOCITY and flags & FLAG_SPECIFIC_FORCE:
-            omega = np.array(v[10:13], dtype=float)  # finite: checked above
-            specific_force = np.array(v[13:16], dtype=float)
+            omega = out[10:13]  # finite: checked above
+            specific_force = out[13:16]
         else:
-            omega, specific_force = self._derived(flags, v, stamp, R, velocity, derived)
+            omega, specific_force = self._derived(flags, out, stamp, R, velocity, derived)
         self._prev = (seq, stamp, R, velocity)
         extra: dict[str, object] = {"flags": flags, "paused": bool(flags & FLAG_PAUSED)}
         if velocity is not None:
-            extra["speed"] = math.sqrt(v[7] * v[7] + v[8] * v[8] + v[9] * v[9])
+            extra["speed"] = float(out[_OUT + 13])
         if derived:
             extra["derived"] = derived
         return VehicleState(t_recv=float(t_recv), specific_force=specific_force,
-                            angular_velocity=omega, source=SOURCE, t_game=float(stamp),
-                            seq=int(seq), rpy=rpy, velocity=velocity, position=position,
+                            angular_velocity=omega, source=SOURCE, t_game=stamp,
+                            seq=seq, rpy=rpy, velocity=velocity, position=position,
                             extra=extra)
 
-    def _derived(self, flags: int, v: list[float], stamp: float, R: FloatArray | None,
+    def _derived(self, flags: int, v: FloatArray, stamp: float, R: FloatArray | None,
                  velocity: FloatArray | None, derived: dict[str, str],
                  ) -> tuple[FloatArray, FloatArray]:
         """Angular velocity and specific force when the packet lacks one of them (module
         docstring), from the previous sample when usable; names what was derived in
         ``derived``."""
         prev = self._prev
+        R = None if R is None else R.reshape(3, 3)
         dt = stamp - prev[1] if prev is not None else 0.0
         usable = prev is not None and 0.0 < dt <= _MAX_DERIVATIVE_DT
         with np.errstate(all="ignore"):
             if flags & FLAG_ANGULAR_VELOCITY:
                 omega = np.array(v[10:13], dtype=float)
             elif usable and R is not None and prev is not None and prev[2] is not None:
-                omega = Rotation.from_matrix(prev[2].T @ R).as_rotvec() / dt
+                omega = Rotation.from_matrix(prev[2].reshape(3, 3).T @ R).as_rotvec() / dt
                 derived["angular_velocity"] = "orientation differences (rotation log)"
             else:
                 omega = np.zeros(3)
@@ -228,7 +280,7 @@ class NativeDecoder:
             if flags & FLAG_SPECIFIC_FORCE:
                 specific_force = np.array(v[13:16], dtype=float)
             elif usable and velocity is not None and prev is not None and prev[3] is not None:
-                prev_R = np.eye(3) if prev[2] is None else prev[2]
+                prev_R = np.eye(3) if prev[2] is None else prev[2].reshape(3, 3)
                 acc_w = (Rw @ velocity - prev_R @ prev[3]) / dt
                 specific_force = Rw.T @ (acc_w - GRAVITY_WORLD)
                 derived["specific_force"] = "velocity differences, minus gravity"
