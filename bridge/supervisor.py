@@ -28,8 +28,12 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
+from numpy.typing import NDArray
 
+from cdpr.jit import kernel
 from washout.messages import VehicleState
+
+FloatArray = NDArray[np.float64]
 
 
 class Mode(Enum):
@@ -192,20 +196,71 @@ class Supervisor:
 
     def _teleported(self, state: VehicleState | None) -> bool:
         """A jump the vehicle cannot have driven: position beyond its speed allows, or a
-        large orientation change between two consecutive packets."""
+        large orientation change between two consecutive packets (:func:`_jumped`)."""
         prev = self._last_state
         if state is None or prev is None:
             return False
-        cfg = self.config
+        present = 0
+        pos = prev_pos = vel = rpy = prev_rpy = _NO_VECTOR
         if state.position is not None and prev.position is not None:
-            dt = max(state.t_recv - prev.t_recv, 1e-3)
-            speed = 0.0 if state.velocity is None else float(np.linalg.norm(state.velocity))
-            jump = float(np.linalg.norm(np.asarray(state.position) - np.asarray(prev.position)))
-            if jump > cfg.teleport_distance_m + cfg.teleport_speed_margin * speed * dt:
-                return True
+            present |= _HAS_POSITION
+            pos, prev_pos = _vector(state.position), _vector(prev.position)
+            if state.velocity is not None:
+                present |= _HAS_VELOCITY
+                vel = _vector(state.velocity)
         if state.rpy is not None and prev.rpy is not None:
-            d = np.asarray(state.rpy, dtype=float) - np.asarray(prev.rpy, dtype=float)
-            d = (d + math.pi) % (2 * math.pi) - math.pi
-            if float(np.max(np.abs(d))) > cfg.teleport_angle_rad:
-                return True
-        return False
+            present |= _HAS_RPY
+            rpy, prev_rpy = _vector(state.rpy), _vector(prev.rpy)
+        if not present:
+            return False
+        return bool(_jumped(self._params, pos, prev_pos, vel, rpy, prev_rpy, present,
+                            state.t_recv - prev.t_recv))
+
+    def __post_init__(self) -> None:
+        cfg = self.config
+        self._params = np.array([cfg.teleport_distance_m, cfg.teleport_speed_margin,
+                                 cfg.teleport_angle_rad])
+        x = np.zeros(3)  # compile (or load) the kernel now, not in a tick
+        _jumped(self._params, x, x, x, x, x, _HAS_POSITION | _HAS_VELOCITY | _HAS_RPY, 0.0)
+
+
+_HAS_POSITION, _HAS_VELOCITY, _HAS_RPY = 1, 2, 4
+_NO_VECTOR = np.zeros(3)
+_F64 = np.dtype(np.float64)
+
+
+def _vector(value: object) -> FloatArray:
+    """``value`` as the kernel's array type (C-contiguous, writable float64; itself when it
+    is one: numba's dispatcher is ~10 us slower for a read-only array)."""
+    if type(value) is np.ndarray and value.dtype is _F64:
+        flags = value.flags
+        if flags.c_contiguous and flags.writeable:
+            return value
+    return np.array(value, dtype=np.float64).reshape(-1)
+
+
+@kernel
+def _jumped(params: FloatArray, pos: FloatArray, prev_pos: FloatArray, vel: FloatArray,
+            rpy: FloatArray, prev_rpy: FloatArray, present: int, dt: float) -> bool:
+    """The teleport test of two consecutive samples (``present``: which pairs are given).
+
+    Position: |p - p_prev| > d_max + margin |v| max(dt, 1 ms) (m; ``params`` = d_max,
+    margin, angle_max). Orientation: max_k |wrap(rpy_k - rpy_prev_k)| > angle_max (rad),
+    wrap(a) = (a + pi) mod 2 pi - pi.
+    """
+    if present & _HAS_POSITION:
+        dt = max(dt, 1e-3)
+        speed = 0.0
+        if present & _HAS_VELOCITY:
+            speed = math.sqrt(np.dot(vel, vel))
+        d = pos - prev_pos
+        if math.sqrt(np.dot(d, d)) > params[0] + params[1] * speed * dt:
+            return True
+    if present & _HAS_RPY:
+        worst = 0.0
+        for k in range(rpy.size):
+            d = (rpy[k] - prev_rpy[k] + math.pi) % (2 * math.pi) - math.pi
+            worst = max(worst, abs(d))
+        if worst > params[2]:
+            return True
+    return False

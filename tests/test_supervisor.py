@@ -131,3 +131,37 @@ def test_gain_stays_in_unit_interval_and_continuous(script) -> None:
             assert abs(g - prev) <= 1.875 * DT / 1.0 + 1e-9
             prev = g
     assert all(e.previous != e.mode or e.reason for e in sup.events)
+
+
+def test_teleport_kernel_takes_any_vector_type() -> None:
+    """The jump test is one compiled call; lists, read-only or strided arrays give the
+    same answer as float64 arrays (converted first, never a recompile in a tick)."""
+    cfg = SupervisorConfig()
+    for position, jumped in (((0.0, 0.0, 0.0), False), ((50.0, 0.0, 0.0), True)):
+        for kind in ("array", "list", "readonly", "strided"):
+            sup = Supervisor(cfg)
+            prev, new = packet(1.0, 1), packet(1.001, 2, position=position, speed=0.0)
+            if kind == "list":
+                new = VehicleState(**{**{f: getattr(new, f) for f in new.__slots__},
+                                      "position": list(position)})
+            elif kind == "readonly":
+                p = np.array(position, dtype=float)
+                p.flags.writeable = False
+                new = VehicleState(**{**{f: getattr(new, f) for f in new.__slots__},
+                                      "position": p})
+            elif kind == "strided":
+                new = VehicleState(**{**{f: getattr(new, f) for f in new.__slots__},
+                                      "position": np.repeat(position, 2)[::2]})
+            sup._last_state = prev
+            assert sup._teleported(new) is jumped, (kind, position)
+    # orientation: a 61 degree yaw change between two packets is a jump, wrapped
+    sup = Supervisor(cfg)
+    a = VehicleState(t_recv=1.0, specific_force=np.zeros(3), angular_velocity=np.zeros(3),
+                     rpy=np.array([0.0, 0.0, 3.1]))
+    b = VehicleState(t_recv=1.001, specific_force=np.zeros(3), angular_velocity=np.zeros(3),
+                     rpy=np.array([0.0, 0.0, -3.1]))  # 0.08 rad across +-pi: no jump
+    sup._last_state = a
+    assert not sup._teleported(b)
+    c = VehicleState(t_recv=1.001, specific_force=np.zeros(3), angular_velocity=np.zeros(3),
+                     rpy=np.array([0.0, 0.0, 3.1 - np.radians(61.0)]))
+    assert sup._teleported(c)
