@@ -483,8 +483,9 @@ class UdpListener(_ListenerBase):
         assert sock is not None
         buf, view, max_size = self._buf, self._view, self._max_size
         allowed, clock, stats = self._allowed, self._clock, self._stats
-        latest_only, ready = self._latest_only, self._ready
+        latest_only, ready, sources = self._latest_only, self._ready, self._sources
         out: list[Packet] = []
+        newest: tuple[bytes, float, tuple[Any, ...]] | None = None  # latest_only: one Packet
         for _ in range(limit):
             if ready is not None and not ready(0):
                 break
@@ -508,12 +509,19 @@ class UdpListener(_ListenerBase):
                 stats.dropped_source += 1
                 continue
             stats.accepted += 1
-            packet = Packet(bytes(view[:n]), t_recv, self._source(addr))
-            if latest_only and out:
-                stats.superseded += 1
-                out[0] = packet
-            else:
-                out.append(packet)
+            if latest_only:
+                if newest is not None:
+                    stats.superseded += 1
+                newest = (bytes(view[:n]), t_recv, addr)
+                continue
+            source = sources.get(addr)
+            out.append(Packet(bytes(view[:n]), t_recv,
+                              source if source is not None else self._source(addr)))
+        if newest is not None:
+            data, t_recv, addr = newest
+            source = sources.get(addr)
+            out.append(Packet(data, t_recv, source if source is not None
+                              else self._source(addr)))
         return out
 
     def close(self) -> None:

@@ -392,41 +392,50 @@ class RealTimeLoop:
 
     # ------------------------------------------------------------------ one tick
 
-    def _decode(self, t: float) -> None:
+    def _decode(self) -> tuple[Any, VehicleState | None]:
+        """Poll the listener and decode the newest packet; returns (packet, state) for the
+        recorder (None for what there is none of; state None for a malformed or ignored
+        packet), recorded after the tick's send (the latency-critical part is before)."""
         packets = self.listener.poll()
         if not packets:
-            return
-        self.stats.packets += len(packets)
-        self.stats.superseded += len(packets) - 1  # a latest-only listener counts its own
+            return None, None
+        stats = self.stats
+        stats.packets += len(packets)
+        stats.superseded += len(packets) - 1  # a latest-only listener counts its own
         packet = packets[-1]
-        self.recorder.record("/game/raw", t, packet)
         try:
             state = self.decoder.decode(packet.data, packet.t_recv)
         except DecodeError as exc:
-            self.stats.decode_errors += 1
-            self.stats.last_error = str(exc)
-            return
+            stats.decode_errors += 1
+            stats.last_error = str(exc)
+            return packet, None
         if state is None:
-            self.stats.ignored += 1
-            return
-        self.stats.decoded += 1
+            stats.ignored += 1
+            return packet, None
+        stats.decoded += 1
         self.state = state
-        self.recorder.record("/vehicle/state", t, state)
+        return packet, state
 
     def tick(self, t: float, late_s: float = 0.0, t_washout: float | None = None
              ) -> LoopTiming:
         """Do one tick's work at monotonic time ``t``; the washout steps to ``t_washout``
-        (default ``t``; :meth:`run` gives it the scheduled time, see the module docstring)."""
+        (default ``t``; :meth:`run` gives it the scheduled time, see the module docstring).
+
+        Everything up to the rig's ``send`` is the latency-critical part (packet ->
+        setpoint); the recording of the tick's packet and state (``/game/raw``,
+        ``/vehicle/state``, with the tick's time ``t`` and in the same order per topic),
+        the feedback poll and the accounting come after it."""
         clock = self.clock
         c0 = clock()
-        self._decode(t)
+        packet, decoded = self._decode()
         c1 = clock()
         state = self.state
         if state is not self._noted and state is not None and self._note_input is not None:
             self._note_input(state.seq, state.t_recv, state.t_game)
             self._noted = state
-        gain = self.supervisor.update(t, state)
-        if self.supervisor.take_reset():
+        supervisor = self.supervisor
+        gain = supervisor.update(t, state)
+        if supervisor.take_reset():
             self.washout.cueing.reset()
         target = self.washout.step(state, t if t_washout is None else t_washout, gain)
         c2 = clock()
@@ -440,20 +449,25 @@ class RealTimeLoop:
         if feedback is not None:
             self.rig_state = feedback
         c4 = clock()
-        self.recorder.record("/washout/target", t, target)
-        self.recorder.record("/cdpr/setpoint", t, setpoint)
+        record = self.recorder.record
+        if packet is not None:
+            record("/game/raw", t, packet)
+            if decoded is not None:
+                record("/vehicle/state", t, decoded)
+        record("/washout/target", t, target)
+        record("/cdpr/setpoint", t, setpoint)
         if feedback is not None:
-            self.recorder.record("/rig/state", t, feedback)
-        events = self.supervisor.events
+            record("/rig/state", t, feedback)
+        events = supervisor.events
         while self._events_seen < len(events):
-            self.recorder.record("/events", t, events[self._events_seen])
+            record("/events", t, events[self._events_seen])
             self._events_seen += 1
         c5 = clock()
         compute = c5 - c0
-        age = math.inf if self.state is None else t - self.state.t_recv
+        age = math.inf if state is None else t - state.t_recv
         timing = LoopTiming(t, compute, late_s, late_s + compute <= self.period, age,
                             (c1 - c0, c2 - c1, c3 - c2, c4 - c3, c5 - c4))
-        self.recorder.record("/loop/timing", t, timing)
+        record("/loop/timing", t, timing)
         self._account(target, setpoint, timing)
         self.target, self.setpoint = target, setpoint
         return timing
@@ -463,7 +477,8 @@ class RealTimeLoop:
         s = self.stats
         s.ticks += 1
         s.compute_s.append(timing.compute_s)
-        s.compute_max_s = max(s.compute_max_s, timing.compute_s)
+        if timing.compute_s > s.compute_max_s:
+            s.compute_max_s = timing.compute_s
         self._account_stages(timing)
         if not timing.deadline_met:
             s.deadline_misses += 1
@@ -478,7 +493,7 @@ class RealTimeLoop:
             s.tension_min = tmin
         if tmax > s.tension_max:
             s.tension_max = tmax
-        pose = target.pose.tolist()
+        pose = target.position.tolist() + target.rpy.tolist()  # no concatenate
         inside, offset = True, s.max_abs_pose_offset
         for p, lo, hi, home in zip(pose, self._lo_list, self._hi_list, self._home_list,
                                    strict=True):

@@ -201,3 +201,101 @@ def test_live_pybullet_rig_takes_the_drive_and_follows_the_clock(vrms8: Robot) -
         loop.rig.close()
     with pytest.raises(ValueError, match="drive"):
         build_loop(vrms8, "udp://127.0.0.1:0", "native", "pybullet", drive="warp")
+
+
+class Log:
+    """A recorder that keeps (topic, t, obj) in call order."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[str, float, Any]] = []
+
+    def record(self, topic: str, t: float, obj: Any) -> None:
+        self.rows.append((topic, t, obj))
+
+
+def test_tick_records_the_packet_and_state_after_the_send(vrms8: Robot) -> None:
+    """The packet and its state are recorded after the rig's send (off the latency path),
+    with the tick's time, once each and in order per topic; a malformed packet is still
+    recorded, counted and dropped (the held state goes on)."""
+    from bridge.listeners import Packet
+
+    loop = build_loop(vrms8, "udp://127.0.0.1:0", "native", "none")
+    loop.listener.close()
+    queue: list[list[Packet]] = []
+
+    class Source:
+        def poll(self) -> list[Packet]:
+            return queue.pop(0) if queue else []
+
+    sent: list[int] = []
+
+    class Rig:
+        url = "test"
+
+        def send(self, setpoint: Any) -> None:
+            sent.append(len(log.rows))  # what was recorded before this send
+
+        def feedback(self) -> None:
+            return None
+
+    log = Log()
+    loop = RealTimeLoop(Source(), loop.decoder, loop.washout, loop.setpoints, Rig(),
+                        loop.supervisor, recorder=log)
+    states = synthetic_drive(0.1, 60.0)
+    good = [encode_native(s, seq=k, timestamp=float(k)) for k, s in enumerate(states, 1)]
+    queue.extend([[Packet(good[0], 10.0, "a")], [],
+                  [Packet(b"junk", 10.002, "a")],
+                  [Packet(good[1], 10.003, "a"), Packet(good[2], 10.003, "a")]])
+    for k in range(5):
+        before = len(log.rows)
+        loop.tick(10.0 + k * 1e-3)
+        assert sent[-1] == before  # nothing of this tick was recorded before the send
+    topics = [(topic, t) for topic, t, _ in log.rows]
+    raw = [(t, obj) for topic, t, obj in log.rows if topic == "/game/raw"]
+    vs = [(t, obj) for topic, t, obj in log.rows if topic == "/vehicle/state"]
+    assert [t for t, _ in raw] == [10.0, 10.002, 10.003]
+    assert [p.data for _, p in raw] == [good[0], b"junk", good[2]]
+    assert [t for t, _ in vs] == [10.0, 10.003] and [s.seq for _, s in vs] == [1, 3]
+    # per tick: raw, then its state, then the tick's other topics
+    first = topics[:topics.index(("/washout/target", 10.0))]
+    assert first == [("/game/raw", 10.0), ("/vehicle/state", 10.0)]
+    s = loop.stats
+    assert (s.packets, s.decoded, s.decode_errors, s.superseded) == (4, 2, 1, 1)
+    assert loop.state is vs[-1][1]
+
+
+def test_sanitizer_kernel_takes_any_vector_type_and_never_rewrites_an_output() -> None:
+    """The sanitizer's stages are one compiled call: lists, read-only and strided arrays
+    give the same output as float64 arrays, and an emitted state keeps its values while
+    later samples are cleaned (each output is a new block)."""
+    from washout.messages import VehicleState
+    from washout.sanitize import InputSanitizer
+
+    rng = np.random.default_rng(2)
+    base = InputSanitizer()
+    kinds = {"list": lambda a: a.tolist(), "readonly": None,
+             "strided": lambda a: np.repeat(a, 2)[::2]}
+    others = {name: InputSanitizer() for name in kinds}
+    kept: list[tuple[Any, np.ndarray]] = []
+    for k in range(200):
+        f = rng.normal(0.0, 30.0, 3) + np.array([0.0, 0.0, 9.81])
+        if k % 17 == 0:
+            f[1] = np.nan
+        fields = {"specific_force": f, "angular_velocity": rng.normal(0.0, 3.0, 3),
+                  "rpy": rng.normal(0.0, 2.0, 3), "velocity": rng.normal(0.0, 9.0, 3)}
+        ref, names = base.clean(VehicleState(t_recv=k * 0.01, seq=k, **fields), k * 0.01)
+        kept.append((ref, ref.specific_force.copy()))
+        for name, san in others.items():
+            conv = {}
+            for key, value in fields.items():
+                if name == "readonly":
+                    value = value.copy()
+                    value.flags.writeable = False
+                    conv[key] = value
+                else:
+                    conv[key] = kinds[name](value)  # type: ignore[misc]
+            got, got_names = san.clean(VehicleState(t_recv=k * 0.01, seq=k, **conv), k * 0.01)
+            assert got_names == names
+            for key in ("specific_force", "angular_velocity", "rpy", "velocity"):
+                assert np.array_equal(getattr(got, key), getattr(ref, key)), (name, key)
+    assert all(np.array_equal(out.specific_force, f) for out, f in kept)

@@ -21,7 +21,8 @@ this driver subscribes to (CONFLATE: only the newest counts): ``<4sHHId`` header
 ``b"CSRS"``, version 1, m, sequence, t -- then 2 m + 6 float64: lengths (m), tensions (N),
 position (3, m), rpy (3, rad).
 
-Packing is one precompiled ``struct.Struct`` per cable count (no JSON in the 1 kHz path).
+Packing is one precompiled ``struct.Struct`` for the header and one ``np.concatenate``
+into a reused buffer for the arrays (no JSON, no per-value boxing in the 1 kHz path).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from urllib.parse import urlparse
 import numpy as np
 import zmq
 
-from bridge.rigs.base import RigState
+from bridge.rigs.base import FloatArray, RigState
 from cdpr.setpoint import CableSetpoint
 
 SETPOINT_MAGIC = b"CSSP"
@@ -87,16 +88,28 @@ def rigstate_struct(m: int) -> struct.Struct:
 def pack_setpoint(sp: CableSetpoint, seq: int, fmt: struct.Struct | None = None,
                   stamp: InputStamp = NO_INPUT) -> bytes:
     """Encode a setpoint, version 2 (see the module docstring). ``fmt`` is accepted for
-    compatibility; the arrays are copied as one little-endian float64 block (a few us
-    where unpacking 4 m numpy scalars into ``struct.pack`` cost ~10 us)."""
+    compatibility (:func:`pack_setpoint_into` does the work)."""
     m = len(sp.lengths)
-    header = _SETPOINT_HEADER.pack(SETPOINT_MAGIC, VERSION, m, seq & 0xFFFFFFFF, sp.t,
-                                   int(sp.feasible), int(stamp.valid),
-                                   stamp.seq & 0xFFFFFFFF, stamp.t_recv, stamp.t_sent)
-    block = np.concatenate((sp.lengths, sp.velocities, sp.tensions, sp.motor_angles))
-    if block.size != 4 * m:
+    buf = bytearray(_SETPOINT_HEADER.size + 32 * m)
+    pack_setpoint_into(buf, np.frombuffer(buf, "<f8", 4 * m, _SETPOINT_HEADER.size), sp,
+                       seq, stamp.valid, stamp.seq, stamp.t_recv, stamp.t_sent)
+    return bytes(buf)
+
+
+def pack_setpoint_into(buf: bytearray, block: FloatArray, sp: CableSetpoint, seq: int,
+                       valid: bool, input_seq: int, t_recv: float, t_sent: float) -> None:
+    """Encode a setpoint (version 2) into ``buf`` (its size for ``len(sp.lengths)``
+    cables), whose float64 block after the header is the array ``block`` (4 m, a view of
+    ``buf``): the header by one ``struct.pack_into``, the four arrays by one
+    ``np.concatenate`` into the block (no per-value boxing; ~2 us)."""
+    m = block.size // 4
+    if not (len(sp.lengths) == len(sp.velocities) == len(sp.tensions)
+            == len(sp.motor_angles) == m):
         raise RigProtocolError(f"setpoint arrays must all have {m} entries")
-    return header + block.astype("<f8", copy=False).tobytes()
+    _SETPOINT_HEADER.pack_into(buf, 0, SETPOINT_MAGIC, VERSION, m, seq & 0xFFFFFFFF, sp.t,
+                               int(sp.feasible), int(valid), input_seq & 0xFFFFFFFF,
+                               t_recv, t_sent)
+    np.concatenate((sp.lengths, sp.velocities, sp.tensions, sp.motor_angles), out=block)
 
 
 def unpack_setpoint_stamped(data: bytes) -> tuple[int, CableSetpoint, InputStamp]:
@@ -204,26 +217,40 @@ class ZmqPubRig:
             self._sub.setsockopt(zmq.SUBSCRIBE, b"")
             self._sub.connect(_endpoint(feedback_url, "zmq+sub"))
         self._seq = 0
-        self._fmt: struct.Struct | None = None
-        self._stamp = NO_INPUT
+        self._buf = bytearray()
+        self._block: FloatArray = np.empty(0)
+        # the noted input (note_input): valid, seq, t_recv, t_sent
+        self._input: tuple[bool, int, float, float] = (False, 0, math.nan, math.nan)
         self.sent = 0
         self.dropped = 0
         self.bad_feedback = 0
+
+    @property
+    def _stamp(self) -> InputStamp:
+        """The noted input as an :class:`InputStamp` (:data:`NO_INPUT` before any)."""
+        valid, seq, t_recv, t_sent = self._input
+        return InputStamp(True, seq, t_recv, t_sent) if valid else NO_INPUT
 
     def note_input(self, seq: int | None, t_recv: float, t_sent: float | None) -> None:
         """The game packet the next setpoints are computed from: its sequence number
         (None: the format has none), receive time and sender's timestamp (s). The loop
         calls this when its VehicleState changes; the stamp goes into every following
         setpoint."""
-        self._stamp = InputStamp(True, 0 if seq is None else int(seq), float(t_recv),
-                                 math.nan if t_sent is None else float(t_sent))
+        self._input = (True, 0 if seq is None else int(seq), float(t_recv),
+                       math.nan if t_sent is None else float(t_sent))
 
     def send(self, setpoint: CableSetpoint) -> None:
-        if self._fmt is None:
-            self._fmt = setpoint_struct(len(setpoint.lengths))
+        """Publish one setpoint without blocking (a full queue drops it, counted). The
+        message is packed into one reused buffer; ZeroMQ copies it (small messages)."""
+        m = len(setpoint.lengths)
+        if len(self._buf) != _SETPOINT_HEADER.size + 32 * m:
+            self._buf = bytearray(_SETPOINT_HEADER.size + 32 * m)
+            self._block = np.frombuffer(self._buf, "<f8", 4 * m, _SETPOINT_HEADER.size)
+        valid, in_seq, t_recv, t_sent = self._input
+        pack_setpoint_into(self._buf, self._block, setpoint, self._seq, valid, in_seq,
+                           t_recv, t_sent)
         try:
-            self._pub.send(pack_setpoint(setpoint, self._seq, self._fmt, self._stamp),
-                           zmq.NOBLOCK)
+            self._pub.send(self._buf, zmq.NOBLOCK)
             self.sent += 1
         except zmq.Again:
             self.dropped += 1
