@@ -16,11 +16,10 @@ rows premultiplied by E^T. Planar robots use rows (fx, fy, mz) of the same expre
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from cdpr.jit import kernel
 from cdpr.robot import Robot
 
 FloatArray = NDArray[np.float64]
@@ -63,12 +62,85 @@ def coriolis_wrench(mass: float, com_world: FloatArray, inertia_world: FloatArra
     return np.concatenate([mass * np.cross(w, np.cross(w, com_world)), np.cross(w, I_P @ w)])
 
 
-class WrenchModel:
-    """The required wrench of one robot (and mass) in scalar arithmetic, for the 1 kHz loop.
+WRENCH_CONSTANTS = 16
+"""Length of a :class:`WrenchModel`'s constant vector: ``[m, c_p (3), I_G (9, row-major,
+scaled to m), g (3)]``."""
 
-    :meth:`wrench` is :func:`required_wrench` for one pose with the per-robot constants
-    (mass, com c_p, inertia I_G scaled to the mass, gravity) read once as floats; one pose
-    per call, where numpy's per-call overhead on 3-vectors would cost more than the maths.
+
+@kernel
+def wrench_kernel(C: FloatArray, R: FloatArray, acceleration: FloatArray,
+                  angular_velocity: FloatArray, angular_acceleration: FloatArray,
+                  out: FloatArray) -> None:
+    """The required wrench of seed 001 paper 3 Eq. (19) written out (see
+    :func:`required_wrench`) into ``out`` (6,): (fx, fy, fz, mx, my, mz), N and N m.
+
+    Parameters
+    ----------
+    C : ndarray (16,), the constants ``[m, c_p, I_G, g]`` (:data:`WRENCH_CONSTANTS`).
+    R : ndarray (9,), platform orientation, row-major.
+    acceleration : ndarray (3,), m/s^2 of P; angular_velocity (3,), rad/s;
+        angular_acceleration (3,), rad/s^2; all in the base frame.
+    out : ndarray (6,), written.
+    """
+    m = C[0]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = (R[0], R[1], R[2], R[3], R[4], R[5], R[6],
+                                                   R[7], R[8])
+    bx, by, bz = C[1], C[2], C[3]
+    cx = r00 * bx + r01 * by + r02 * bz  # c = R c_p
+    cy = r10 * bx + r11 * by + r12 * bz
+    cz = r20 * bx + r21 * by + r22 * bz
+    j00, j01, j02, j10, j11, j12, j20, j21, j22 = (C[4], C[5], C[6], C[7], C[8], C[9],
+                                                   C[10], C[11], C[12])
+    # T = R I_G, then R I_G R^T (symmetric)
+    t00 = r00 * j00 + r01 * j10 + r02 * j20
+    t01 = r00 * j01 + r01 * j11 + r02 * j21
+    t02 = r00 * j02 + r01 * j12 + r02 * j22
+    t10 = r10 * j00 + r11 * j10 + r12 * j20
+    t11 = r10 * j01 + r11 * j11 + r12 * j21
+    t12 = r10 * j02 + r11 * j12 + r12 * j22
+    t20 = r20 * j00 + r21 * j10 + r22 * j20
+    t21 = r20 * j01 + r21 * j11 + r22 * j21
+    t22 = r20 * j02 + r21 * j12 + r22 * j22
+    cc = cx * cx + cy * cy + cz * cz  # Huygens-Steiner, Eq. (13): + m (|c|^2 I - c c^T)
+    i00 = t00 * r00 + t01 * r01 + t02 * r02 + m * (cc - cx * cx)
+    i11 = t10 * r10 + t11 * r11 + t12 * r12 + m * (cc - cy * cy)
+    i22 = t20 * r20 + t21 * r21 + t22 * r22 + m * (cc - cz * cz)
+    i01 = t00 * r10 + t01 * r11 + t02 * r12 - m * cx * cy
+    i10 = t10 * r00 + t11 * r01 + t12 * r02 - m * cx * cy
+    i02 = t00 * r20 + t01 * r21 + t02 * r22 - m * cx * cz
+    i20 = t20 * r00 + t21 * r01 + t22 * r02 - m * cx * cz
+    i12 = t10 * r20 + t11 * r21 + t12 * r22 - m * cy * cz
+    i21 = t20 * r10 + t21 * r11 + t22 * r12 - m * cy * cz
+    ax = acceleration[0] - C[13]
+    ay = acceleration[1] - C[14]
+    az = acceleration[2] - C[15]
+    wx, wy, wz = angular_velocity[0], angular_velocity[1], angular_velocity[2]
+    px, py, pz = angular_acceleration[0], angular_acceleration[1], angular_acceleration[2]
+    # w x c, then w x (w x c)
+    ux, uy, uz = wy * cz - wz * cy, wz * cx - wx * cz, wx * cy - wy * cx
+    qx, qy, qz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
+    # alpha x c
+    sx, sy, sz = py * cz - pz * cy, pz * cx - px * cz, px * cy - py * cx
+    # I_P w
+    hx = i00 * wx + i01 * wy + i02 * wz
+    hy = i10 * wx + i11 * wy + i12 * wz
+    hz = i20 * wx + i21 * wy + i22 * wz
+    out[0] = m * (ax + sx + qx)
+    out[1] = m * (ay + sy + qy)
+    out[2] = m * (az + sz + qz)
+    out[3] = i00 * px + i01 * py + i02 * pz + (wy * hz - wz * hy) + m * (cy * az - cz * ay)
+    out[4] = i10 * px + i11 * py + i12 * pz + (wz * hx - wx * hz) + m * (cz * ax - cx * az)
+    out[5] = i20 * px + i21 * py + i22 * pz + (wx * hy - wy * hx) + m * (cx * ay - cy * ax)
+
+
+class WrenchModel:
+    """The required wrench of one robot (and mass), for the 1 kHz loop.
+
+    :meth:`wrench` is :func:`required_wrench` for one pose: the compiled
+    :func:`wrench_kernel` on the per-robot constants (mass, com c_p, inertia I_G scaled to
+    the mass, gravity) packed once into :attr:`constants`. Kernels that need the wrench
+    (the safety limiter's feasibility gate, :mod:`cdpr.gate`) call :func:`wrench_kernel`
+    with these constants directly.
 
     Parameters
     ----------
@@ -77,67 +149,34 @@ class WrenchModel:
         The inertia scales with it.
     """
 
-    __slots__ = ("_c", "_g", "_i", "m")
+    __slots__ = ("_out", "constants", "m")
 
     def __init__(self, robot: Robot, mass: float | None = None) -> None:
         self.m = robot.mass if mass is None else float(mass)
-        self._c = tuple(float(v) for v in robot.com)
         scale = self.m / robot.mass
-        self._i = tuple(tuple(float(v) * scale for v in row) for row in robot.inertia)
-        self._g = tuple(float(v) for v in robot.gravity)
+        C = np.empty(WRENCH_CONSTANTS)
+        C[0] = self.m
+        C[1:4] = np.asarray(robot.com, dtype=float).reshape(3)
+        C[4:13] = (np.asarray(robot.inertia, dtype=float) * scale).reshape(9)
+        C[13:16] = np.asarray(robot.gravity, dtype=float).reshape(3)
+        self.constants = C
+        self._out = np.empty(6)
+        zero = np.zeros(3)
+        wrench_kernel(C, np.eye(3).reshape(9), zero, zero, zero, self._out)  # compile/load
 
-    def wrench(self, R: Sequence[Sequence[float]], acceleration: Sequence[float],
-               angular_velocity: Sequence[float], angular_acceleration: Sequence[float],
+    def wrench(self, R: ArrayLike, acceleration: ArrayLike, angular_velocity: ArrayLike,
+               angular_acceleration: ArrayLike,
                ) -> tuple[float, float, float, float, float, float]:
-        """(fx, fy, fz, mx, my, mz), N and N m, of seed 001 paper 3 Eq. (19) written out
-        (see :func:`required_wrench`); R as 3 rows of 3 floats, the rest 3 floats each."""
-        m = self.m
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-        bx, by, bz = self._c
-        cx = r00 * bx + r01 * by + r02 * bz  # c = R c_p
-        cy = r10 * bx + r11 * by + r12 * bz
-        cz = r20 * bx + r21 * by + r22 * bz
-        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._i
-        # T = R I_G, then R I_G R^T (symmetric)
-        t00 = r00 * j00 + r01 * j10 + r02 * j20
-        t01 = r00 * j01 + r01 * j11 + r02 * j21
-        t02 = r00 * j02 + r01 * j12 + r02 * j22
-        t10 = r10 * j00 + r11 * j10 + r12 * j20
-        t11 = r10 * j01 + r11 * j11 + r12 * j21
-        t12 = r10 * j02 + r11 * j12 + r12 * j22
-        t20 = r20 * j00 + r21 * j10 + r22 * j20
-        t21 = r20 * j01 + r21 * j11 + r22 * j21
-        t22 = r20 * j02 + r21 * j12 + r22 * j22
-        cc = cx * cx + cy * cy + cz * cz  # Huygens-Steiner, Eq. (13): + m (|c|^2 I - c c^T)
-        i00 = t00 * r00 + t01 * r01 + t02 * r02 + m * (cc - cx * cx)
-        i11 = t10 * r10 + t11 * r11 + t12 * r12 + m * (cc - cy * cy)
-        i22 = t20 * r20 + t21 * r21 + t22 * r22 + m * (cc - cz * cz)
-        i01 = t00 * r10 + t01 * r11 + t02 * r12 - m * cx * cy
-        i10 = t10 * r00 + t11 * r01 + t12 * r02 - m * cx * cy
-        i02 = t00 * r20 + t01 * r21 + t02 * r22 - m * cx * cz
-        i20 = t20 * r00 + t21 * r01 + t22 * r02 - m * cx * cz
-        i12 = t10 * r20 + t11 * r21 + t12 * r22 - m * cy * cz
-        i21 = t20 * r10 + t21 * r11 + t22 * r12 - m * cy * cz
-        gx, gy, gz = self._g
-        a0, a1, a2 = acceleration
-        ax, ay, az = a0 - gx, a1 - gy, a2 - gz
-        wx, wy, wz = angular_velocity
-        px, py, pz = angular_acceleration
-        # w x c, then w x (w x c)
-        ux, uy, uz = wy * cz - wz * cy, wz * cx - wx * cz, wx * cy - wy * cx
-        qx, qy, qz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
-        # alpha x c
-        sx, sy, sz = py * cz - pz * cy, pz * cx - px * cz, px * cy - py * cx
-        # I_P w
-        hx = i00 * wx + i01 * wy + i02 * wz
-        hy = i10 * wx + i11 * wy + i12 * wz
-        hz = i20 * wx + i21 * wy + i22 * wz
-        return (m * (ax + sx + qx),
-                m * (ay + sy + qy),
-                m * (az + sz + qz),
-                i00 * px + i01 * py + i02 * pz + (wy * hz - wz * hy) + m * (cy * az - cz * ay),
-                i10 * px + i11 * py + i12 * pz + (wz * hx - wx * hz) + m * (cz * ax - cx * az),
-                i20 * px + i21 * py + i22 * pz + (wx * hy - wy * hx) + m * (cx * ay - cy * ax))
+        """(fx, fy, fz, mx, my, mz), N and N m, of seed 001 paper 3 Eq. (19) (see
+        :func:`required_wrench`); R (3, 3) or 3 rows of 3 floats, the rest 3 floats each."""
+        out = self._out
+        wrench_kernel(self.constants, _vec(R, 9), _vec(acceleration, 3),
+                      _vec(angular_velocity, 3), _vec(angular_acceleration, 3), out)
+        return out[0], out[1], out[2], out[3], out[4], out[5]
+
+
+def _vec(value: ArrayLike, n: int) -> FloatArray:
+    return np.ascontiguousarray(value, dtype=np.float64).reshape(n)
 
 
 def required_wrench(
@@ -173,11 +212,8 @@ def required_wrench(
     -------
     ndarray, shape (dof,): (fx, fy, fz, mx, my, mz), or (fx, fy, mz) for planar robots.
     """
-    out = np.array(WrenchModel(robot, mass).wrench(
-        np.asarray(R, dtype=float).tolist(),
-        np.asarray(acceleration, dtype=float).reshape(3).tolist(),
-        np.asarray(angular_velocity, dtype=float).reshape(3).tolist(),
-        np.asarray(angular_acceleration, dtype=float).reshape(3).tolist()))
+    out = np.array(WrenchModel(robot, mass).wrench(R, acceleration, angular_velocity,
+                                                   angular_acceleration))
     if external is not None:
         out -= np.asarray(external, dtype=float)
     return robot.reduce_vector(out)

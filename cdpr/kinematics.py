@@ -27,11 +27,13 @@ differs from the straight-line length by a constant on the winch side only.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from cdpr.jit import kernel
 from cdpr.robot import Robot
 from cdpr.rotation import matrix_from_rpy
 
@@ -173,19 +175,57 @@ def _straight_single(
     return lengths, A, arms_t
 
 
+@kernel
+def straight_ik(points: FloatArray, position: FloatArray, R: FloatArray, lengths: FloatArray,
+                A: FloatArray, arms: FloatArray) -> None:
+    """One pose, straight-line model (seed 000 Eqs. (2)-(3) and (8)), in the (3, m) layout.
+
+    For each cable i: ``R b_i``, ``L_i = a_i - p - R b_i``, ``l_i = |L_i|``,
+    ``u_i = L_i / l_i`` and ``A[:, i] = [u_i ; (R b_i) x u_i]``.
+
+    Parameters
+    ----------
+    points : ndarray (6 m,)
+        Anchors a_i (rows 0-2: x of every cable, then y, then z) and attachments b_i
+        (rows 3-5, the same layout), m; :meth:`Robot.anchors_t` over
+        :meth:`Robot.attachments_t`, flattened.
+    position : ndarray (>= 3,), P in the base frame, m (only the first 3 entries are read).
+    R : ndarray (9,), rotation, row-major.
+    lengths : ndarray (m,), written: l_i, m.
+    A : ndarray (6 m,), written: the structure matrix (6, m), row-major.
+    arms : ndarray (3 m,), written: R b_i as (3, m), row-major, m.
+    """
+    m = lengths.shape[0]
+    px, py, pz = position[0], position[1], position[2]
+    for i in range(m):
+        bx, by, bz = points[3 * m + i], points[4 * m + i], points[5 * m + i]
+        rx = R[0] * bx + R[1] * by + R[2] * bz
+        ry = R[3] * bx + R[4] * by + R[5] * bz
+        rz = R[6] * bx + R[7] * by + R[8] * bz
+        lx = points[i] - px - rx
+        ly = points[m + i] - py - ry
+        lz = points[2 * m + i] - pz - rz
+        n = math.sqrt(lx * lx + ly * ly + lz * lz)
+        ux, uy, uz = lx / n, ly / n, lz / n
+        lengths[i] = n
+        A[i] = ux
+        A[m + i] = uy
+        A[2 * m + i] = uz
+        A[3 * m + i] = ry * uz - rz * uy
+        A[4 * m + i] = rz * ux - rx * uz
+        A[5 * m + i] = rx * uy - ry * ux
+        arms[i] = rx
+        arms[m + i] = ry
+        arms[2 * m + i] = rz
+
+
 class PoseKinematics:
     """Single-pose inverse kinematics of one robot for the 1 kHz loop.
 
     The maths of :func:`inverse_kinematics_rotation` (seed 000 Eqs. (2)-(3) and (8)) for
-    one pose given as plain floats, written as one matrix product: with
-    ``z = [1, vec(R), p, vec(R) (x) p]`` (40 entries: the R_jk p_l products are the only
-    non-linear terms), the rows ``L_i = a_i - p - R b_i``, ``(R b_i) x L_i`` and ``R b_i``
-    of all cables are ``K z`` for a constant K (72 x 40, built once per robot), and
-
-        l_i = |L_i|,   A[:, i] = [L_i ; (R b_i) x L_i] / l_i
-
-    (``(R b_i) x L_i = (R b_i) x (a_i - p)``, the moment of u_i times l_i). Robots with
-    pulleys or planar robots use :func:`inverse_kinematics_rotation` itself.
+    one pose, as the compiled :func:`straight_ik` on the robot's anchors and attachments
+    packed once (:attr:`points`). Robots with pulleys or planar robots (``_fast`` False)
+    use :func:`inverse_kinematics_rotation` itself.
 
     Parameters
     ----------
@@ -197,56 +237,42 @@ class PoseKinematics:
         self._fast = robot.dof == 6 and not robot.has_pulleys
         self._wrap = np.zeros(robot.n_cables)
         self._wrap.setflags(write=False)
-        self._K = _pose_matrix(robot.anchors, robot.attachments)
+        self.points = np.ascontiguousarray(
+            np.concatenate([robot.anchors_t, robot.attachments_t]), dtype=np.float64).reshape(-1)
+        if self._fast:
+            self.geometry((0.0, 0.0, 0.0), ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)))
 
-    def geometry(self, position: tuple[float, float, float],
-                 R: tuple[tuple[float, float, float], ...]) -> CableGeometry:
-        """IK at position (3 floats, m) and rotation R (3 rows of 3 floats)."""
+    def geometry(self, position: ArrayLike, R: ArrayLike) -> CableGeometry:
+        """IK at position (3 floats, m) and rotation R ((3, 3) or 3 rows of 3 floats)."""
         if not self._fast:
             return inverse_kinematics_rotation(self.robot, np.array(position), np.array(R))
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-        px, py, pz = position
-        z = np.array((1.0, r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz,
-                      r00 * px, r00 * py, r00 * pz, r01 * px, r01 * py, r01 * pz,
-                      r02 * px, r02 * py, r02 * pz, r10 * px, r10 * py, r10 * pz,
-                      r11 * px, r11 * py, r11 * pz, r12 * px, r12 * py, r12 * pz,
-                      r20 * px, r20 * py, r20 * pz, r21 * px, r21 * py, r21 * pz,
-                      r22 * px, r22 * py, r22 * pz))
-        U = self._K.dot(z).reshape(9, -1)
-        vec_t = U[:3]
-        lengths = np.sqrt(_ONES_3.dot(vec_t * vec_t))
-        A = U[:6] / lengths
-        return CableGeometry(lengths, A[:3].T, U[6:].T, A, self.robot.anchors, self._wrap)
+        m = self.robot.n_cables
+        block = np.empty((10, m))
+        flat = block.reshape(10 * m)
+        straight_ik(self.points, np.ascontiguousarray(position, dtype=np.float64).reshape(3),
+                    np.ascontiguousarray(R, dtype=np.float64).reshape(9), flat[:m],
+                    flat[m:7 * m], flat[7 * m:])
+        return geometry_from(block, self.robot.anchors, self._wrap)
 
 
-def _pose_matrix(anchors: FloatArray, attachments: FloatArray) -> FloatArray:
-    """K (9 m, 40) of :class:`PoseKinematics`: rows L (3 m), (R b) x L (3 m), R b (3 m),
-    each block row-major (component, cable); columns ``[1, vec(R), p, vec(R) (x) p]``."""
-    m = anchors.shape[0]
-    K = np.zeros((9, m, 40))
+def geometry_from(block: FloatArray, exit_points: FloatArray,
+                  wrap_angles: FloatArray) -> CableGeometry:
+    """The :class:`CableGeometry` of :func:`straight_ik`'s outputs as rows of ``block``
+    (>= 10, m): lengths (row 0), A (rows 1-6), arms (rows 7-9). Views, not copies.
 
-    def rb(j: int, i: int) -> np.ndarray:  # (R b_i)_j as a row over z
-        row = np.zeros(40)
-        row[1 + 3 * j: 4 + 3 * j] = attachments[i]
-        return row
+    Built without the frozen dataclass's ``__init__`` (one ``object.__setattr__`` per
+    field, ~2 us of the 1 kHz tick): the instance dict is set in one call; the object is
+    the same (fields, equality, immutability) as ``CableGeometry(...)`` makes.
+    """
+    geo = _new(CableGeometry)
+    _setattr(geo, "__dict__", {"lengths": block[0], "unit_vectors": block[1:4].T,
+                               "arms": block[7:10].T, "structure_matrix": block[1:7],
+                               "exit_points": exit_points, "wrap_angles": wrap_angles})
+    return geo
 
-    def rbp(j: int, i: int, l_: int) -> np.ndarray:  # (R b_i)_j p_l
-        row = np.zeros(40)
-        for k in range(3):
-            row[13 + 3 * (3 * j + k) + l_] = attachments[i, k]
-        return row
 
-    for i in range(m):
-        a = anchors[i]
-        for j in range(3):
-            K[j, i, 0] = a[j]  # L = a - p - R b
-            K[j, i, 10 + j] = -1.0
-            K[j, i] -= rb(j, i)
-            K[6 + j, i] = rb(j, i)  # R b
-        for j in range(3):  # ((R b) x (a - p))_j = (Rb)_y (a - p)_z - (Rb)_z (a - p)_y ...
-            y, w = (j + 1) % 3, (j + 2) % 3
-            K[3 + j, i] = (a[w] * rb(y, i) - rbp(y, i, w)) - (a[y] * rb(w, i) - rbp(w, i, y))
-    return np.ascontiguousarray(K.reshape(9 * m, 40))
+_new = object.__new__
+_setattr = object.__setattr__
 
 
 def inverse_kinematics_rotation(
