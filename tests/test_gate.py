@@ -1,0 +1,148 @@
+"""The compiled feasibility gate (cdpr.gate) against the reference IK, wrench and QP."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import qpsolvers
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cdpr.dynamics import required_wrench
+from cdpr.gate import ALPHA, LENGTHS, OMEGA, ROT, WRENCH, Gate, gate, problem, work_layout
+from cdpr.kinematics import inverse_kinematics_rotation
+from cdpr.robot import load
+from cdpr.rotation import angular_rates_from_rpy_rates, matrix_from_rpy
+from cdpr.tension.solution import residual_tolerance
+
+ROBOTS = {name: load(name) for name in ("vrms8", "hir8")}
+TAU_MARGIN = 1.0  # the limiter's tension_margin
+
+unit = st.floats(0.0, 1.0)
+states = st.tuples(st.sampled_from(sorted(ROBOTS)), st.lists(unit, min_size=6, max_size=6),
+                   st.lists(st.floats(-0.5, 0.5), min_size=6, max_size=6),
+                   st.lists(st.floats(-2.0, 2.0), min_size=6, max_size=6))
+
+
+def _gate_of(name: str) -> Gate:
+    robot = ROBOTS[name]
+    return Gate(robot, np.asarray(robot.tension_min) + TAU_MARGIN,
+                np.asarray(robot.tension_max) - TAU_MARGIN)
+
+
+GATES = {name: _gate_of(name) for name in ROBOTS}
+
+
+def _state(name: str, u: list[float], rates: list[float], accels: list[float]) -> np.ndarray:
+    ws = ROBOTS[name].workspace
+    lo, hi = np.asarray(ws.lower, dtype=float), np.asarray(ws.upper, dtype=float)
+    return np.array([*(lo + np.asarray(u) * (hi - lo)), *rates, *accels])
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(states)
+def test_gate_problem_is_the_reference_ik_and_wrench(case) -> None:
+    name, u, rates, accels = case
+    robot, g = ROBOTS[name], GATES[name]
+    X = _state(name, u, rates, accels)
+    W = g.W.copy()
+    assert problem(g.G, X, W) == 1
+    m = robot.n_cables
+    R = matrix_from_rpy(X[3:6])
+    omega, alpha = angular_rates_from_rpy_rates(X[3:6], X[9:12], X[15:18])
+    np.testing.assert_allclose(W[ROT:ROT + 9].reshape(3, 3), R, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(W[OMEGA:OMEGA + 3], omega, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(W[ALPHA:ALPHA + 3], alpha, rtol=0, atol=1e-12)
+    ref = inverse_kinematics_rotation(robot, X[:3], R)
+    block = W[LENGTHS:LENGTHS + 10 * m].reshape(10, m)
+    np.testing.assert_allclose(block[0], ref.lengths, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(block[1:7], ref.structure_matrix, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(block[7:10].T, ref.arms, rtol=0, atol=1e-12)
+    w_ref = required_wrench(robot, R, X[12:15], omega, alpha)
+    np.testing.assert_allclose(W[WRENCH:WRENCH + 6], w_ref, rtol=1e-12,
+                               atol=1e-12 * max(1.0, float(np.abs(w_ref).max())))
+
+
+def _daqp(A: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+          target: np.ndarray) -> np.ndarray | None:
+    """The reference QP: min ||tau - target||^2 s.t. A tau = w, lo <= tau <= hi (DAQP)."""
+    return qpsolvers.solve_qp(np.eye(A.shape[1]), -target, A=A, b=w, lb=lo, ub=hi,
+                              solver="daqp")
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(states, st.booleans(), st.lists(unit, min_size=8, max_size=8))
+def test_gate_tensions_are_the_qp_minimiser(case, with_previous, prev_u) -> None:
+    """On states the QP solves, the gate is feasible with the QP's tensions (1e-6 N), with
+    and without the continuity term towards previous tensions."""
+    name, u, rates, accels = case
+    robot, g = ROBOTS[name], GATES[name]
+    X = _state(name, u, rates, accels)
+    m = robot.n_cables
+    tau_o, res_o, prev_o, flag_o, _, _ = work_layout(m)
+    lo, hi = g._box.lo, g._box.hi
+    W = g.W.copy()
+    prev = lo + np.asarray(prev_u) * (hi - lo)
+    W[prev_o:prev_o + m] = prev
+    W[flag_o] = 1.0 if with_previous else 0.0
+    status = gate(g.G, X, W)
+    A = W[LENGTHS + m:LENGTHS + 7 * m].reshape(6, m).copy()
+    w = W[WRENCH:WRENCH + 6].copy()
+    target = 0.5 * (g._box.mid + prev) if with_previous else g._box.mid
+    ref = _daqp(A, w, lo, hi, target)
+    if ref is None or np.linalg.norm(A @ ref - w) > residual_tolerance(w):
+        assert status != 1 or np.all(W[tau_o:tau_o + m] >= lo)  # boundary cases: no claim
+        return
+    assert status == 1
+    tau = W[tau_o:tau_o + m]
+    np.testing.assert_allclose(tau, ref, rtol=0, atol=1e-6)
+    assert np.all(tau >= lo) and np.all(tau <= hi)
+    assert W[res_o] == pytest.approx(np.linalg.norm(A @ tau - w), abs=1e-9)
+    assert W[res_o] <= residual_tolerance(w)
+    # the tensions became the previous ones of the next call
+    np.testing.assert_array_equal(W[prev_o:prev_o + m], tau)
+    assert W[flag_o] == 1.0
+
+
+def test_most_random_states_of_the_safe_box_are_feasible() -> None:
+    """The comparison above is not vacuous: the QP solves most gentle states of the box."""
+    rng = np.random.default_rng(11)
+    for name, g in GATES.items():
+        feasible = 0
+        for _ in range(100):
+            X = _state(name, list(rng.uniform(0.0, 1.0, 6)), [0.0] * 6, [0.0] * 6)
+            feasible += gate(g.G, X, g.W.copy()) == 1
+        assert feasible >= 50, name
+
+
+def test_gate_object_results_and_hostile_states() -> None:
+    robot, g = ROBOTS["vrms8"], _gate_of("vrms8")
+    X = np.zeros(18)
+    X[:6] = robot.home_pose
+    assert g.check(X)
+    geo, sol = g.result()
+    assert sol.feasible and sol.method == "qp" and sol.status == "feasible"
+    assert not sol.tensions.flags.writeable and not geo.structure_matrix.flags.writeable
+    ref = inverse_kinematics_rotation(robot, X[:3], matrix_from_rpy(X[3:6]))
+    np.testing.assert_allclose(geo.structure_matrix, ref.structure_matrix, atol=1e-12)
+    np.testing.assert_allclose(geo.unit_vectors, ref.unit_vectors, atol=1e-12)
+    np.testing.assert_allclose(geo.lengths, ref.lengths, atol=1e-12)
+    assert sol.residual <= residual_tolerance(required_wrench(robot, np.eye(3)))
+    before = sol.tensions.copy()
+    assert g.check(X)  # a second call returns fresh arrays
+    np.testing.assert_array_equal(before, sol.tensions)
+    assert g.result()[1].tensions is not sol.tensions
+    for bad in (math.nan, math.inf, -math.inf):
+        Y = X.copy()
+        Y[14] = bad  # z acceleration
+        assert not g.check(Y)
+        assert g.result() is None
+    assert g.kinematics_s > 0.0 and g.tensions_s > 0.0
+    far = X.copy()
+    far[:3] = (50.0, 50.0, -50.0)  # far outside the frame: no admissible tensions
+    assert not g.check(far)
+    geo, sol = g.result()
+    assert not sol.feasible and sol.method == "qp"  # the nearest admissible tensions
+    assert np.all(sol.tensions >= g._box.lo) and np.all(sol.tensions <= g._box.hi)
