@@ -12,6 +12,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cdpr.dynamics import required_wrench
+from cdpr.gate import WRENCH
+from cdpr.gate import problem as gate_problem
 from cdpr.kinematics import inverse_kinematics_rotation
 from cdpr.robot import ROBOTS_DIR, Robot, load, parse
 from cdpr.rotation import (
@@ -124,7 +126,9 @@ def test_euler_rates_roundtrip_and_gate_wrench_is_required_wrench() -> None:
         x = [*rng.uniform(-0.5, 0.5, 2), 1.0, *rpy]
         acc = [*rng.normal(size=3), *q]
         # the gate's wiring: tracker state (pose, rpy rates) -> R, omega, alpha -> wrench
-        _, w_gate = lim._wrench_problem(x, [0, 0, 0, *r], acc)
+        W = lim._gate.W.copy()
+        assert gate_problem(lim._gate.G, np.array([*x, 0, 0, 0, *r, *acc]), W) == 1
+        w_gate = W[WRENCH:WRENCH + 6]
         R = matrix_from_rpy(rpy)
         assert np.allclose(w_gate, required_wrench(VRMS8, R, acc[:3], w, al), atol=1e-9)
 

@@ -39,26 +39,41 @@ exactly, including the instant mid-step where ``|a|`` reaches ``A``), so a jerk 
 them always exists. This is the discrete form of the braking condition
 ``v^2 / (2 a_max) <= distance to the bound``, with the jerk-limited ramp-up of the
 deceleration included.
+
+Compiled path (issue 6): the per-tick maths are :mod:`cdpr.jit` kernels on float64 state
+vectors owned by the limiter (``S``: the tracker state ``[x, r, r_dot]`` of 18, the held
+raw pose, the references, the candidate, the jerk paths; ``P``: the per-axis box and
+limits). A common tick is two kernel calls: :func:`_advance` (input sanitation, the
+saturation, the six trackers over all sub-steps) and :func:`_gate_commit` (the gate
+:func:`cdpr.gate.gate`: IK, wrench and tension projection of the candidate, and on success
+the hard clamp and the output vector). The brake, back-off and fallback paths stay Python
+calling the same kernels. Stage times: ``kinematics_s`` (IK + wrench) and ``tensions_s``
+(tension solve) split the one timed compiled gate call by a fixed ratio measured when the
+limiter is built (:attr:`cdpr.gate.Gate.kinematics_share`); the slow tension path after a
+failed projection is timed itself. Robots without the compiled gate (pulleys, dof != 6, a
+method other than "qp") time each part as before.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from time import perf_counter
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cdpr.dynamics import WrenchModel
-from cdpr.kinematics import CableGeometry, PoseKinematics
+from cdpr.gate import Gate, gate, motion
+from cdpr.jit import kernel
+from cdpr.kinematics import CableGeometry
 from cdpr.robot import Robot
-from cdpr.rotation import _rates_from_rpy_rates, quaternion_from_rpy
-from cdpr.tension import TensionDistributor, TensionSolution
+from cdpr.tension import TensionSolution
 from washout.messages import PlatformTarget
 
 FloatArray = NDArray[np.float64]
 _F64 = np.dtype(np.float64)  # compared by identity in the hot path (5x cheaper than ==)
+_SHAPE3 = (3,)
+_FIELDS = ("position", "rpy", "velocity", "angular_velocity", "acceleration",
+           "angular_acceleration")
 
 DT_MIN = 1e-4
 """Smallest step the limiter integrates, s (a dt of 0 or below is clamped to this)."""
@@ -75,6 +90,66 @@ RAW_RATE_LIMIT = 1e3
 products such as ``sigma''(x) v^2`` stay finite."""
 
 _NAMES_ORDER = ("dt", "nan", "box", "velocity", "acceleration", "jerk", "feasibility", "clamp")
+# bit k of the kernels' flags is _NAMES_ORDER[k]
+_DT, _NAN, _BOX, _VEL, _ACC, _JERK, _FEAS, _CLAMP = (1 << k for k in range(8))
+_SAME = 256  # _commit: the emitted state is the gate's last checked state
+_FLAG_NAMES = tuple(tuple(n for k, n in enumerate(_NAMES_ORDER) if f >> k & 1)
+                    for f in range(256))
+
+_NSUB_MAX = math.ceil(DT_MAX / DT_SUB) + 1
+# S, the limiter's state vector: offsets of its blocks
+_X0 = 0  # the tracker state [x, r, r_dot] (18): the last emitted state
+_HELD = 18  # last good raw target pose (6)
+_REFS = 24  # references r, v_ff, a_ff (18)
+_CAND = 42  # the tracker's candidate state (18)
+_HREFS = 60  # the brake manoeuvre's references (18)
+_HCAND = 78  # its candidate (18)
+_ALONG = 96  # a state along the path (18)
+_BEST = 114  # the best back-off state (18)
+_FALL = 132  # a fallback state (18)
+_SCRATCH = 150  # cdpr.gate.motion's output for the emitted state (33)
+_PATH = 183  # the jerks of the nominal path (_NSUB_MAX x 6)
+_HPATH = _PATH + 6 * _NSUB_MAX  # the brake manoeuvre's jerks
+_S_LEN = _HPATH + 6 * _NSUB_MAX
+_OUT_LEN = 22  # position, rpy, quaternion (x, y, z, w), velocity, omega, acceleration, alpha
+_AXIS = 8  # P: lo, hi, v_max, A, J, brake_fraction A, brake_fraction J, margin per axis
+_BANDWIDTH = 6 * _AXIS
+
+
+# --------------------------------------------------------------------------- scalar helpers
+
+
+@kernel
+def _max2(a: float, b: float) -> float:
+    """Python's ``max(a, b)`` (the first unless the second is larger)."""
+    return b if b > a else a
+
+
+@kernel
+def _min2(a: float, b: float) -> float:
+    """Python's ``min(a, b)`` (the first unless the second is smaller)."""
+    return b if b < a else a
+
+
+@kernel
+def _sat_scalar(x: float, lo: float, hi: float, m: float) -> tuple[float, float, float]:
+    """:func:`soft_saturate` of one value (the per-tick path); a zero-width axis is pinned."""
+    if m <= 0.0:
+        return lo, 0.0, 0.0
+    if x > hi - m:
+        e = math.exp(-(x - (hi - m)) / m)
+        return _min2(hi - m * e, hi), e, -e / m
+    if x < lo + m:
+        e = math.exp((x - (lo + m)) / m)
+        return _max2(lo + m * e, lo), e, e / m
+    return x, 1.0, 0.0
+
+
+@kernel
+def _saturate_into(x: FloatArray, lower: FloatArray, upper: FloatArray, margin: FloatArray,
+                   y: FloatArray, dy: FloatArray, d2y: FloatArray) -> None:
+    for i in range(x.shape[0]):
+        y[i], dy[i], d2y[i] = _sat_scalar(x[i], lower[i], upper[i], margin[i])
 
 
 # --------------------------------------------------------------------------- saturation
@@ -102,7 +177,7 @@ def soft_saturate(x: ArrayLike, lower: ArrayLike, upper: ArrayLike,
     lower, upper : array_like, shape (n,)
         Bounds, ``upper - lower >= 2 margin``.
     margin : array_like, shape (n,)
-        Width of the soft zone, > 0, same units.
+        Width of the soft zone, > 0, same units (an entry <= 0 pins that axis at lower).
 
     Returns
     -------
@@ -110,33 +185,20 @@ def soft_saturate(x: ArrayLike, lower: ArrayLike, upper: ArrayLike,
         Saturated value, dy/dx and d2y/dx2 (the latter for the feed-forward acceleration
         ``y'' v^2 + y' a``).
     """
-    x = np.asarray(x, dtype=float)
-    lower = np.asarray(lower, dtype=float)
-    upper = np.asarray(upper, dtype=float)
-    margin = np.asarray(margin, dtype=float)
-    hi_knee = upper - margin
-    lo_knee = lower + margin
-    y = x.copy()
-    dy = np.ones_like(x)
-    d2y = np.zeros_like(x)
-    hi = x > hi_knee
-    if hi.any():
-        e = np.exp(-(x[hi] - hi_knee[hi]) / margin[hi])
-        y[hi] = np.minimum(upper[hi] - margin[hi] * e, upper[hi])
-        dy[hi] = e
-        d2y[hi] = -e / margin[hi]
-    lo = x < lo_knee
-    if lo.any():
-        e = np.exp((x[lo] - lo_knee[lo]) / margin[lo])
-        y[lo] = np.maximum(lower[lo] + margin[lo] * e, lower[lo])
-        dy[lo] = e
-        d2y[lo] = e / margin[lo]
-    return y, dy, d2y
+    x = np.array(x, dtype=np.float64, ndmin=1)
+    n = x.shape
+    lower, upper, margin = (np.ascontiguousarray(np.broadcast_to(b, n), dtype=np.float64)
+                            for b in (lower, upper, margin))
+    x = x.reshape(-1)
+    y, dy, d2y = np.empty_like(x), np.empty_like(x), np.empty_like(x)
+    _saturate_into(x, lower.reshape(-1), upper.reshape(-1), margin.reshape(-1), y, dy, d2y)
+    return y.reshape(n), dy.reshape(n), d2y.reshape(n)
 
 
 # --------------------------------------------------------------------------- one axis
 
 
+@kernel
 def stop_distance(v: float, a: float, a_max: float, j_max: float) -> float:
     """Largest excursion in +x of the brake manoeuvre from velocity v and acceleration a.
 
@@ -166,15 +228,16 @@ def stop_distance(v: float, a: float, a_max: float, j_max: float) -> float:
     t_star = (a + math.sqrt(disc)) / j_max
     t1 = (a + a_max) / j_max
     if t_star <= t1:
-        d = v * t_star + 0.5 * a * t_star * t_star - j_max * t_star ** 3 / 6.0
-        return max(d, 0.0)
+        d = v * t_star + 0.5 * a * t_star * t_star - j_max * t_star ** 3.0 / 6.0
+        return _max2(d, 0.0)
     v1 = v + a * t1 - 0.5 * j_max * t1 * t1
     if v1 <= 0.0:  # v still negative when the deceleration is full: never moves up
         return 0.0
-    x1 = v * t1 + 0.5 * a * t1 * t1 - j_max * t1 ** 3 / 6.0
-    return max(x1 + v1 * v1 / (2.0 * a_max), 0.0)
+    x1 = v * t1 + 0.5 * a * t1 * t1 - j_max * t1 ** 3.0 / 6.0
+    return _max2(x1 + v1 * v1 / (2.0 * a_max), 0.0)
 
 
+@kernel
 def integrate(x: float, v: float, a: float, j: float, dt: float,
               a_max: float) -> tuple[float, float, float]:
     """Exact step of the triple integrator with constant jerk and ``|a| <= A``.
@@ -190,15 +253,16 @@ def integrate(x: float, v: float, a: float, j: float, dt: float,
     a_end = a + j * dt
     if j != 0.0 and abs(a_end) > a_max:
         bound = a_max if j > 0.0 else -a_max
-        ts = min(max((bound - a) / j, 0.0), dt)
-        x1 = x + v * ts + 0.5 * a * ts * ts + j * ts ** 3 / 6.0
+        ts = _min2(_max2((bound - a) / j, 0.0), dt)
+        x1 = x + v * ts + 0.5 * a * ts * ts + j * ts ** 3.0 / 6.0
         v1 = v + a * ts + 0.5 * j * ts * ts
         rest = dt - ts
         return x1 + v1 * rest + 0.5 * bound * rest * rest, v1 + bound * rest, bound
-    return (x + v * dt + 0.5 * a * dt * dt + j * dt ** 3 / 6.0,
+    return (x + v * dt + 0.5 * a * dt * dt + j * dt ** 3.0 / 6.0,
             v + a * dt + 0.5 * j * dt * dt, a_end)
 
 
+@kernel
 def _violation(x: float, v: float, a: float, lo: float, hi: float, v_max: float,
                a_max: float, j_max: float) -> tuple[float, float, float, float]:
     """Violations of the tracker invariants, each <= 0 when kept.
@@ -206,18 +270,289 @@ def _violation(x: float, v: float, a: float, lo: float, hi: float, v_max: float,
     Returns (box_up, velocity_up, box_down, velocity_down): ``x + D_up - upper``,
     ``v + max(a, 0)^2 / (2 J) - v_max`` and their mirror images.
     """
-    ap = max(a, 0.0)
-    an = max(-a, 0.0)
+    ap = _max2(a, 0.0)
+    an = _max2(-a, 0.0)
     return (x + stop_distance(v, a, a_max, j_max) - hi,
             v + ap * ap / (2.0 * j_max) - v_max,
             lo - x + stop_distance(-v, -a, a_max, j_max),
             -v_max - v + an * an / (2.0 * j_max))
 
 
-def _shape(e: float, gain_rate: float, tau: float) -> float:
-    """sign(e) (sqrt((b tau)^2 + 2 b |e|) - b tau): slope 1/tau at 0, sqrt(2 b |e|) far."""
-    bt = gain_rate * tau
-    return math.copysign(math.sqrt(bt * bt + 2.0 * gain_rate * abs(e)) - bt, e)
+@kernel
+def _worst(x: float, v: float, a: float, lo: float, hi: float, v_max: float, a_max: float,
+           j_max: float) -> float:
+    """The largest of :func:`_violation` (Python's ``max`` of the four)."""
+    bu, vu, bd, vd = _violation(x, v, a, lo, hi, v_max, a_max, j_max)
+    return _max2(_max2(_max2(bu, vu), bd), vd)
+
+
+@kernel
+def _track_axis(P: FloatArray, i: int, x: float, v: float, a: float, r: float, v_ff: float,
+                a_ff: float, dt: float) -> tuple[float, float, float, float, int]:
+    """One tracker step of axis i from (x, v, a) towards target r; returns (j, x, v, a)
+    after dt and the flags of the limits that acted.
+
+    Nominal law (feed-forward plus a cascade, all shaped so that a far target is
+    approached with ``sqrt(2 b e)`` profiles)::
+
+        v_ref = clip(v_ff + shape(r - x; b_a, tau), +-v_max)
+        a_ref = clip(a_ff + shape'(r - x) (v_ff - v) + shape(v_ref - v; b_j, tau_a), +-A)
+        j     = clip((a_ref - a) / tau_j, +-J, (+-A - a) / dt)
+
+    with ``shape(e; b, tau) = sign(e) (sqrt((b tau)^2 + 2 b |e|) - b tau)`` (slope
+    1/tau at 0; far away ``sqrt(2 b e)``, the braking curve of deceleration b, and with
+    tau >= b / (2 J) also the stopping distance of a jerk-limited stop), the middle term
+    the feed-forward d(v_ref)/dt (0 while v_ref is clipped),
+    ``b_a = brake_fraction A``, ``b_j = brake_fraction J``,
+    ``tau_j = max(1 / (3 omega), dt)``, ``tau_a = 3 tau_j``, ``tau = 9 tau_j`` (a triple
+    pole near the target). Then the invariant check (module docstring): if the nominal
+    jerk breaks it, the largest step from the nominal towards the brake jerk that keeps
+    it (bisection), or the brake jerk, or the least-violating candidate.
+    """
+    o = _AXIS * i
+    lo, hi, vm, am, jm, b, bj = P[o], P[o + 1], P[o + 2], P[o + 3], P[o + 4], P[o + 5], P[o + 6]
+    tau_j = _max2(1.0 / (3.0 * P[_BANDWIDTH]), dt)
+    tau_a, tau = 3.0 * tau_j, 9.0 * tau_j
+    flags = 0
+    e = r - x
+    bt = b * tau
+    root = math.sqrt(bt * bt + 2.0 * b * abs(e))
+    v_ref = v_ff + math.copysign(root - bt, e)
+    # d(v_ref)/dt along the motion (the inner loop's feed-forward): shape'(e) de/dt.
+    dv_ref = b / root * (v_ff - v)
+    if abs(v_ref) > vm:
+        v_ref = math.copysign(vm, v_ref)
+        dv_ref = 0.0
+        flags |= _VEL
+    ev = v_ref - v
+    bt = bj * tau_a
+    a_ref = a_ff + dv_ref + math.copysign(math.sqrt(bt * bt + 2.0 * bj * abs(ev)) - bt, ev)
+    if abs(a_ref) > am:
+        a_ref = math.copysign(am, a_ref)
+        flags |= _ACC
+    j = (a_ref - a) / tau_j
+    if abs(j) > jm:
+        j = math.copysign(jm, j)
+        flags |= _JERK
+    j_lo = (-am - a) / dt
+    if j_lo > j:
+        j = j_lo
+    j_hi = (am - a) / dt
+    if j_hi < j:
+        j = j_hi
+
+    xn, vn, an = integrate(x, v, a, j, dt, am)
+    ap = an if an > 0.0 else 0.0
+    am_ = -an if an < 0.0 else 0.0
+    if (vn + ap * ap / (2.0 * jm) - vm <= 0.0 and -vm - vn + am_ * am_ / (2.0 * jm) <= 0.0
+            and xn + stop_distance(vn, an, am, jm) - hi <= 0.0
+            and lo - xn + stop_distance(-vn, -an, am, jm) <= 0.0):
+        return j, xn, vn, an, flags
+    bu, vu, bd, vd = _violation(xn, vn, an, lo, hi, vm, am, jm)
+    # The nominal jerk breaks the invariant: brake against the worse side.
+    j_brake = -jm if _max2(bu, vu) >= _max2(bd, vd) else jm
+    flags |= _BOX if _max2(bu, bd) > 0.0 else _VEL
+    best_j, best_x, best_v, best_a = 0.0, 0.0, 0.0, 0.0
+    first_x, first_v, first_a = 0.0, 0.0, 0.0
+    best_violation = math.inf
+    found = False
+    for side in range(2):
+        jc = j_brake if side == 0 else -j_brake
+        xc, vc, ac = integrate(x, v, a, jc, dt, am)
+        if side == 0:
+            first_x, first_v, first_a = xc, vc, ac
+        worst = _worst(xc, vc, ac, lo, hi, vm, am, jm)
+        if worst <= 0.0:
+            # Bisection towards the nominal jerk: the smoothest jerk that is still safe.
+            lo_s, hi_s = 0.0, 1.0  # fraction of the way from jc to the nominal j
+            for _ in range(4):
+                mid = 0.5 * (lo_s + hi_s)
+                j_mid = jc + mid * (j - jc)
+                xm, v_mid, a_mid = integrate(x, v, a, j_mid, dt, am)
+                if _worst(xm, v_mid, a_mid, lo, hi, vm, am, jm) <= 0.0:
+                    lo_s = mid
+                    xc, vc, ac = xm, v_mid, a_mid
+                else:
+                    hi_s = mid
+            return jc + lo_s * (j - jc), xc, vc, ac, flags
+        if worst < best_violation:
+            best_violation = worst
+            best_j, best_x, best_v, best_a = jc, xc, vc, ac
+            found = True
+    if not found:  # every violation NaN (non-finite limits): the brake jerk
+        return j_brake, first_x, first_v, first_a, flags
+    return best_j, best_x, best_v, best_a, flags
+
+
+# --------------------------------------------------------------------------- a tick's kernels
+
+
+@kernel
+def _run(P: FloatArray, S: FloatArray, refs: int, path: int, out: int, n_sub: int,
+         h: float) -> int:
+    """The six axis trackers, n_sub sub-steps of h from S's state towards the references
+    ``S[refs:refs + 18]`` (r, v_ff, a_ff per axis): the jerks per sub-step into
+    ``S[path:]`` (row-major, 6 per sub-step), the final state into ``S[out:out + 18]``.
+    Returns the flags of the limits that acted."""
+    flags = 0
+    for k in range(18):
+        S[out + k] = S[_X0 + k]
+    for step in range(n_sub):
+        for i in range(6):
+            j, xn, vn, an, f = _track_axis(P, i, S[out + i], S[out + 6 + i], S[out + 12 + i],
+                                           S[refs + i], S[refs + 6 + i], S[refs + 12 + i], h)
+            flags |= f
+            S[path + 6 * step + i] = j
+            S[out + i], S[out + 6 + i], S[out + 12 + i] = xn, vn, an
+    return flags
+
+
+@kernel
+def _advance(P: FloatArray, S: FloatArray, position: FloatArray, rpy: FloatArray,
+             velocity: FloatArray, angular_velocity: FloatArray, acceleration: FloatArray,
+             angular_acceleration: FloatArray, n_sub: int, h: float) -> int:
+    """A tick up to the gate: the target's sanitation, saturation and the trackers.
+
+    Raw pose: a non-finite entry holds the last good value of that axis ("nan"). Rates:
+    non-finite -> 0 ("nan"), clipped to ``+-RAW_RATE_LIMIT``; omega, alpha (base frame)
+    become roll/pitch/yaw rates at the box-clipped orientation, ``r = E^-1 omega``,
+    ``r_dot = E^-1 (alpha - E_dot r)`` (:func:`cdpr.rotation.rpy_rates_from_angular_rates`
+    written inline, ``|pitch| < pi/2``). Each axis: :func:`_sat_scalar` ("box"), the
+    feed-forward ``v_ff = y' v``, ``a_ff = y' a + y'' v^2`` clipped to the limits
+    ("velocity", "acceleration"); then :func:`_run` into the candidate. Returns the flags.
+    """
+    flags = 0
+    raw = S[_HELD:_HELD + 6]  # held values are replaced by this tick's good ones
+    rates = S[_REFS + 6:_REFS + 12]  # raw rates, then the feed-forward in place
+    accs = S[_REFS + 12:_REFS + 18]
+    for i in range(6):
+        value = position[i] if i < 3 else rpy[i - 3]
+        if math.isfinite(value):
+            raw[i] = value
+        else:
+            flags |= _NAN
+        w = velocity[i] if i < 3 else angular_velocity[i - 3]
+        al = acceleration[i] if i < 3 else angular_acceleration[i - 3]
+        if not math.isfinite(w):
+            flags |= _NAN
+            w = 0.0
+        if not math.isfinite(al):
+            flags |= _NAN
+            al = 0.0
+        rates[i] = _min2(_max2(w, -RAW_RATE_LIMIT), RAW_RATE_LIMIT)
+        accs[i] = _min2(_max2(al, -RAW_RATE_LIMIT), RAW_RATE_LIMIT)
+    pitch = _min2(_max2(raw[4], P[4 * _AXIS]), P[4 * _AXIS + 1])
+    yaw = _min2(_max2(raw[5], P[5 * _AXIS]), P[5 * _AXIS + 1])
+    cb, sb, cg, sg = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+    w0, w1, w2 = rates[3], rates[4], rates[5]
+    ra = (cg * w0 + sg * w1) / cb
+    rb = -sg * w0 + cg * w1
+    rg = w2 + sb * ra
+    # E_dot r (the alpha of angular_rates_from_rpy_rates with zero angle accelerations)
+    wx = accs[3] - ((-cg * sb * rb - sg * cb * rg) * ra - cg * rg * rb)
+    wy = accs[4] - ((-sg * sb * rb + cg * cb * rg) * ra - sg * rg * rb)
+    wz = accs[5] - (-cb * rb * ra)
+    qa = (cg * wx + sg * wy) / cb
+    rates[3], rates[4], rates[5] = ra, rb, rg
+    accs[3], accs[4], accs[5] = qa, -sg * wx + cg * wy, wz + sb * qa
+    for i in range(6):
+        o = _AXIS * i
+        margin = P[o + 7]
+        r, dr, d2r = _sat_scalar(raw[i], P[o], P[o + 1], margin)
+        if dr != 1.0 and margin > 0.0:
+            flags |= _BOX
+        vel = rates[i]
+        v_ff = dr * vel
+        a_ff = dr * accs[i] + d2r * vel * vel
+        vm, am = P[o + 2], P[o + 3]
+        if abs(v_ff) > vm:
+            v_ff = math.copysign(vm, v_ff)
+            flags |= _VEL
+        if abs(a_ff) > am:
+            a_ff = math.copysign(am, a_ff)
+            flags |= _ACC
+        S[_REFS + i], S[_REFS + 6 + i], S[_REFS + 12 + i] = r, v_ff, a_ff
+    return flags | _run(P, S, _REFS, _PATH, _CAND, n_sub, h)
+
+
+@kernel
+def _along(P: FloatArray, S: FloatArray, n_sub: int, h: float, t: float) -> None:
+    """The tracker state a time t (<= n_sub h) into this tick's nominal jerk path, from
+    S's state, into ``S[_ALONG:_ALONG + 18]``."""
+    for k in range(18):
+        S[_ALONG + k] = S[_X0 + k]
+    for step in range(n_sub):
+        dt = _min2(h, t)
+        if dt <= 0.0:
+            break
+        for i in range(6):
+            S[_ALONG + i], S[_ALONG + 6 + i], S[_ALONG + 12 + i] = integrate(
+                S[_ALONG + i], S[_ALONG + 6 + i], S[_ALONG + 12 + i], S[_PATH + 6 * step + i],
+                dt, P[_AXIS * i + 3])
+        t -= dt
+
+
+@kernel
+def _keeps_box(P: FloatArray, S: FloatArray) -> bool:
+    """S's pose and velocity at zero acceleration keep the tracker invariant on every axis."""
+    for i in range(6):
+        o = _AXIS * i
+        if not _worst(S[_X0 + i], S[_X0 + 6 + i], 0.0, P[o], P[o + 1], P[o + 2], P[o + 3],
+                      P[o + 4]) <= 0.0:
+            return False
+    return True
+
+
+@kernel
+def _commit(P: FloatArray, S: FloatArray, src: int, W: FloatArray, out: FloatArray) -> int:
+    """Make ``S[src:src + 18]`` the tracker state, hard-clamped into the box ("clamp"), and
+    write the output vector (position, rpy, quaternion, velocity, omega, acceleration,
+    alpha). Returns the flags, with ``_SAME`` when the state is the one the gate checked
+    last (``W[:18]``)."""
+    flags = _SAME
+    for k in range(18):
+        value = S[src + k]
+        if k < 6:
+            lo, hi = P[_AXIS * k], P[_AXIS * k + 1]
+            if value > hi or value < lo:
+                value = _min2(_max2(value, lo), hi)
+                flags |= _CLAMP
+        S[_X0 + k] = value
+        if value != W[k]:
+            flags &= ~_SAME
+    X = S[_X0:_X0 + 18]
+    M = S[_SCRATCH:_SCRATCH + 33]
+    motion(X, M)
+    for k in range(3):
+        out[k] = X[k]
+        out[3 + k] = X[3 + k]
+        out[10 + k] = X[6 + k]
+        out[13 + k] = M[27 + k]
+        out[16 + k] = X[12 + k]
+        out[19 + k] = M[30 + k]
+    # quaternion (x, y, z, w), w >= 0: cdpr.rotation.quaternion_from_rpy written inline
+    cr, sr = math.cos(0.5 * X[3]), math.sin(0.5 * X[3])
+    cp, sp = math.cos(0.5 * X[4]), math.sin(0.5 * X[4])
+    cy, sy = math.cos(0.5 * X[5]), math.sin(0.5 * X[5])
+    qw = cr * cp * cy + sr * sp * sy
+    qx = sr * cp * cy - cr * sp * sy
+    qy = cr * sp * cy + sr * cp * sy
+    qz = cr * cp * sy - sr * sp * cy
+    if qw < 0.0:
+        qx, qy, qz, qw = -qx, -qy, -qz, -qw
+    out[6], out[7], out[8], out[9] = qx, qy, qz, qw
+    return flags
+
+
+@kernel
+def _gate_commit(P: FloatArray, S: FloatArray, G: FloatArray, W: FloatArray,
+                 out: FloatArray) -> int:
+    """:func:`cdpr.gate.gate` of the candidate; when feasible, :func:`_commit` it.
+    Returns ``status + 2`` in the low two bits, the commit's flags above them."""
+    status = gate(G, S[_CAND:_CAND + 18], W)
+    if status != 1:
+        return status + 2
+    return 3 | _commit(P, S, _CAND, W, out) << 2
 
 
 # --------------------------------------------------------------------------- the limiter
@@ -228,19 +563,6 @@ def neutral_target(robot: Robot, t: float) -> PlatformTarget:
     return PlatformTarget.from_pose(t, robot.home_pose)
 
 
-def _sat_scalar(x: float, lo: float, hi: float, m: float) -> tuple[float, float, float]:
-    """Scalar :func:`soft_saturate` (the per-tick path); a zero-width axis is pinned."""
-    if m <= 0.0:
-        return lo, 0.0, 0.0
-    if x > hi - m:
-        e = math.exp(-(x - (hi - m)) / m)
-        return min(hi - m * e, hi), e, -e / m
-    if x < lo + m:
-        e = math.exp((x - (lo + m)) / m)
-        return max(lo + m * e, lo), e, e / m
-    return x, 1.0, 0.0
-
-
 class SafetyLimiter:
     """Keep every target inside the safe box, within the motion limits, wrench-feasible.
 
@@ -249,8 +571,8 @@ class SafetyLimiter:
     robot : Robot
         Box and limits from ``robot.workspace``; tension bounds for the gate.
     feasibility_method : str
-        Tension-distribution method of the gate (``cdpr.tension.METHODS``; ``"qp"``,
-        ~60 us per check).
+        Tension-distribution method of the gate (``cdpr.tension.METHODS``; ``"qp"``: the
+        compiled gate of :mod:`cdpr.gate` on 6-DOF robots without pulleys).
     bisection_steps : int
         Bisection steps when the candidate is not admissible (resolution ``2^-n`` of a
         tick).
@@ -276,6 +598,11 @@ class SafetyLimiter:
         Ticks where the final hard clamp changed the pose (expected 0).
     gate_checks : int
         Feasibility checks made (one per tick on the common path).
+    kinematics_s, tensions_s : float
+        Accumulated gate time, s (see the module docstring for the split).
+    last_gate : tuple (CableGeometry, TensionSolution) or None
+        The gate's IK and tensions of exactly the last emitted state (None when that
+        state was not solved this tick): the setpoint stage reuses them.
     """
 
     def __init__(self, robot: Robot, *, feasibility_method: str = "qp",
@@ -293,7 +620,6 @@ class SafetyLimiter:
         self.lower = np.array(ws.lower, dtype=float)
         self.upper = np.array(ws.upper, dtype=float)
         self.margin = soft_margin * (self.upper - self.lower)
-        self._margin = self.margin.tolist()
         j_rot = float(ws.max_jerk if angular_jerk is None else angular_jerk)
         self.v_max = np.array([ws.max_velocity] * 6, dtype=float)
         self.a_max = np.array([ws.max_acceleration] * 3 + [ws.max_angular_acceleration] * 3)
@@ -301,30 +627,42 @@ class SafetyLimiter:
         self.bisection_steps = int(bisection_steps)
         self.bandwidth = float(bandwidth)
         self.brake_fraction = float(brake_fraction)
+        bf = self.brake_fraction
+        P = np.empty(_BANDWIDTH + 1)
+        for i in range(6):
+            P[_AXIS * i:_AXIS * (i + 1)] = (
+                self.lower[i], self.upper[i], self.v_max[i], self.a_max[i], self.j_max[i],
+                bf * self.a_max[i], bf * self.j_max[i], self.margin[i])
+        P[_BANDWIDTH] = self.bandwidth
+        self._P = P
+        self._S = np.zeros(_S_LEN)
+        self._out = np.zeros(_OUT_LEN)
+        self._X = self._S[_X0:_X0 + 18]  # views of S's states, passed to the gate
+        self._views = {o: self._S[o:o + 18] for o in (_CAND, _HCAND, _ALONG, _FALL)}
         lo_t = np.asarray(robot.tension_min, dtype=float) + tension_margin
         hi_t = np.asarray(robot.tension_max, dtype=float) - tension_margin
-        self._dist = TensionDistributor(lo_t, hi_t, method=feasibility_method)
-        self._ik = PoseKinematics(robot)
-        self._wm = WrenchModel(robot)
-        self.kinematics_s = 0.0  # time spent in the gate's IK + wrench (s, accumulated)
-        self.tensions_s = 0.0  # time spent in the gate's tension solves (s, accumulated)
-        self._cache: tuple[tuple[float, ...], tuple[float, ...]] | None = None
-        self._geometry: CableGeometry | None = None
-        self._gate_result: tuple[CableGeometry, TensionSolution] | None = None
+        self._gate = Gate(robot, lo_t, hi_t, method=feasibility_method)
         self.last_gate: tuple[CableGeometry, TensionSolution] | None = None
-        self._lo = self.lower.tolist()
-        self._hi = self.upper.tolist()
-        self._vm = self.v_max.tolist()
-        self._am = self.a_max.tolist()
-        self._jm = self.j_max.tolist()
-        bf = self.brake_fraction
-        self._axes = tuple((self._lo[i], self._hi[i], self._vm[i], self._am[i], self._jm[i],
-                            bf * self._am[i], bf * self._jm[i]) for i in range(6))
-        self._tau_dt = math.nan
-        self._taus = (0.0, 0.0, 0.0)
         self.hard_clamps = 0
         self.gate_checks = 0
+        self._t = 0.0
+        self._warm_up()
         self.reset()
+
+    def _warm_up(self) -> None:
+        """Call every kernel once on throw-away copies (compile, or load the cache)."""
+        P, S, W, out = self._P, self._S.copy(), self._gate.W.copy(), self._out.copy()
+        S[_X0:_X0 + 6] = S[_HELD:_HELD + 6] = np.clip(self.robot.home_pose, self.lower,
+                                                       self.upper)
+        z = np.zeros(3)
+        _advance(P, S, z, z, z, z, z, z, 1, DT_NOMINAL)
+        _run(P, S, _HREFS, _HPATH, _HCAND, 1, DT_NOMINAL)
+        _along(P, S, 1, DT_NOMINAL, 0.5 * DT_NOMINAL)
+        _keeps_box(P, S)
+        _commit(P, S, _CAND, W, out)
+        if self._gate.fast:
+            _gate_commit(P, S, self._gate.G, W, out)
+        soft_saturate([0.0], [-1.0], [1.0], [0.5])
 
     # ----------------------------------------------------------------- state
 
@@ -337,158 +675,38 @@ class SafetyLimiter:
         p = np.array(self.robot.home_pose if pose is None else pose, dtype=float).reshape(6)
         p = np.where(np.isfinite(p), p, self.robot.home_pose)
         p = np.minimum(np.maximum(p, self.lower), self.upper)
-        self._x = p.tolist()
-        self._v = [0.0] * 6
-        self._a = [0.0] * 6
-        self._held = p.tolist()  # last good raw target pose
+        S = self._S
+        S[:] = 0.0
+        S[_X0:_X0 + 6] = p
+        S[_HELD:_HELD + 6] = p  # last good raw target pose
         self._t = 0.0
-        self._dist.reset()
-        self.start_admissible = self._admissible(self._x, self._v, self._a)
+        self._gate.reset()
+        self.start_admissible = self._admissible(self._X)
 
     @property
     def state(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The tracker's pose, rates and accelerations (per axis; rpy rates for rotation)."""
-        return np.array(self._x), np.array(self._v), np.array(self._a)
+        S = self._S
+        return S[0:6].copy(), S[6:12].copy(), S[12:18].copy()
+
+    @property
+    def kinematics_s(self) -> float:
+        """Time spent in the gate's IK + wrench, s, accumulated (on the compiled path a fixed
+        share of the one gate call, see the module docstring)."""
+        return self._gate.kinematics_s
+
+    @property
+    def tensions_s(self) -> float:
+        """Time spent in the gate's tension solves, s, accumulated (on the compiled path the
+        rest of the one gate call, plus the slow tension path when it runs)."""
+        return self._gate.tensions_s
 
     # ----------------------------------------------------------------- gate
 
-    def _wrench_problem(self, x: Sequence[float], v: Sequence[float],
-                        a: Sequence[float]) -> tuple[FloatArray, FloatArray]:
-        """Structure matrix A and required wrench w of a tracker state (and caches omega,
-        alpha of that state for :meth:`_emit`).
-
-        The wrench is :func:`cdpr.dynamics.required_wrench` (seed 001 paper 3 Eq. (19),
-        :class:`cdpr.dynamics.WrenchModel`) for the robot file's mass; omega and alpha
-        follow from the tracker's roll/pitch/yaw rates
-        (:func:`cdpr.rotation.angular_rates_from_rpy_rates`).
-        """
-        A, w = self._problem(x, v, a)
-        return A, np.array(w)
-
-    def _problem(self, x: Sequence[float], v: Sequence[float], a: Sequence[float],
-                 ) -> tuple[FloatArray, tuple[float, ...]]:
-        """:meth:`_wrench_problem` with the wrench as floats (the gate's hot path)."""
-        roll, pitch, yaw = x[3], x[4], x[5]
-        R = _rotation(roll, pitch, yaw)
-        omega, alpha = _rates_from_rpy_rates(pitch, yaw, v[3:], a[3:])
-        self._cache = (omega, alpha)
-        self._cache_state = (list(x), list(v), list(a))
-        self._gate_result = None
-        self._geometry = self._ik.geometry((x[0], x[1], x[2]), R)
-        return self._geometry.structure_matrix, self._wm.wrench(R, a[:3], omega, alpha)
-
-    def _admissible(self, x: Sequence[float], v: Sequence[float],
-                    a: Sequence[float]) -> bool:
-        """The gate: is (x, v, a) wrench-feasible (one tension solve)?"""
+    def _admissible(self, X: FloatArray) -> bool:
+        """The gate: is the state X (18: pose, rates, accelerations) wrench-feasible?"""
         self.gate_checks += 1
-        t0 = perf_counter()
-        try:
-            A, w = self._problem(x, v, a)
-            # a sum is finite iff every (bounded) entry is: one call instead of isfinite.all
-            if not (math.isfinite(A.sum()) and math.isfinite(sum(w))):
-                return False
-            t1 = perf_counter()
-            self.kinematics_s += t1 - t0
-            try:
-                solution = self._dist.solve_prepared(A, w)
-            finally:
-                self.tensions_s += perf_counter() - t1
-            self._gate_result = (self._geometry, solution)
-            return bool(solution.feasible)
-        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
-            return False
-
-    # ----------------------------------------------------------------- tracker
-
-    def _track_axis(self, i: int, r: float, v_ff: float, a_ff: float, dt: float,
-                    names: set[str]) -> tuple[float, float, float, float]:
-        """One tracker step of axis i towards target r; returns (j, x, v, a) after dt.
-
-        Nominal law (feed-forward plus a cascade, all shaped so that a far target is
-        approached with ``sqrt(2 b e)`` profiles)::
-
-            v_ref = clip(v_ff + shape(r - x; b_a, tau), +-v_max)
-            a_ref = clip(a_ff + shape'(r - x) (v_ff - v) + shape(v_ref - v; b_j, tau_a), +-A)
-            j     = clip((a_ref - a) / tau_j, +-J, (+-A - a) / dt)
-
-        with ``shape(e; b, tau) = sign(e) (sqrt((b tau)^2 + 2 b |e|) - b tau)`` (slope
-        1/tau at 0; far away ``sqrt(2 b e)``, the braking curve of deceleration b, and with
-        tau >= b / (2 J) also the stopping distance of a jerk-limited stop), the middle term
-        the feed-forward d(v_ref)/dt (0 while v_ref is clipped),
-        ``b_a = brake_fraction A``, ``b_j = brake_fraction J``,
-        ``tau_j = max(1 / (3 omega), dt)``, ``tau_a = 3 tau_j``, ``tau = 9 tau_j`` (a triple
-        pole near the target). Then the invariant check (module docstring): if the nominal
-        jerk breaks it, the largest step from the nominal towards the brake jerk that keeps
-        it (bisection), or the brake jerk, or the least-violating candidate.
-        """
-        x, v, a = self._x[i], self._v[i], self._a[i]
-        lo, hi, vm, am, jm, b, bj = self._axes[i]
-        if dt != self._tau_dt:  # the time constants of this step (constant per dt)
-            tau_j = max(1.0 / (3.0 * self.bandwidth), dt)
-            self._tau_dt, self._taus = dt, (tau_j, 3.0 * tau_j, 9.0 * tau_j)
-        tau_j, tau_a, tau = self._taus
-        e = r - x
-        bt = b * tau
-        root = math.sqrt(bt * bt + 2.0 * b * abs(e))
-        v_ref = v_ff + math.copysign(root - bt, e)
-        # d(v_ref)/dt along the motion (the inner loop's feed-forward): shape'(e) de/dt.
-        dv_ref = b / root * (v_ff - v)
-        if abs(v_ref) > vm:
-            v_ref = math.copysign(vm, v_ref)
-            dv_ref = 0.0
-            names.add("velocity")
-        ev = v_ref - v  # _shape(ev, b_j, tau_a), written out
-        bt = bj * tau_a
-        a_ref = a_ff + dv_ref + math.copysign(math.sqrt(bt * bt + 2.0 * bj * abs(ev)) - bt, ev)
-        if abs(a_ref) > am:
-            a_ref = math.copysign(am, a_ref)
-            names.add("acceleration")
-        j = (a_ref - a) / tau_j
-        if abs(j) > jm:
-            j = math.copysign(jm, j)
-            names.add("jerk")
-        j_lo = (-am - a) / dt  # min(max(j, j_lo), j_hi) without the builtin calls
-        if j_lo > j:
-            j = j_lo
-        j_hi = (am - a) / dt
-        if j_hi < j:
-            j = j_hi
-
-        xn, vn, an = integrate(x, v, a, j, dt, am)
-        # _violation(...) <= 0 written out, cheapest terms first (the common path)
-        ap = an if an > 0.0 else 0.0  # max(an, 0) and max(-an, 0): squared below
-        am_ = -an if an < 0.0 else 0.0
-        if (vn + ap * ap / (2.0 * jm) - vm <= 0.0 and -vm - vn + am_ * am_ / (2.0 * jm) <= 0.0
-                and xn + stop_distance(vn, an, am, jm) - hi <= 0.0
-                and lo - xn + stop_distance(-vn, -an, am, jm) <= 0.0):
-            return j, xn, vn, an
-        bu, vu, bd, vd = _violation(xn, vn, an, lo, hi, vm, am, jm)
-        # The nominal jerk breaks the invariant: brake against the worse side.
-        j_brake = -jm if max(bu, vu) >= max(bd, vd) else jm
-        names.add("box" if max(bu, bd) > 0.0 else "velocity")
-        best: tuple[float, float, float, float] | None = None
-        best_violation = math.inf
-        for jc in (j_brake, -j_brake):
-            xc, vc, ac = integrate(x, v, a, jc, dt, am)
-            worst = max(_violation(xc, vc, ac, lo, hi, vm, am, jm))
-            if worst <= 0.0:
-                # Bisection towards the nominal jerk: the smoothest jerk that is still safe.
-                lo_s, hi_s = 0.0, 1.0  # fraction of the way from jc to the nominal j
-                for _ in range(4):
-                    mid = 0.5 * (lo_s + hi_s)
-                    j_mid = jc + mid * (j - jc)
-                    xm, v_mid, a_mid = integrate(x, v, a, j_mid, dt, am)
-                    if max(_violation(xm, v_mid, a_mid, lo, hi, vm, am, jm)) <= 0.0:
-                        lo_s = mid
-                        xc, vc, ac = xm, v_mid, a_mid
-                    else:
-                        hi_s = mid
-                return jc + lo_s * (j - jc), xc, vc, ac
-            if worst < best_violation:
-                best_violation = worst
-                best = (jc, xc, vc, ac)
-        assert best is not None
-        return best
+        return self._gate.check(X)
 
     # ----------------------------------------------------------------- main entry
 
@@ -509,105 +727,92 @@ class SafetyLimiter:
             Inside the box, within the motion limits, wrench-feasible; ``limited`` holds
             the input's names plus every limit that acted this tick.
         """
-        names: set[str] = set()
-        try:
-            dt_f = float(dt)
-        except (TypeError, ValueError):
-            dt_f = math.nan
-        if not math.isfinite(dt_f):
-            dt_f = DT_NOMINAL
-            names.add("dt")
-        elif not DT_MIN <= dt_f <= DT_MAX:
-            dt_f = min(max(dt_f, DT_MIN), DT_MAX)
-            names.add("dt")
-
-        raw, vel_raw, acc_raw = self._read_target(target, names)
-        x0, v0, a0 = self._x, self._v, self._a
-        n_sub = max(1, math.ceil(dt_f / DT_SUB - 1e-9))
+        flags = 0
+        dt_f = dt if type(dt) is float else _as_float(dt)
+        if not DT_MIN <= dt_f <= DT_MAX:  # NaN too
+            dt_f = min(max(dt_f, DT_MIN), DT_MAX) if math.isfinite(dt_f) else DT_NOMINAL
+            flags = _DT
+        n_sub = 1 if dt_f <= DT_SUB else max(1, math.ceil(dt_f / DT_SUB - 1e-9))
         h = dt_f / n_sub
-        refs = []
-        margin = self._margin
-        for i in range(6):
-            r, dr, d2r = _sat_scalar(raw[i], self._lo[i], self._hi[i], margin[i])
-            if dr != 1.0 and margin[i] > 0.0:
-                names.add("box")
-            v_ff = dr * vel_raw[i]
-            a_ff = dr * acc_raw[i] + d2r * vel_raw[i] * vel_raw[i]
-            vm, am = self._vm[i], self._am[i]
-            if abs(v_ff) > vm:
-                v_ff = math.copysign(vm, v_ff)
-                names.add("velocity")
-            if abs(a_ff) > am:
-                a_ff = math.copysign(am, a_ff)
-                names.add("acceleration")
-            refs.append((r, v_ff, a_ff))
-        path, xc, vc, ac = self._run(refs, n_sub, h, names)
-        if not self._admissible(xc, vc, ac):
-            names.add("feasibility")
-            # 1. brake: track the current pose at rest (jerk-limited, consistent).
-            hold = [(x0[i], 0.0, 0.0) for i in range(6)]
-            _, xh, vh, ah = self._run(hold, n_sub, h, set())
-            if self._admissible(xh, vh, ah):
-                xc, vc, ac = xh, vh, ah
-            else:  # 2. back off along the nominal path, 3. the fallbacks
-                xc, vc, ac = self._back_off(x0, v0, a0, path, h)
 
-        # Last guard (never expected to act): the hard clamp into the box.
-        clamped = False
-        for i in range(6):
-            if xc[i] > self._hi[i] or xc[i] < self._lo[i]:
-                xc[i] = min(max(xc[i], self._lo[i]), self._hi[i])
-                clamped = True
-        if clamped:
+        try:
+            p, r, v, w = target.position, target.rpy, target.velocity, target.angular_velocity
+            a, al = target.acceleration, target.angular_acceleration
+        except AttributeError:
+            p, r, v, w, a, al = (getattr(target, n, None) for n in _FIELDS)
+        nd = np.ndarray  # six float64 (3,) arrays go to the kernel as they are
+        if not (type(p) is nd and type(r) is nd and type(v) is nd and type(w) is nd
+                and type(a) is nd and type(al) is nd
+                and p.dtype is r.dtype is v.dtype is w.dtype is a.dtype is al.dtype is _F64
+                and p.shape == r.shape == v.shape == w.shape == a.shape == al.shape == _SHAPE3):
+            p, r, v, w, a, al = (_vec3(x) for x in (p, r, v, w, a, al))
+        P, S, gate_, out = self._P, self._S, self._gate, self._out
+        flags |= _advance(P, S, p, r, v, w, a, al, n_sub, h)
+        self.gate_checks += 1
+        if gate_.fast:
+            t0 = perf_counter()
+            code = _gate_commit(P, S, gate_.G, gate_.W, out)
+            elapsed = perf_counter() - t0
+            if code & 3 == 3:  # the common path: feasible, committed
+                flags |= code >> 2
+                if flags & _SAME:
+                    self.last_gate = gate_.solved(elapsed)
+                else:
+                    gate_.solved(elapsed)
+                    self.last_gate = None
+            else:
+                flags |= self._rare(gate_.status_result((code & 3) - 2, elapsed), n_sub, h)
+                self.last_gate = gate_.result() if flags & _SAME and gate_.checked else None
+        else:
+            flags |= self._rare(gate_.check(self._views[_CAND]), n_sub, h)
+            self.last_gate = gate_.result() if flags & _SAME and gate_.checked else None
+        if flags & _CLAMP:
             self.hard_clamps += 1
-            names.add("clamp")
 
-        self._x, self._v, self._a = xc, vc, ac
-        t = float(target.t) if _is_finite_scalar(getattr(target, "t", None)) else math.nan
+        t = getattr(target, "t", None)
+        if type(t) is not float:
+            t = float(t) if _is_finite_scalar(t) else math.nan
         self._t = t if math.isfinite(t) else self._t + dt_f
-        return self._emit(self._t, names, target)
+        incoming = getattr(target, "limited", ())
+        names = flags & 255
+        if type(incoming) is tuple and (not incoming
+                                        or all(type(n) is str for n in incoming)):
+            if not names:
+                ordered = incoming
+            elif not incoming:
+                ordered = _FLAG_NAMES[names]
+            else:
+                ordered = incoming + tuple(n for n in _FLAG_NAMES[names] if n not in incoming)
+        else:
+            try:
+                ordered_l = [str(n) for n in incoming]
+            except TypeError:
+                ordered_l = []
+            ordered_l += [n for n in _FLAG_NAMES[names] if n not in ordered_l]
+            ordered = tuple(ordered_l)
+        o = out.copy()
+        return PlatformTarget(self._t, o[0:3], o[3:6], o[6:10], o[10:13], o[13:16], o[16:19],
+                              o[19:22], ordered)
 
-    def _run(self, refs: list[tuple[float, float, float]], n_sub: int, h: float,
-             names: set[str]) -> tuple[list[list[float]], list[float], list[float],
-                                       list[float]]:
-        """Run the six axis trackers n_sub sub-steps of h towards refs (r, v_ff, a_ff).
+    def _rare(self, admissible: bool, n_sub: int, h: float) -> int:
+        """After the gate of the candidate (not committed): brake, back off, fall back;
+        commits the chosen state and returns its flags."""
+        P, S = self._P, self._S
+        src = _CAND
+        flags = 0
+        if not admissible:
+            flags = _FEAS
+            # 1. brake: track the current pose at rest (jerk-limited, consistent).
+            S[_HREFS:_HREFS + 6] = S[_X0:_X0 + 6]
+            S[_HREFS + 6:_HREFS + 18] = 0.0
+            _run(P, S, _HREFS, _HPATH, _HCAND, n_sub, h)
+            # else 2. back off along the nominal path, 3. the fallbacks
+            src = _HCAND if self._admissible(self._views[_HCAND]) else self._back_off(n_sub, h)
+        return flags | _commit(P, S, src, self._gate.W, self._out)
 
-        Returns the jerks per sub-step and the final state; the tracker state itself is
-        left unchanged.
-        """
-        x0, v0, a0 = self._x, self._v, self._a
-        path: list[list[float]] = []
-        xc, vc, ac = x0, v0, a0
-        for _ in range(n_sub):
-            jerks = [0.0] * 6
-            xc, vc, ac = [0.0] * 6, [0.0] * 6, [0.0] * 6
-            for i in range(6):
-                r, v_ff, a_ff = refs[i]
-                jerks[i], xc[i], vc[i], ac[i] = self._track_axis(i, r, v_ff, a_ff, h, names)
-            path.append(jerks)
-            self._x, self._v, self._a = xc, vc, ac
-        self._x, self._v, self._a = x0, v0, a0
-        return path, xc, vc, ac
-
-    def _along(self, x0: list[float], v0: list[float], a0: list[float],
-               path: list[list[float]], h: float,
-               t: float) -> tuple[list[float], list[float], list[float]]:
-        """The tracker state a time t (<= len(path) h) into this tick's jerk path."""
-        xs, vs, as_ = list(x0), list(v0), list(a0)
-        for jerks in path:
-            step = min(h, t)
-            if step <= 0.0:
-                break
-            for i in range(6):
-                xs[i], vs[i], as_[i] = integrate(xs[i], vs[i], as_[i], jerks[i], step,
-                                                 self._am[i])
-            t -= step
-        return xs, vs, as_
-
-    def _back_off(self, x0: list[float], v0: list[float], a0: list[float],
-                  path: list[list[float]],
-                  h: float) -> tuple[list[float], list[float], list[float]]:
-        """Bisection along the tracker's path: advance only ``s dt`` of the tick.
+    def _back_off(self, n_sub: int, h: float) -> int:
+        """Bisection along the tracker's path: advance only ``s dt`` of the tick; returns
+        the offset in S of the state to emit.
 
         ``s = 0`` is the last emitted (admissible) state; the largest admissible ``s`` found
         in ``bisection_steps`` halvings is taken (an exact state of the same jerk-limited
@@ -619,113 +824,38 @@ class SafetyLimiter:
         construction). These fallbacks trade the acceleration/jerk limits for
         admissibility: an acceleration step in that tick.
         """
+        P, S = self._P, self._S
         lo_s, hi_s = 0.0, 1.0
-        best: tuple[list[float], list[float], list[float]] | None = None
-        total = h * len(path)
+        found = False
+        total = h * n_sub
         for _ in range(self.bisection_steps):
             mid = 0.5 * (lo_s + hi_s)
-            xs, vs, as_ = self._along(x0, v0, a0, path, h, mid * total)
-            if self._admissible(xs, vs, as_):
+            _along(P, S, n_sub, h, mid * total)
+            if self._admissible(self._views[_ALONG]):
                 lo_s = mid
-                best = (xs, vs, as_)
+                S[_BEST:_BEST + 18] = S[_ALONG:_ALONG + 18]
+                found = True
             else:
                 hi_s = mid
-        if best is not None:
-            return best
-        rest = [0.0] * 6
-        keeps_box = all(
-            max(_violation(x0[i], v0[i], 0.0, self._lo[i], self._hi[i], self._vm[i],
-                           self._am[i], self._jm[i])) <= 0.0 for i in range(6))
-        if keeps_box and self._admissible(x0, v0, rest):
-            return list(x0), list(v0), rest
-        if self._admissible(x0, rest, rest):
-            return list(x0), rest, list(rest)
-        return list(x0), list(v0), list(a0)
-
-    def _read_target(self, target: PlatformTarget,
-                     names: set[str]) -> tuple[list[float], list[float], list[float]]:
-        """Raw pose (non-finite entries held), rates as rpy rates (non-finite -> 0)."""
-        raw = _vec(getattr(target, "position", None), 3) + _vec(getattr(target, "rpy", None), 3)
-        held = self._held
-        if not math.isfinite(sum(raw)):  # a finite sum: every entry finite (fast path)
-            for i in range(6):
-                if not math.isfinite(raw[i]):
-                    names.add("nan")
-                    raw[i] = held[i]
-        self._held = raw
-        vel = _vec(getattr(target, "velocity", None), 3) + _vec(
-            getattr(target, "angular_velocity", None), 3)
-        acc = _vec(getattr(target, "acceleration", None), 3) + _vec(
-            getattr(target, "angular_acceleration", None), 3)
-        for arr in (vel, acc):
-            if (math.isfinite(sum(arr)) and max(arr) <= RAW_RATE_LIMIT
-                    and min(arr) >= -RAW_RATE_LIMIT):
-                continue  # all finite and within the clip: nothing to do (fast path)
-            for i in range(6):
-                value = arr[i]
-                if not math.isfinite(value):
-                    names.add("nan")
-                    value = 0.0
-                arr[i] = min(max(value, -RAW_RATE_LIMIT), RAW_RATE_LIMIT)
-        # omega, alpha (base frame) -> rpy rates at the clipped orientation (|pitch| < 90 deg).
-        lo, hi = self._lo, self._hi
-        rates, accels = _rpy_rates(min(max(raw[4], lo[4]), hi[4]),
-                                   min(max(raw[5], lo[5]), hi[5]), vel[3:], acc[3:])
-        return raw, vel[:3] + rates, acc[:3] + accels
-
-    def _emit(self, t: float, names: set[str], target: PlatformTarget) -> PlatformTarget:
-        """The output message from the tracker state (R, omega, alpha from the gate)."""
-        x, v, a = self._x, self._v, self._a
-        cache = self._cache
-        if cache is None or self._cache_state != (x, v, a):
-            self._problem(x, v, a)
-            cache = self._cache
-        # the gate's IK and tensions of exactly this output (None when it was not solved):
-        # the setpoint stage reuses them instead of solving the same problem again
-        self.last_gate = self._gate_result
-        assert cache is not None
-        omega, alpha = cache
-        incoming = getattr(target, "limited", ())
-        if type(incoming) is tuple and not names:
-            ordered = incoming if all(type(n) is str for n in incoming) else \
-                tuple(str(n) for n in incoming)
-        else:
-            try:
-                ordered_l = [str(n) for n in incoming]
-            except TypeError:
-                ordered_l = []
-            ordered_l += [n for n in _NAMES_ORDER if n in names and n not in ordered_l]
-            ordered = tuple(ordered_l)
-        return PlatformTarget(t, np.array(x[:3]), np.array(x[3:]),
-                              quaternion_from_rpy(x[3], x[4], x[5]), np.array(v[:3]),
-                              np.array(omega), np.array(a[:3]), np.array(alpha), ordered)
+        if found:
+            return _BEST
+        fall = self._views[_FALL]
+        fall[:12] = S[_X0:_X0 + 12]
+        fall[12:] = 0.0
+        if _keeps_box(P, S) and self._admissible(fall):
+            return _FALL
+        fall[6:12] = 0.0
+        if self._admissible(fall):
+            return _FALL
+        return _X0
 
 
-def _rotation(roll: float, pitch: float, yaw: float) -> tuple[tuple[float, float, float], ...]:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) as 3 rows of floats (the scalar path of
-    :func:`cdpr.rotation.matrix_from_rpy`, seed 001 paper 3 Eq. (4))."""
-    ca, cb, cg = math.cos(roll), math.cos(pitch), math.cos(yaw)
-    sa, sb, sg = math.sin(roll), math.sin(pitch), math.sin(yaw)
-    return ((cb * cg, sa * sb * cg - ca * sg, ca * sb * cg + sa * sg),
-            (cb * sg, sa * sb * sg + ca * cg, ca * sb * sg - sa * cg),
-            (-sb, sa * cb, ca * cb))
-
-
-def _rpy_rates(pitch: float, yaw: float, omega: Sequence[float],
-               alpha: Sequence[float]) -> tuple[list[float], list[float]]:
-    """:func:`cdpr.rotation.rpy_rates_from_angular_rates` as floats: ``r = E^-1 omega``,
-    ``r_dot = E^-1 (alpha - E_dot r)`` (``|pitch| < pi/2``)."""
-    cb, sb, cg, sg = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    ra = (cg * omega[0] + sg * omega[1]) / cb
-    rb = -sg * omega[0] + cg * omega[1]
-    rg = omega[2] + sb * ra
-    r = (ra, rb, rg)
-    # E_dot r (the alpha of _rates_from_rpy_rates with zero angle accelerations)
-    wx = alpha[0] - ((-cg * sb * rb - sg * cb * rg) * ra - cg * rg * rb)
-    wy = alpha[1] - ((-sg * sb * rb + cg * cb * rg) * ra - sg * rg * rb)
-    wz = alpha[2] - (-cb * rb * ra)
-    qa = (cg * wx + sg * wy) / cb
-    return list(r), [qa, -sg * wx + cg * wy, wz + sb * qa]
+def _as_float(value: object) -> float:
+    """``float(value)``, NaN for anything that is not a number."""
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return math.nan
 
 
 def _is_finite_scalar(value: object) -> bool:
@@ -735,11 +865,11 @@ def _is_finite_scalar(value: object) -> bool:
         return False
 
 
-def _vec(value: object, n: int) -> list[float]:
-    """``value`` as n floats; anything malformed becomes NaN (held or zeroed downstream)."""
-    if type(value) is np.ndarray and value.shape == (n,) and value.dtype is _F64:
-        return value.tolist()
+def _vec3(value: object) -> FloatArray:
+    """``value`` as a C-contiguous float64 (3,) array; anything malformed becomes NaN (held
+    or zeroed downstream)."""
     try:
-        return np.asarray(value, dtype=float).reshape(n).tolist()
+        out = np.array(value, dtype=np.float64).reshape(3)
     except (TypeError, ValueError, OverflowError):
-        return [math.nan] * n
+        return np.full(3, math.nan)
+    return np.ascontiguousarray(out)
