@@ -74,6 +74,7 @@ from washout.cueing import (
     VELOCITY,
     TargetBuilder,
     compose_level,
+    new_target,
     soft_limit,
 )
 from washout.filters import (
@@ -470,8 +471,8 @@ class ClassicalWashout:
                                state.specific_force, state.angular_velocity, dt, out)
         self._t = t = self._t + dt
         if self._level:
-            target = PlatformTarget(t, out[_P], out[_RPY], out[_Q], out[_V], out[_W], out[_A],
-                                    out[_AL], _LIMITED[flags])
+            target = new_target(t, out[_P], out[_RPY], out[_Q], out[_V], out[_W], out[_A],
+                                out[_AL], _LIMITED[flags])
         else:
             target = self._builder.build(t, out[_P], out[_V], out[_A],
                                          tuple(out[_RPY].tolist()),
