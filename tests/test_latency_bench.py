@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from tools.latency_bench import BASES, latency_percentiles_us, match_packets, scenarios
 
@@ -63,6 +64,7 @@ def test_short_bench_run_gives_well_formed_json_with_consistent_counts(tmp_path:
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(proc.stdout)  # only JSON on stdout
     assert list(result)[:3] == ["scenarios", "floor_us", "baseline"]
+    assert result["config"]["rig_transport"] == "ipc"  # the default rig hop
     names = [s["name"] for s in result["scenarios"]]
     assert names == ["input1k-udp-fixed", "input1k-udp-wake", "input1k-zmq-wake"], names
     for sc in result["scenarios"]:
@@ -95,3 +97,12 @@ def test_short_bench_run_gives_well_formed_json_with_consistent_counts(tmp_path:
     assert base["tension_us"]["slsqp_p50"] > 0.0 and base["compute_ratio"] > 0.0
     assert (tmp_path / "latency_hist.png").stat().st_size > 1000
     assert json.loads((tmp_path / "latency_bench.json").read_text())["scenarios"]
+
+
+def test_rig_url_for_both_transports(tmp_path: Path) -> None:
+    from tools.latency_bench import rig_url_for
+
+    assert rig_url_for("ipc", tmp_path, "x") == f"zmq+pub://ipc://{tmp_path.resolve()}/x.rig"
+    assert rig_url_for("tcp", tmp_path, "x").startswith("zmq+pub://127.0.0.1:")
+    with pytest.raises(ValueError, match="rig-transport"):
+        rig_url_for("udp", tmp_path, "x")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 import zmq
 
 from bridge.rigs import open_rig
@@ -160,3 +161,35 @@ def test_zmq_rig_stamps_every_setpoint_with_the_noted_input() -> None:
     assert len(stamps) == 3
     for s in stamps:
         assert s.valid and s.seq == 77 and s.t_recv == 12.5 and np.isnan(s.t_sent)
+
+
+def test_zmq_rig_over_ipc_sends_what_pack_setpoint_packs(tmp_path) -> None:
+    """``zmq+pub://ipc:///PATH``: the same messages over a Unix-domain socket; the reused
+    send buffer gives every message its own values (byte-equal to pack_setpoint)."""
+    ctx = zmq.Context.instance()
+    url = f"zmq+pub://ipc://{tmp_path}/rig.sock"
+    rig = open_rig(url)
+    controller = ctx.socket(zmq.SUB)
+    controller.setsockopt(zmq.SUBSCRIBE, b"")
+    controller.setsockopt(zmq.LINGER, 0)
+    controller.connect(url.removeprefix("zmq+pub://"))
+    rig.note_input(5, 1.5, 1.25)
+    got: list[bytes] = []
+    deadline = time.monotonic() + 3.0
+    k = 0
+    while len(got) < 3 and time.monotonic() < deadline:
+        sp = CableSetpoint(0.5 + k, np.full(8, 3.0 + k), np.zeros(8), np.full(8, 300.0),
+                           np.arange(8.0), True, "qp")
+        rig.send(sp)
+        k += 1
+        if controller.poll(10):
+            got.append(controller.recv())
+    rig.close()
+    controller.close()
+    assert len(got) == 3
+    for data in got:
+        seq, sp, stamp = unpack_setpoint_stamped(data)
+        assert data == pack_setpoint(sp, seq, stamp=stamp)
+        assert np.all(sp.lengths == 3.0 + (sp.t - 0.5)) and stamp.seq == 5
+    with pytest.raises(ValueError, match="ipc"):
+        open_rig("zmq+pub://ipc://")

@@ -70,6 +70,11 @@ from tools.ports import free_tcp_port, free_udp_port
 ROOT = Path(__file__).resolve().parents[1]
 MODES = ("fixed", "wake")
 START_TIMEOUT_S = 60.0
+RIG_TRANSPORTS = ("tcp", "ipc")
+DEFAULT_RIG_TRANSPORT = "ipc"
+"""The rig hop (bridge -> rig probe) runs over a Unix-domain socket by default: the same
+ZeroMQ PUB/SUB messages as over TCP, measured ~10-15 us faster per hop on loopback
+(``--rig-transport tcp`` for the TCP endpoint a rig on another machine needs)."""
 
 
 class BenchError(RuntimeError):
@@ -235,17 +240,27 @@ def live_has_option(option: str) -> bool:
     return False
 
 
+def rig_url_for(transport: str, workdir: Path, name: str) -> str:
+    """The bridge's ``--rig`` URL: ``zmq+pub://127.0.0.1:PORT`` (``tcp``) or
+    ``zmq+pub://ipc:///WORKDIR/NAME.rig`` (``ipc``, a Unix-domain socket)."""
+    if transport == "tcp":
+        return f"zmq+pub://127.0.0.1:{free_tcp_port()}"
+    if transport == "ipc":
+        return f"zmq+pub://ipc://{workdir.resolve() / name}.rig"
+    raise ValueError(f"--rig-transport must be one of {', '.join(RIG_TRANSPORTS)}, "
+                     f"got {transport!r}")
+
+
 def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrms8",
                  progress: Callable[[str], None] | None = None,
-                 wake_min_spacing: float = 0.25, rt_priority: int | None = None
-                 ) -> dict[str, Any]:
+                 wake_min_spacing: float = 0.25, rt_priority: int | None = None,
+                 rig_transport: str = DEFAULT_RIG_TRANSPORT) -> dict[str, Any]:
     """One scenario: start rig probe, bridge and sender; return its result row.
     ``rt_priority`` runs the bridge and the rig probe (the rig side; not the game) under
-    SCHED_FIFO at that priority."""
+    SCHED_FIFO at that priority; ``rig_transport`` is the rig hop's (:func:`rig_url_for`)."""
     say = progress or (lambda text: None)
-    in_port, rig_port = (free_udp_port() if sc.transport == "udp" else free_tcp_port(),
-                         free_tcp_port())
-    rig_url = f"zmq+pub://127.0.0.1:{rig_port}"
+    in_port = free_udp_port() if sc.transport == "udp" else free_tcp_port()
+    rig_url = rig_url_for(rig_transport, workdir, sc.name)
     listen = f"udp://127.0.0.1:{in_port}" if sc.transport == "udp" else \
         f"zmq+pull://127.0.0.1:{in_port}?bind=1"
     to = f"udp://127.0.0.1:{in_port}" if sc.transport == "udp" else \
@@ -427,6 +442,10 @@ def format_table(result: dict[str, Any]) -> str:
     if f50:
         lines.append(f"floor: bare UDP echo round trip on loopback p50 {f50:.0f} us, "
                      f"p99 {floor['p99']:.0f} us")
+    transport = (result.get("config") or {}).get("rig_transport")
+    if transport:
+        lines.append(f"rig hop: ZeroMQ PUB -> SUB over {transport}"
+                     + (" (a Unix-domain socket)" if transport == "ipc" else " (loopback)"))
     b = result.get("baseline")
     if b:
         lines.append(f"baseline (SLSQP tensions): compute p50 {b['baseline_compute_us']['p50']:.0f}"
@@ -488,13 +507,16 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
               modes: Sequence[str] = MODES, robot: str = "vrms8", out_dir: Path | None = None,
               plot: Path | None = None, floor: bool = True, baseline: bool = True,
               progress: Callable[[str], None] | None = None,
-              wake_min_spacing: float = 0.25, rt_priority: int | None = None
-              ) -> dict[str, Any]:
+              wake_min_spacing: float = 0.25, rt_priority: int | None = None,
+              rig_transport: str = DEFAULT_RIG_TRANSPORT) -> dict[str, Any]:
     """The whole benchmark; returns the JSON-ready result (module docstring)."""
     if not (0.5 <= duration <= 600.0):
         raise ValueError(f"--duration must be within 0.5-600 s per scenario, got {duration}")
     plan = scenarios(bases, modes)
     realtime_prefix(rt_priority)  # refuse a bad priority before anything starts
+    if rig_transport not in RIG_TRANSPORTS:
+        raise ValueError(f"--rig-transport must be one of {', '.join(RIG_TRANSPORTS)}, "
+                         f"got {rig_transport!r}")
     load_start = os.getloadavg()[0]  # a shared machine: say how busy it was
     say = progress or (lambda text: None)
     rows: list[dict[str, Any]] = []
@@ -508,7 +530,7 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
                 continue
             rows.append(run_scenario(sc, duration, Path(tmp), robot,
                                      lambda text, i=i: say(f"[{i}/{len(plan)}] {text}"),
-                                     wake_min_spacing, rt_priority))
+                                     wake_min_spacing, rt_priority, rig_transport))
         if floor:
             say("floor: bare UDP echo on loopback")
             result["floor_us"] = measure_floor(1000 if duration < 5.0 else 3000)
@@ -541,6 +563,7 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
         "duration_s": duration, "robot": robot, "modes": list(modes),
         "wake_min_spacing_periods": wake_min_spacing,
         "bridge_scheduling": "other" if rt_priority is None else f"SCHED_FIFO {rt_priority}",
+        "rig_transport": rig_transport,
         "load_average_1min": {"start": load_start, "end": os.getloadavg()[0]},
         "cpus": os.cpu_count(),
         "clock": "time.monotonic (CLOCK_MONOTONIC, shared by all processes of a Linux host)",
@@ -582,6 +605,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run the bridge and the rig probe under chrt -f (SCHED_FIFO), as "
                         "on a rig PC; "
                         "default: normal scheduling")
+    parser.add_argument("--rig-transport", choices=RIG_TRANSPORTS, default=DEFAULT_RIG_TRANSPORT,
+                        help="the rig hop's ZeroMQ endpoint: ipc (a Unix-domain socket, the "
+                        "faster on one machine; default) or tcp (loopback TCP)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -600,7 +626,8 @@ def run_from_args(args: argparse.Namespace) -> int:
         result = run_bench(args.duration, bases, modes, args.robot, Path(args.out),
                            Path(args.plot) if args.plot else None, not args.no_floor,
                            not args.no_baseline, progress, args.wake_min_spacing,
-                           args.rt_priority)
+                           args.rt_priority, getattr(args, "rig_transport",
+                                                     DEFAULT_RIG_TRANSPORT))
     except (BenchError, subprocess.TimeoutExpired) as exc:
         if progress is not None:
             sys.stderr.write("\n")

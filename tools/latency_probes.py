@@ -138,13 +138,17 @@ def run_rig(url: str, log: str, max_seconds: float = 600.0) -> int:
 
     from bridge.rigs.zmq_pub import RigProtocolError, peek_input, unpack_setpoint
 
-    _, host, port = _host_port(url, ("zmq+pub", "tcp"))
+    if url.startswith("zmq+pub://ipc://"):  # a Unix-domain socket (docs/rig_protocol.md)
+        endpoint = url.removeprefix("zmq+pub://")
+    else:
+        _, host, port = _host_port(url, ("zmq+pub", "tcp"))
+        endpoint = f"tcp://{host}:{port}"
     ctx = zmq.Context.instance()
     sub = ctx.socket(zmq.SUB)
     sub.setsockopt(zmq.SUBSCRIBE, b"")
     sub.setsockopt(zmq.LINGER, 0)
     sub.setsockopt(zmq.RCVHWM, 100_000)
-    sub.connect(f"tcp://{host}:{port}")
+    sub.connect(endpoint)
     stop: list[int] = []
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
@@ -240,7 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, required=True, help="s")
     p.add_argument("--log", required=True, help=".npz file")
     p = sub.add_parser("rig")
-    p.add_argument("--connect", required=True, help="zmq+pub://HOST:PORT of the bridge")
+    p.add_argument("--connect", required=True,
+                   help="zmq+pub://HOST:PORT or zmq+pub://ipc:///PATH of the bridge")
     p.add_argument("--log", required=True, help=".npz file")
     p = sub.add_parser("echo")
     p.add_argument("--port", type=int, default=0)

@@ -183,9 +183,18 @@ def unpack_rigstate(data: bytes) -> RigState:
 
 
 def _endpoint(url: str, scheme: str) -> str:
+    """The ZeroMQ endpoint of ``SCHEME://HOST:PORT`` (TCP) or ``SCHEME://ipc:///PATH`` (a
+    Unix-domain socket: the same messages without the TCP stack, ~10-15 us less per hop
+    on loopback; same machine only)."""
+    rest = url.removeprefix(f"{scheme}://")
+    if rest != url and rest.startswith("ipc://"):
+        if len(rest) <= len("ipc://"):
+            raise ValueError(f"rig URL {url!r}: the ipc endpoint needs a path")
+        return rest
     parsed = urlparse(url)
     if parsed.scheme != scheme or not parsed.hostname or parsed.port is None:
-        raise ValueError(f"rig URL must look like {scheme}://HOST:PORT, got {url!r}")
+        raise ValueError(f"rig URL must look like {scheme}://HOST:PORT or "
+                         f"{scheme}://ipc:///PATH, got {url!r}")
     return f"tcp://{parsed.hostname}:{parsed.port}"
 
 
@@ -195,9 +204,11 @@ class ZmqPubRig:
     Parameters
     ----------
     url : str
-        ``zmq+pub://HOST:PORT`` to bind (the controller connects a SUB to it).
+        ``zmq+pub://HOST:PORT`` to bind (the controller connects a SUB to it), or
+        ``zmq+pub://ipc:///PATH`` for a Unix-domain socket on the same machine.
     feedback_url : str, optional
-        ``zmq+sub://HOST:PORT`` where the controller publishes RigState (connected).
+        ``zmq+sub://HOST:PORT`` (or ``zmq+sub://ipc:///PATH``) where the controller
+        publishes RigState (connected).
     context : zmq.Context, optional
     """
 
