@@ -232,7 +232,7 @@ _F64 = np.dtype(np.float64)
 def _vector(value: object) -> FloatArray:
     """``value`` as the kernel's array type (C-contiguous, writable float64; itself when it
     is one: numba's dispatcher is ~10 us slower for a read-only array)."""
-    if type(value) is np.ndarray and value.dtype is _F64:
+    if type(value) is np.ndarray and (value.dtype is _F64 or value.dtype == _F64):
         flags = value.flags
         if flags.c_contiguous and flags.writeable:
             return value

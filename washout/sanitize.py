@@ -188,7 +188,8 @@ _NO_VALUE = np.full(3, math.nan)
 def _as3(value: object) -> FloatArray:
     """``value`` as a float64 (3,) array (itself when it is one: the common case); NaNs
     when it cannot be read as 3 numbers (the kernel then holds the last good values)."""
-    if type(value) is np.ndarray and value.shape == (3,) and value.dtype is _F64:
+    if type(value) is np.ndarray and value.shape == (3,) and (
+            value.dtype is _F64 or value.dtype == _F64):  # numba's arrays: an equal dtype
         flags = value.flags
         if flags.c_contiguous and flags.writeable:  # the kernel's compiled array type
             return value

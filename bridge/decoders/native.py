@@ -131,8 +131,8 @@ _OUT_SIZE = 31
 
 
 @kernel
-def _decode_kernel(values: NDArray[np.float32], flags: int) -> FloatArray:
-    """The 16 float32 values of a packet -> the output block of :data:`_OUT`.
+def _decode_kernel(values: NDArray[np.float32], flags: int, out: FloatArray) -> None:
+    """The 16 float32 values of a packet -> ``out``, the block of :data:`_OUT` (zeros).
 
     Status: 0 ok; ``-bit`` for the first block (:data:`_BLOCKS` order) whose flag is set
     and that holds a non-finite value; 1 for a non-unit quaternion (norm outside
@@ -141,7 +141,6 @@ def _decode_kernel(values: NDArray[np.float32], flags: int) -> FloatArray:
     angles roll = atan2(R21, R22), pitch = asin(-R20) (clamped to +-1), yaw = atan2(R10,
     R00); the speed is |v| of the velocity block (m/s).
     """
-    out = np.zeros(_OUT_SIZE)
     finite = True
     for i in range(16):
         x = np.float64(values[i])
@@ -155,14 +154,14 @@ def _decode_kernel(values: NDArray[np.float32], flags: int) -> FloatArray:
                 for i in range(lo, hi):
                     if not math.isfinite(out[i]):
                         out[_OUT + 14] = -bit
-                        return out
+                        return
     if flags & FLAG_ORIENTATION:
         qx, qy, qz, qw = out[3], out[4], out[5], out[6]
         norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         out[_OUT + 12] = norm
         if not 0.9 < norm < 1.1:
             out[_OUT + 14] = 1.0
-            return out
+            return
         x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
         r00, r10 = 1 - 2 * (y * y + z * z), 2 * (x * y + z * w)
         r20, r21, r22 = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
@@ -173,7 +172,6 @@ def _decode_kernel(values: NDArray[np.float32], flags: int) -> FloatArray:
         out[26] = math.asin(min(1.0, max(-1.0, -r20)))
         out[27] = math.atan2(r10, r00)
     out[_OUT + 13] = math.sqrt(out[7] * out[7] + out[8] * out[8] + out[9] * out[9])
-    return out
 
 
 class NativeDecoder:
@@ -186,7 +184,7 @@ class NativeDecoder:
 
     def __init__(self) -> None:
         self._prev: tuple[int, float, FloatArray | None, FloatArray | None] | None = None
-        _decode_kernel(np.zeros(16, dtype=_F4), FLAGS_ALL)  # compile (or load) it now
+        _decode_kernel(np.zeros(16, dtype=_F4), FLAGS_ALL, np.zeros(_OUT_SIZE))  # compile now
 
     def reset(self) -> None:
         """Forget the previous sample."""
@@ -220,7 +218,10 @@ class NativeDecoder:
         if not math.isfinite(stamp):
             raise DecodeError("native timestamp is not finite")
         # a writable copy: numba's dispatcher types a read-only array ~10 us slower
-        out = _decode_kernel(np.frombuffer(datagram, _F4, 16, _HEADER.size).copy(), flags)
+        # allocated here, not in the kernel: numpy's own float64 dtype object, which the
+        # later stages' type checks compare by identity
+        out = np.zeros(_OUT_SIZE)
+        _decode_kernel(np.frombuffer(datagram, _F4, 16, _HEADER.size).copy(), flags, out)
         status = out[_OUT + 14]
         if status < 0.0:
             raise DecodeError(f"native block 0x{int(-status):02x} has non-finite values")
