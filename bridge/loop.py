@@ -11,8 +11,10 @@ Once per tick (default 1 kHz, on the monotonic clock, independent of the game's 
 3. ``cdpr``: the CableSetpoint (IK, dynamics wrench, warm-started tensions, elastic
    compensation, motor angles);
 4. ``rig``: hand the setpoint to the rig driver, read its feedback;
-5. ``record``: hand the tick's objects to the recorder's queue (non-blocking; a null
-   recorder until the replay issue brings MCAP).
+5. ``record``: hand the tick's objects to the recorder's queue (non-blocking), the
+   tick's packet and VehicleState included: they are recorded after the send, with the
+   tick's time, so that steps 1-4 (packet -> setpoint, what the end-to-end latency
+   measures) do nothing else.
 
 Scheduling sleeps until ``spin_s`` before the deadline, then spins. A tick that starts
 late is counted in ``late_s``; one that ends after the next tick was due is a deadline
@@ -321,6 +323,15 @@ class RealTimeLoop:
     dt_quantum_s : float, optional
         Grid (s) the washout's time is snapped to; default period / 20 (rounded to 1 us)
         with ``wake_on_input``, 0 (no snapping) otherwise.
+    busy_poll_s : float
+        ``wake_on_input`` only: spin on non-blocking readiness checks for up to this long
+        (s) after each tick before blocking in ``select`` (0, the default: always block).
+        Spinning skips the scheduler's wake-up of a blocked process but holds a core.
+        Measured with ``cablesim bench`` (1 kHz UDP input, wake mode) on the shared
+        2-core box with the game and the rig probe running, spinning the whole period
+        cut the game -> bridge time by 16-20 us but the end-to-end p50 by only 6-15 us,
+        and left fewer packets matched (more superseded) and more deadline misses; so
+        it stays off unless a rig PC has a core to give.
     """
 
     def __init__(self, listener: PacketSource, decoder: Decoder, washout: Washout,
@@ -328,7 +339,10 @@ class RealTimeLoop:
                  recorder: Recorder | None = None, rate_hz: float = 1000.0,
                  spin_s: float = 2e-4, clock: Callable[[], float] = time.monotonic, *,
                  wake_on_input: bool = False, wake_min_spacing: float = 0.25,
-                 dt_quantum_s: float | None = None) -> None:
+                 dt_quantum_s: float | None = None, busy_poll_s: float = 0.0) -> None:
+        if not (math.isfinite(busy_poll_s) and 0.0 <= busy_poll_s <= 1.0):
+            raise ValueError(f"busy_poll_s must be within 0-1 s, got {busy_poll_s}")
+        self.busy_poll_s = float(busy_poll_s)
         if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 20_000.0):
             raise ValueError(f"--rate must be within 1-20000 Hz, got {rate_hz}")
         self.listener = listener
@@ -601,17 +615,23 @@ class RealTimeLoop:
     def _wait_for_input(self, wait: Callable[[float], bool], next_t: float,
                         earliest: float) -> bool:
         """Until ``next_t``: True as soon as input waits and ``earliest`` has passed
-        (the tick starts at once), False at ``next_t`` (a timer tick). Blocks in
-        ``wait`` until ``spin_s`` before ``next_t``, then polls without blocking."""
+        (the tick starts at once), False at ``next_t`` (a timer tick). Spins on
+        ``wait(0)`` for the first ``busy_poll_s`` (if any), then blocks in ``wait`` until
+        ``spin_s`` before ``next_t``, then polls without blocking."""
         clock, spin_s = self.clock, self.spin_s
+        busy_until = clock() + self.busy_poll_s if self.busy_poll_s > 0.0 else -math.inf
         while True:
             now = clock()
             if now >= next_t:
                 return False
             if now < earliest:  # too soon after the last tick: input waits (superseded)
                 gap = min(earliest, next_t) - now
-                if gap > spin_s:
+                if gap > spin_s and now >= busy_until:
                     time.sleep(gap - spin_s)
+                continue
+            if now < busy_until:
+                if wait(0.0):
+                    return True
                 continue
             left = next_t - now
             if wait(left - spin_s if left > spin_s else 0.0):
