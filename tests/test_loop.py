@@ -299,3 +299,28 @@ def test_sanitizer_kernel_takes_any_vector_type_and_never_rewrites_an_output() -
             for key in ("specific_force", "angular_velocity", "rpy", "velocity"):
                 assert np.array_equal(getattr(got, key), getattr(ref, key)), (name, key)
     assert all(np.array_equal(out.specific_force, f) for out, f in kept)
+
+
+def test_busy_poll_window_wakes_on_input_and_is_checked(vrms8: Robot) -> None:
+    import socket
+
+    loop = build_loop(vrms8, "udp://127.0.0.1:0", "native", "none")
+    try:
+        with pytest.raises(ValueError, match="busy_poll_s"):
+            RealTimeLoop(loop.listener, loop.decoder, loop.washout, loop.setpoints,
+                         loop.rig, loop.supervisor, busy_poll_s=-1.0)
+        loop.enable_wake_on_input()
+        loop.busy_poll_s = 0.05
+        wait = loop._waiter
+        assert wait is not None
+        t0 = time.monotonic()
+        assert not loop._wait_for_input(wait, t0 + 0.02, t0)  # nothing: a timer tick
+        assert time.monotonic() - t0 >= 0.019
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.sendto(b"x" * 84, loop.listener.address)  # type: ignore[attr-defined]
+        sock.close()
+        t0 = time.monotonic()
+        assert loop._wait_for_input(wait, t0 + 1.0, t0)  # seen while spinning
+        assert time.monotonic() - t0 < 0.5
+    finally:
+        loop.listener.close()
