@@ -234,6 +234,7 @@ class Gate:
         self._A = self.W[LENGTHS + m:LENGTHS + 7 * m].reshape(6, m)
         self._block = self.W[LENGTHS:LENGTHS + 11 * m].reshape(11, m)
         self._prev = self.W[self._prev_o:self._prev_o + m]
+        self._residual = self.W[self._res_o:self._res_o + 1]
         self._state = self.W[:18]
         self.kinematics_s = 0.0
         self.tensions_s = 0.0
@@ -264,14 +265,14 @@ class Gate:
         views of one copy of W's result block)."""
         share = self.kinematics_share
         self.kinematics_s += share * elapsed
-        self.tensions_s += (1.0 - share) * elapsed
+        self.tensions_s += elapsed - share * elapsed
         self.checked = self._feasible = True
         block = self._block.copy()
         block.setflags(write=False)
         result = self._result = (
             geometry_from(block, self._exits, self._wrap),
-            TensionSolution(block[10], True, FEASIBLE, self.W[self._res_o].item(), "qp",
-                            elapsed, None))
+            TensionSolution(block[10], True, FEASIBLE, float(self._residual[0]), "qp", elapsed,
+                            None))
         return result
 
     def status_result(self, status: int, elapsed: float) -> bool:

@@ -385,3 +385,23 @@ def test_yaw_unwrap() -> None:
         out, _ = san.clean(state(k * 0.01, rpy=(0.0, 0.0, y)), k * 0.01)
         out_yaw.append(out.rpy[2])
     assert np.allclose(out_yaw, yaws)
+
+
+def test_read_only_and_strided_input_arrays_give_the_same_output() -> None:
+    """Arrays the compiled tick was not built for (read-only, strided views) are copied,
+    never compiled for in a tick; the output is the one of ordinary arrays."""
+    plain, odd = SafetyLimiter(VRMS8), SafetyLimiter(VRMS8)
+    for k in range(50):
+        pose = [0.2 * math.sin(0.05 * k), 0.0, 1.0, 0.1 * math.sin(0.03 * k), 0.0, 0.0]
+        vel = [0.1, 0.0, 0.0, 0.0, 0.05, 0.0]
+        a = plain.apply(target(pose, vel), 1e-3)
+        tgt = target(pose, vel)
+        tgt.position.setflags(write=False)
+        object.__setattr__(tgt, "velocity", np.repeat(tgt.velocity, 2)[::2])  # strided
+        b = odd.apply(tgt, 1e-3)
+        assert a.limited == b.limited
+        np.testing.assert_array_equal(a.pose, b.pose)
+        np.testing.assert_array_equal(a.velocity, b.velocity)
+        np.testing.assert_array_equal(a.angular_acceleration, b.angular_acceleration)
+    assert plain.last_gate is not None and odd.last_gate is not None
+    np.testing.assert_array_equal(plain.last_gate[1].tensions, odd.last_gate[1].tensions)

@@ -43,15 +43,16 @@ deceleration included.
 Compiled path (issue 6): the per-tick maths are :mod:`cdpr.jit` kernels on float64 state
 vectors owned by the limiter (``S``: the tracker state ``[x, r, r_dot]`` of 18, the held
 raw pose, the references, the candidate, the jerk paths; ``P``: the per-axis box and
-limits). A common tick is two kernel calls: :func:`_advance` (input sanitation, the
-saturation, the six trackers over all sub-steps) and :func:`_gate_commit` (the gate
-:func:`cdpr.gate.gate`: IK, wrench and tension projection of the candidate, and on success
-the hard clamp and the output vector). The brake, back-off and fallback paths stay Python
-calling the same kernels. Stage times: ``kinematics_s`` (IK + wrench) and ``tensions_s``
-(tension solve) split the one timed compiled gate call by a fixed ratio measured when the
-limiter is built (:attr:`cdpr.gate.Gate.kinematics_share`); the slow tension path after a
-failed projection is timed itself. Robots without the compiled gate (pulleys, dof != 6, a
-method other than "qp") time each part as before.
+limits). A common tick is one kernel call, :func:`_tick`: :func:`_advance` (input
+sanitation, the saturation, the six trackers over all sub-steps), the gate
+:func:`cdpr.gate.gate` (IK, wrench and tension projection of the candidate) and on success
+:func:`_commit` (the hard clamp and the output vector). The brake, back-off and fallback
+paths stay Python calling the same kernels. Stage times: ``kinematics_s`` (IK + wrench)
+and ``tensions_s`` (tension solve) are fixed shares of the one timed compiled call,
+measured when the limiter is built: the gate's share of :func:`_tick` (``_gate_share``),
+split by :attr:`cdpr.gate.Gate.kinematics_share`; the slow tension path after a failed
+projection is timed itself. Robots without the compiled gate (pulleys, dof != 6, a method
+other than "qp") time each part as before.
 """
 
 from __future__ import annotations
@@ -545,14 +546,19 @@ def _commit(P: FloatArray, S: FloatArray, src: int, W: FloatArray, out: FloatArr
 
 
 @kernel
-def _gate_commit(P: FloatArray, S: FloatArray, G: FloatArray, W: FloatArray,
-                 out: FloatArray) -> int:
-    """:func:`cdpr.gate.gate` of the candidate; when feasible, :func:`_commit` it.
-    Returns ``status + 2`` in the low two bits, the commit's flags above them."""
+def _tick(P: FloatArray, S: FloatArray, G: FloatArray, W: FloatArray, out: FloatArray,
+          position: FloatArray, rpy: FloatArray, velocity: FloatArray,
+          angular_velocity: FloatArray, acceleration: FloatArray,
+          angular_acceleration: FloatArray, n_sub: int, h: float) -> int:
+    """The common tick in one call: :func:`_advance`, :func:`cdpr.gate.gate` of the
+    candidate and, when it is feasible, :func:`_commit` of it. Returns the flags in the
+    low 16 bits and ``status + 2`` of the gate above them."""
+    flags = _advance(P, S, position, rpy, velocity, angular_velocity, acceleration,
+                     angular_acceleration, n_sub, h)
     status = gate(G, S[_CAND:_CAND + 18], W)
-    if status != 1:
-        return status + 2
-    return 3 | _commit(P, S, _CAND, W, out) << 2
+    if status == 1:
+        flags |= _commit(P, S, _CAND, W, out)
+    return flags | (status + 2) << 16
 
 
 # --------------------------------------------------------------------------- the limiter
@@ -643,14 +649,19 @@ class SafetyLimiter:
         hi_t = np.asarray(robot.tension_max, dtype=float) - tension_margin
         self._gate = Gate(robot, lo_t, hi_t, method=feasibility_method)
         self.last_gate: tuple[CableGeometry, TensionSolution] | None = None
+        self.kinematics_s = 0.0  # the gate's IK + wrench time, s (module docstring)
+        self.tensions_s = 0.0  # the gate's tension-solve time, s
         self.hard_clamps = 0
         self.gate_checks = 0
         self._t = 0.0
+        self._copy_inputs = False  # the target's arrays are copied before the kernel call
         self._warm_up()
         self.reset()
 
     def _warm_up(self) -> None:
-        """Call every kernel once on throw-away copies (compile, or load the cache)."""
+        """Call every kernel once on throw-away copies (compile, or load the cache), then
+        stop :func:`_tick` and :func:`_advance` compiling for other argument types; measure
+        the gate's share of :func:`_tick` (the fastest of 50 calls each)."""
         P, S, W, out = self._P, self._S.copy(), self._gate.W.copy(), self._out.copy()
         S[_X0:_X0 + 6] = S[_HELD:_HELD + 6] = np.clip(self.robot.home_pose, self.lower,
                                                        self.upper)
@@ -660,9 +671,25 @@ class SafetyLimiter:
         _along(P, S, 1, DT_NOMINAL, 0.5 * DT_NOMINAL)
         _keeps_box(P, S)
         _commit(P, S, _CAND, W, out)
-        if self._gate.fast:
-            _gate_commit(P, S, self._gate.G, W, out)
         soft_saturate([0.0], [-1.0], [1.0], [0.5])
+        self._gate_share = 1.0
+        if self._gate.fast:
+            G, X = self._gate.G, S[_X0:_X0 + 18].copy()
+            t_tick = t_gate = math.inf
+            for _ in range(50):
+                S[_X0:_X0 + 18] = X
+                t0 = perf_counter()
+                _tick(P, S, G, W, out, z, z, z, z, z, z, 1, DT_NOMINAL)
+                t1 = perf_counter()
+                gate(G, X, W)
+                t2 = perf_counter()
+                t_tick, t_gate = min(t_tick, t1 - t0), min(t_gate, t2 - t1)
+            self._gate_share = min(max(t_gate / t_tick, 0.5), 1.0) if t_tick > 0.0 else 1.0
+        for k in (_tick, _advance):
+            # a tick never compiles: other array types (read-only, strided) raise TypeError
+            # and apply() passes copies instead
+            if getattr(k, "signatures", None):
+                k.disable_compile()
 
     # ----------------------------------------------------------------- state
 
@@ -682,24 +709,13 @@ class SafetyLimiter:
         self._t = 0.0
         self._gate.reset()
         self.start_admissible = self._admissible(self._X)
+        self.kinematics_s, self.tensions_s = self._gate.kinematics_s, self._gate.tensions_s
 
     @property
     def state(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The tracker's pose, rates and accelerations (per axis; rpy rates for rotation)."""
         S = self._S
         return S[0:6].copy(), S[6:12].copy(), S[12:18].copy()
-
-    @property
-    def kinematics_s(self) -> float:
-        """Time spent in the gate's IK + wrench, s, accumulated (on the compiled path a fixed
-        share of the one gate call, see the module docstring)."""
-        return self._gate.kinematics_s
-
-    @property
-    def tensions_s(self) -> float:
-        """Time spent in the gate's tension solves, s, accumulated (on the compiled path the
-        rest of the one gate call, plus the slow tension path when it runs)."""
-        return self._gate.tensions_s
 
     # ----------------------------------------------------------------- gate
 
@@ -741,33 +757,47 @@ class SafetyLimiter:
         except AttributeError:
             p, r, v, w, a, al = (getattr(target, n, None) for n in _FIELDS)
         nd = np.ndarray  # six float64 (3,) arrays go to the kernel as they are
-        if not (type(p) is nd and type(r) is nd and type(v) is nd and type(w) is nd
+        if self._copy_inputs or not (
+                type(p) is nd and type(r) is nd and type(v) is nd and type(w) is nd
                 and type(a) is nd and type(al) is nd
                 and p.dtype is r.dtype is v.dtype is w.dtype is a.dtype is al.dtype is _F64
                 and p.shape == r.shape == v.shape == w.shape == a.shape == al.shape == _SHAPE3):
             p, r, v, w, a, al = (_vec3(x) for x in (p, r, v, w, a, al))
         P, S, gate_, out = self._P, self._S, self._gate, self._out
-        flags |= _advance(P, S, p, r, v, w, a, al, n_sub, h)
         self.gate_checks += 1
         if gate_.fast:
             t0 = perf_counter()
-            code = _gate_commit(P, S, gate_.G, gate_.W, out)
-            elapsed = perf_counter() - t0
-            if code & 3 == 3:  # the common path: feasible, committed
-                flags |= code >> 2
+            try:
+                code = _tick(P, S, gate_.G, gate_.W, out, p, r, v, w, a, al, n_sub, h)
+            except TypeError:  # arrays the kernel was not built for (read-only, strided)
+                self._copy_inputs = True  # from now on (a failed dispatch costs ~1 ms)
+                p, r, v, w, a, al = (_vec3(x) for x in (p, r, v, w, a, al))
+                t0 = perf_counter()
+                code = _tick(P, S, gate_.G, gate_.W, out, p, r, v, w, a, al, n_sub, h)
+            elapsed = (perf_counter() - t0) * self._gate_share
+            flags |= code & 0xFFFF
+            status = (code >> 16) - 2
+            if status == 1:  # the common path: feasible, committed
                 if flags & _SAME:
                     self.last_gate = gate_.solved(elapsed)
                 else:
                     gate_.solved(elapsed)
                     self.last_gate = None
             else:
-                flags |= self._rare(gate_.status_result((code & 3) - 2, elapsed), n_sub, h)
+                flags |= self._rare(gate_.status_result(status, elapsed), n_sub, h)
                 self.last_gate = gate_.result() if flags & _SAME and gate_.checked else None
         else:
+            try:
+                flags |= _advance(P, S, p, r, v, w, a, al, n_sub, h)
+            except TypeError:  # arrays the kernel was not built for (read-only, strided)
+                self._copy_inputs = True
+                p, r, v, w, a, al = (_vec3(x) for x in (p, r, v, w, a, al))
+                flags |= _advance(P, S, p, r, v, w, a, al, n_sub, h)
             flags |= self._rare(gate_.check(self._views[_CAND]), n_sub, h)
             self.last_gate = gate_.result() if flags & _SAME and gate_.checked else None
         if flags & _CLAMP:
             self.hard_clamps += 1
+        self.kinematics_s, self.tensions_s = gate_.kinematics_s, gate_.tensions_s
 
         t = getattr(target, "t", None)
         if type(t) is not float:
