@@ -20,7 +20,7 @@ seed 000 Sec. 4.2, Eqs. (23)-(26) writes the same null-space parametrisation):
 * ``tau_p - target`` lies in ``range(A^T)``, orthogonal to ``null(A)``, so
   ``||tau - target||^2 = ||tau_p - target||^2 + ||lambda||^2``: the problem is the
   minimum-norm point of the convex polygon ``{lambda : lo - tau_p <= N lambda <= hi - tau_p}``
-  (2m half-planes, Gouttefarde's Eq. (8), seed 000 Eq. (26)).
+  (2m half-planes; the bounds of seed 000 Eq. (26)).
 * ``lambda = 0`` when it is inside (``lo <= tau_p <= hi``). Otherwise the polygon is built
   by clipping a square that contains it (side ``2 (R + 1)``, ``R = ||(max(|lo_i - tau_p,i|,
   |hi_i - tau_p,i|))_i|| >= ||lambda||`` on the polygon since ``N`` is orthonormal) by the
@@ -51,9 +51,10 @@ the round-off rule of :mod:`cdpr.tension.solution`):
 
 Timing (dev box, shared, structure matrices of vrms8 and hir8 at random workspace poses,
 median per call from Python, ``timeit``): 5.5 us when ``tau_p`` is inside the bounds, 6.1 us
-through the polygon, 5.8 us for an infeasible problem (of which ~4 us the QR and ~2.5 us
-the dispatch of six arrays), against 16.5 us for the bare ``daqp.solve`` call and 30-45 us
-for :meth:`cdpr.tension.qp.QpWorkspace.solve` on the same problems. Agreement with DAQP
+through the polygon, 5.8 us for an infeasible problem (of which ~4 us the QR and ~1.5 us
+the call with six arrays), against 16.5 us for the bare ``daqp.solve`` call and 30-45 us
+for :meth:`cdpr.tension.qp.QpWorkspace.solve` when it called DAQP (12 us now that it
+calls this kernel). Agreement with DAQP
 over 8000 random problems of both robots: same feasibility on every one, tensions within
 2e-11 N.
 """

@@ -298,10 +298,10 @@ class QpWorkspace:
         """:func:`qp_prepared` for a C-contiguous float64 ``A`` (n, m) and ``w`` (n floats or
         an ndarray), both finite.
 
-        For m = n + 2: one :func:`solve_kernel` call (~8 us with this wrapper). Otherwise,
-        DAQP's linear term ``-(tau_mid + c tau_prev) / (1 + c)`` is evaluated as
-        ``tau_prev (-c / (1 + c)) + (-tau_mid / (1 + c))`` (two calls; it differs from
-        :func:`qp_prepared`'s by round-off, ~1e-16 relative).
+        For m = n + 2: one :func:`solve_kernel` call (~12 us with this wrapper, 30 us
+        with DAQP). Otherwise, DAQP's linear term ``-(tau_mid + c tau_prev) / (1 + c)``
+        is evaluated as ``tau_prev (-c / (1 + c)) + (-tau_mid / (1 + c))`` (two calls; it
+        differs from :func:`qp_prepared`'s by round-off, ~1e-16 relative).
         """
         box = self.box
         t0 = perf_counter()
