@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -127,6 +128,7 @@ def _inputs_reference_raw(cue: ClassicalWashout, f: np.ndarray, w: np.ndarray,
                            - np.array([0.0, 0.0, GRAVITY]), w])
 
 
+@pytest.mark.skipif(numba.config.DISABLE_JIT, reason="NUMBA_DISABLE_JIT: nothing compiles")
 def test_no_live_step_compiles(vrms8: Robot) -> None:
     """The constructor compiled (or loaded) every kernel the step uses: the first steps,
     at new and repeated dts, add no signature."""
@@ -195,3 +197,22 @@ def test_soft_limit_kernel_matches_tanh() -> None:
     assert acted == [False, False, True]
     with pytest.raises(ValueError):
         lim([1.0, 2.0])
+
+
+def test_use_buffer_moves_the_state_and_refuses_a_wrong_buffer() -> None:
+    """A filter whose buffer lives in a larger array steps exactly as its twin."""
+    filt = classical.translational_filter(2.0, 1.0, 0.5, 0.02)
+    twin = _same_filter(filt)
+    filt.step([0.3], 1e-3)
+    twin.step([0.3], 1e-3)
+    big = np.zeros(10 + filt._buf.size)
+    filt.use_buffer(big[10:].reshape(filt._buf.shape))
+    assert np.shares_memory(filt._z, big)
+    for k in range(50):
+        u, dt = [math.sin(0.1 * k)], (1e-3, 4e-4)[k % 2]
+        np.testing.assert_array_equal(filt.step(u, dt), twin.step(u, dt))
+    np.testing.assert_array_equal(big[10:], twin._buf.ravel())
+    with pytest.raises(ValueError):
+        filt.use_buffer(np.zeros((2, filt._buf.shape[1] + 1)))
+    with pytest.raises(ValueError):
+        filt.use_buffer(np.zeros((filt._buf.shape[1], 2)).T)

@@ -289,20 +289,20 @@ def track_tilt(work: FloatArray, dt: float, s_roll: float, ds_roll: float, s_pit
 
 
 @kernel
-def classical_step(m_deriv: FloatArray, b_deriv: FloatArray, m_lin: FloatArray,
-                   b_lin: FloatArray, work: FloatArray, f: FloatArray, w: FloatArray,
-                   dt: float, out: FloatArray) -> int:
-    """One step of the classical washout (module notes, steps 1-6), filters in place.
+def classical_step(m_deriv: FloatArray, m_lin: FloatArray, state: FloatArray, f: FloatArray,
+                   w: FloatArray, dt: float, out: FloatArray) -> int:
+    """One step of the classical washout (module notes, steps 1-6), state in place.
 
     Parameters
     ----------
-    m_deriv, b_deriv : ndarray
-        Step matrix M(dt) (:meth:`LtiFilter.step_matrix`) and buffer of the derivative
-        filter ``s / (tau_d s + 1)`` (3 inputs, 3 outputs).
-    m_lin, b_lin : ndarray
-        The same of the 22-output linear model (6 inputs).
-    work : ndarray
-        The washout's kernel array (parameters; the tilt tracker's state, updated).
+    m_deriv, m_lin : ndarray
+        Step matrices M(dt) (:meth:`LtiFilter.step_matrix`) of the derivative filter
+        ``s / (tau_d s + 1)`` (3 inputs, 3 outputs) and of the 22-output linear model (6
+        inputs).
+    state : ndarray
+        The washout's state array: the kernel array (parameters; the tilt tracker's state,
+        updated), then the two filters' buffers (:meth:`LtiFilter.use_buffer`, rows of
+        ``len(M)`` each).
     f, w : ndarray, shape (3,)
         Specific force (m/s^2) and angular velocity (rad/s), body frame.
     dt : float
@@ -316,6 +316,11 @@ def classical_step(m_deriv: FloatArray, b_deriv: FloatArray, m_lin: FloatArray,
     int
         Bits of the limits that acted, in the order of ``_LIMIT_NAMES``.
     """
+    work = state[:_WORK_SIZE]
+    size_d, size_l = m_deriv.shape[0], m_lin.shape[0]
+    b_deriv = state[_WORK_SIZE:_WORK_SIZE + 2 * size_d].reshape((2, size_d))
+    b_lin = state[_WORK_SIZE + 2 * size_d:_WORK_SIZE + 2 * (size_d + size_l)].reshape(
+        (2, size_l))
     n_deriv = m_deriv.shape[1] - 6  # states; then u[k] (3), u[k+1] (3), y (3)
     for i in range(3):
         b_deriv[0, n_deriv + 3 + i] = w[i]
@@ -360,8 +365,9 @@ class ClassicalWashout:
     Notes
     -----
     A step is one call of the compiled :func:`classical_step` with the two filters' step
-    matrices for its dt (their LRU caches) and buffers and one parameter/state array; the
-    target's fields are views of one fresh array per step.
+    matrices for its dt (their LRU caches) and one array of parameters and state (the
+    filters' buffers are rows of it); the target's fields are views of one fresh array per
+    step.
     """
 
     name = "classical"
@@ -389,7 +395,9 @@ class ClassicalWashout:
         self._tilt_states = slice(n_trans, n_trans + n_tilt)
         scale = [float(k) for k in (*tr.scale, *ro.scale)]
         limit = [float(L) for L in (*tr.limit, *ro.limit)]
-        work = np.zeros(_WORK_SIZE)
+        size_d, size_l = self._deriv._buf.shape[1], self._lin._buf.shape[1]
+        state = np.zeros(_WORK_SIZE + 2 * (size_d + size_l))  # classical_step's state
+        work = state[:_WORK_SIZE]
         work[_R:_R + 3] = [float(c) for c in h.offset]
         work[_LIMIT:_LIMIT + 18] = scale + limit + [SOFT_LIMIT_KNEE * L for L in limit]
         work[_TILT_ON] = 1.0 if ti.enabled else 0.0
@@ -404,12 +412,13 @@ class ClassicalWashout:
         work[_G] = GRAVITY
         if self._level:
             work[_HOME:_HOME + 3] = self._builder.home_position
+        self._deriv.use_buffer(state[_WORK_SIZE:_WORK_SIZE + 2 * size_d].reshape(2, size_d))
+        self._lin.use_buffer(state[_WORK_SIZE + 2 * size_d:].reshape(2, size_l))
+        self._state = state
         self._work = work
         self._tracker = work[_TRACKER:]  # the tilt tracker's state (a view)
-        self._buf_deriv = self._deriv._buf
-        self._buf_lin = self._lin._buf
         self._key = 0  # the dt key (filters.DT_RESOLUTION) of the last step's matrices
-        self._matrices: tuple[FloatArray, FloatArray] = (self._buf_deriv, self._buf_lin)
+        self._matrices: tuple[FloatArray, FloatArray] = (state, state)
         self._warm_up()
         self.reset()
 
@@ -419,11 +428,10 @@ class ClassicalWashout:
             size = filt._buf.shape[1]
             return np.zeros((size, size - filt.n_outputs), order="F")
 
-        work = self._work.copy()
+        state = self._state.copy()
         zero = np.zeros(3)
-        head_inputs(work, zero, zero, zero, np.empty(6))
-        classical_step(matrix(self._deriv), np.zeros_like(self._buf_deriv),
-                       matrix(self._lin), np.zeros_like(self._buf_lin), work, zero.copy(),
+        head_inputs(state[:_WORK_SIZE], zero, zero, zero, np.empty(6))
+        classical_step(matrix(self._deriv), matrix(self._lin), state, zero.copy(),
                        zero.copy(), 1e-3, np.empty(TARGET_SIZE))
 
     def reset(self) -> None:
@@ -467,8 +475,8 @@ class ClassicalWashout:
             self._key = key
         m_deriv, m_lin = self._matrices
         out = np.empty(TARGET_SIZE)
-        flags = classical_step(m_deriv, self._buf_deriv, m_lin, self._buf_lin, self._work,
-                               state.specific_force, state.angular_velocity, dt, out)
+        flags = classical_step(m_deriv, m_lin, self._state, state.specific_force,
+                               state.angular_velocity, dt, out)
         self._t = t = self._t + dt
         if self._level:
             target = new_target(t, out[_P], out[_RPY], out[_Q], out[_V], out[_W], out[_A],

@@ -138,14 +138,33 @@ class LtiFilter:
         self.n_states, self.n_inputs, self.n_outputs = n, m, p
         # row 0 [x; u[k]; u[k+1]; y], row 1 scratch: a step writes u[k+1] into row 0 and
         # :func:`foh_step` takes [x[k+1]; u[k+1]; 0; y[k+1]] = M z back into row 0
-        self._buf = np.zeros((2, n + 2 * m + p))
-        self._z = self._buf[0, :n + 2 * m]  # [x; u[k]; u[k+1]], always this view
-        self._u_next = self._buf[0, n + m:n + 2 * m]
-        self._y = self._buf[0, n + 2 * m:]
+        self._set_buffer(np.zeros((2, n + 2 * m + p)))
         foh_step(np.zeros((n + 2 * m + p, n + 2 * m), order="F"), np.zeros((2, n + 2 * m + p)))
         self._cache: dict[int, FloatArray] = {}
         self._last_key: int | None = None  # the most recently used cache key
         self._powers: list[FloatArray] = []  # expm(X 2^j us), j = 0, 1, ...
+
+    def _set_buffer(self, buf: FloatArray) -> None:
+        n, m = self.n_states, self.n_inputs
+        self._buf = buf
+        self._z = buf[0, :n + 2 * m]  # [x; u[k]; u[k+1]], this view until use_buffer
+        self._u_next = buf[0, n + m:n + 2 * m]
+        self._y = buf[0, n + 2 * m:]
+
+    def use_buffer(self, buf: FloatArray) -> None:
+        """Keep the state in ``buf`` from now on (contents copied over), e.g. rows of a
+        larger array that a kernel gets as one argument together with other state.
+
+        Parameters
+        ----------
+        buf : ndarray, shape (2, n + 2 m + p), float64, C order
+            Row 0 ``[x; u[k]; u[k+1]; y]``, row 1 scratch (:func:`foh_step`).
+        """
+        if buf.shape != self._buf.shape or buf.dtype != np.float64 \
+                or not buf.flags.c_contiguous:
+            raise ValueError(f"need a C-ordered float64 array of shape {self._buf.shape}")
+        buf[...] = self._buf
+        self._set_buffer(buf)
 
     # ----------------------------------------------------------------- construction
 
