@@ -120,9 +120,10 @@ class LtiFilter:
     Notes
     -----
     Per step: write u[k+1] into the preallocated vector ``z = [x; u[k]; u[k+1]]`` and take
-    ``[x[k+1]; u[k+1]; 0; y[k+1]] = M(dt) z`` into the other of two buffers (whose head is
-    the next step's z) with ``M = [[Phi, Gamma0, Gamma1], [0, 0, I], [0, 0, 0],
-    [C Phi, C Gamma0, C Gamma1 + D]]`` (see the module notes).
+    ``[x[k+1]; u[k+1]; 0; y[k+1]] = M(dt) z`` back into the same buffer (whose head is the
+    next step's z; :func:`foh_step`, through a scratch row) with
+    ``M = [[Phi, Gamma0, Gamma1], [0, 0, I], [0, 0, 0], [C Phi, C Gamma0, C Gamma1 + D]]``
+    (see the module notes), stored in Fortran order.
     """
 
     def __init__(self, A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike) -> None:
