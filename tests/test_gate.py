@@ -10,9 +10,9 @@ import qpsolvers
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cdpr.dynamics import required_wrench
+from cdpr.dynamics import coriolis_wrench, gravity_wrench, required_wrench, spatial_inertia
 from cdpr.gate import ALPHA, LENGTHS, OMEGA, ROT, WRENCH, Gate, gate, problem, work_layout
-from cdpr.kinematics import inverse_kinematics_rotation
+from cdpr.kinematics import inverse_kinematics_rotation, straight_cables, structure_matrix
 from cdpr.robot import load
 from cdpr.rotation import angular_rates_from_rpy_rates, matrix_from_rpy
 from cdpr.tension.solution import residual_tolerance
@@ -60,9 +60,20 @@ def test_gate_problem_is_the_reference_ik_and_wrench(case) -> None:
     np.testing.assert_allclose(block[0], ref.lengths, rtol=0, atol=1e-12)
     np.testing.assert_allclose(block[1:7], ref.structure_matrix, rtol=0, atol=1e-12)
     np.testing.assert_allclose(block[7:10].T, ref.arms, rtol=0, atol=1e-12)
+    # the batch (numpy) IK of the same pose, an independent path
+    lengths_b, unit_b = straight_cables(robot.anchors, X[:3] + ref.arms)
+    np.testing.assert_allclose(block[0], lengths_b, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(block[1:7], structure_matrix(unit_b, ref.arms), rtol=0,
+                               atol=1e-12)
     w_ref = required_wrench(robot, R, X[12:15], omega, alpha)
-    np.testing.assert_allclose(W[WRENCH:WRENCH + 6], w_ref, rtol=1e-12,
-                               atol=1e-12 * max(1.0, float(np.abs(w_ref).max())))
+    scale = max(1.0, float(np.abs(w_ref).max()))
+    np.testing.assert_allclose(W[WRENCH:WRENCH + 6], w_ref, rtol=1e-12, atol=1e-12 * scale)
+    # and the matrix form of seed 001 paper 3 Eqs. (11)-(16): H [a; alpha] + C xd - w_g
+    c, inertia = R @ robot.com, R @ robot.inertia @ R.T
+    w_matrix = (spatial_inertia(robot.mass, c, inertia) @ np.concatenate([X[12:15], alpha])
+                + coriolis_wrench(robot.mass, c, inertia, omega)
+                - gravity_wrench(robot.mass, c, robot.gravity))
+    np.testing.assert_allclose(W[WRENCH:WRENCH + 6], w_matrix, rtol=1e-12, atol=1e-12 * scale)
 
 
 def _daqp(A: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
