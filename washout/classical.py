@@ -203,6 +203,16 @@ def head_inputs(work: FloatArray, f: FloatArray, w: FloatArray, wd: FloatArray,
 
 
 @kernel
+def _clip(x: float, limit: float) -> tuple[float, bool]:
+    """x clipped to [-limit, limit], and whether it was outside (NaN passes, not outside)."""
+    if x > limit:
+        return limit, True
+    if x < -limit:
+        return -limit, True
+    return x, False
+
+
+@kernel
 def track_tilt(work: FloatArray, dt: float, s_roll: float, ds_roll: float, s_pitch: float,
                ds_pitch: float) -> int:
     """Move the tilt angles towards ``asin(s)`` under rate and acceleration limits.
@@ -263,24 +273,13 @@ def track_tilt(work: FloatArray, dt: float, s_roll: float, ds_roll: float, s_pit
             if mag * mag > b2 * ae:  # min(k |e|, sqrt(2 b |e|)) with one sqrt at most
                 mag = math.sqrt(b2 * ae)
             v_des = ff0 + (ff - ff0) * frac + (mag if e >= 0.0 else -mag)
-            if v_des > rmax:
-                v_des = rmax
+            v_des, hit = _clip(v_des, rmax)
+            if hit:
                 bits |= 2
-            elif v_des < -rmax:
-                v_des = -rmax
-                bits |= 2
-            al = loop * (v_des - om)
-            if al > amax:
-                al = amax
+            al, hit = _clip(loop * (v_des - om), amax)
+            if hit:
                 bits |= 4
-            elif al < -amax:
-                al = -amax
-                bits |= 4
-            om += h * al
-            if om > rmax:
-                om = rmax
-            elif om < -rmax:
-                om = -rmax
+            om = _clip(om + h * al, rmax)[0]
             th += h * om
         work[_TRACKER + axis], work[_TRACKER + 2 + axis] = th, om
         work[_TRACKER + 4 + axis] = al
