@@ -35,6 +35,7 @@ when their residual is within tolerance), exactly as the QP path did.
 from __future__ import annotations
 
 import math
+from dataclasses import fields
 from time import perf_counter
 
 import numpy as np
@@ -271,8 +272,7 @@ class Gate:
         block.setflags(write=False)
         result = self._result = (
             geometry_from(block, self._exits, self._wrap),
-            TensionSolution(block[10], True, FEASIBLE, float(self._residual[0]), "qp", elapsed,
-                            None))
+            _new_solution(block[10], float(self._residual[0]), elapsed))
         return result
 
     def status_result(self, status: int, elapsed: float) -> bool:
@@ -348,6 +348,31 @@ class Gate:
         block = self._block.copy()
         block.setflags(write=False)
         return geometry_from(block, self._exits, self._wrap)
+
+
+_SOLUTION_FIELDS = ("tensions", "feasible", "status", "residual", "method", "solve_time_s",
+                    "raw")
+_new = object.__new__
+_SET_SOLUTION = tuple(TensionSolution.__dict__[name].__set__ for name in _SOLUTION_FIELDS)
+if tuple(f.name for f in fields(TensionSolution)) != _SOLUTION_FIELDS:  # pragma: no cover
+    raise ImportError("cdpr.gate._new_solution: TensionSolution's fields changed")
+
+
+def _new_solution(tensions: FloatArray, residual: float, elapsed: float) -> TensionSolution:
+    """``TensionSolution(tensions, True, "feasible", residual, "qp", elapsed, None)`` with
+    the slots filled directly (the frozen dataclass's ``__init__``, one
+    ``object.__setattr__`` per field, costs ~2 us of the 1 kHz tick; this ~1 us). The same
+    (frozen) object afterwards."""
+    sol = _new(TensionSolution)
+    s_tau, s_ok, s_status, s_res, s_method, s_time, s_raw = _SET_SOLUTION
+    s_tau(sol, tensions)
+    s_ok(sol, True)
+    s_status(sol, FEASIBLE)
+    s_res(sol, residual)
+    s_method(sol, "qp")
+    s_time(sol, elapsed)
+    s_raw(sol, None)
+    return sol
 
 
 def _share(G: FloatArray, X: FloatArray, W: FloatArray, n: int = 50) -> float:

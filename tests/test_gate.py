@@ -12,9 +12,15 @@ from hypothesis import strategies as st
 
 from cdpr.dynamics import coriolis_wrench, gravity_wrench, required_wrench, spatial_inertia
 from cdpr.gate import ALPHA, LENGTHS, OMEGA, ROT, WRENCH, Gate, gate, problem, work_layout
-from cdpr.kinematics import inverse_kinematics_rotation, straight_cables, structure_matrix
+from cdpr.kinematics import (
+    CableGeometry,
+    inverse_kinematics_rotation,
+    straight_cables,
+    structure_matrix,
+)
 from cdpr.robot import load
 from cdpr.rotation import angular_rates_from_rpy_rates, matrix_from_rpy
+from cdpr.tension import TensionSolution
 from cdpr.tension.solution import residual_tolerance
 
 ROBOTS = {name: load(name) for name in ("vrms8", "hir8")}
@@ -135,6 +141,9 @@ def test_gate_object_results_and_hostile_states() -> None:
     assert g.check(X)
     geo, sol = g.result()
     assert sol.feasible and sol.method == "qp" and sol.status == "feasible"
+    assert sol == TensionSolution(sol.tensions, True, "feasible", sol.residual, "qp",
+                                  sol.solve_time_s, None)  # built without __init__
+    assert vars(geo) == vars(CableGeometry(**vars(geo)))
     assert not sol.tensions.flags.writeable and not geo.structure_matrix.flags.writeable
     ref = inverse_kinematics_rotation(robot, X[:3], matrix_from_rpy(X[3:6]))
     np.testing.assert_allclose(geo.structure_matrix, ref.structure_matrix, atol=1e-12)

@@ -68,6 +68,7 @@ from cdpr.jit import kernel
 from cdpr.kinematics import CableGeometry
 from cdpr.robot import Robot
 from cdpr.tension import TensionSolution
+from washout.cueing import new_target
 from washout.messages import PlatformTarget
 
 FloatArray = NDArray[np.float64]
@@ -821,8 +822,8 @@ class SafetyLimiter:
             ordered_l += [n for n in _FLAG_NAMES[names] if n not in ordered_l]
             ordered = tuple(ordered_l)
         o = out.copy()
-        return PlatformTarget(self._t, o[0:3], o[3:6], o[6:10], o[10:13], o[13:16], o[16:19],
-                              o[19:22], ordered)
+        return new_target(self._t, o[0:3], o[3:6], o[6:10], o[10:13], o[13:16], o[16:19],
+                          o[19:22], ordered)
 
     def _rare(self, admissible: bool, n_sub: int, h: float) -> int:
         """After the gate of the candidate (not committed): brake, back off, fall back;
