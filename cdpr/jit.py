@@ -18,6 +18,14 @@ Options:
 * no ``fastmath``: IEEE semantics, so a kernel and the numpy form of the same equation agree
   to round-off and NaN/inf tests stay exact.
 
+Cache directory: numba checks a cached kernel against its own source file only, so a kernel
+that calls a kernel of another module would keep stale machine code after that module is
+edited. The cache therefore lives in a directory named by a digest of every source file of
+the project's packages (path, size, mtime: one ``stat`` each, ~1 ms): any edit starts a fresh
+cache, and the directories of older digests are removed. It is ``cdpr/__pycache__/
+numba-<digest>`` (or, where that is not writable, ``~/.cache/cablesim``), under
+``NUMBA_CACHE_DIR`` when that is set.
+
 ``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (for a debugger or coverage).
 Kernels compile (or load from the cache) on their first call: objects that hold them call
 each kernel once while they are built, so that no tick of a live session pays for it.
@@ -25,12 +33,63 @@ each kernel once while they are built, so that no tick of a live session pays fo
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
+import numba
 from numba import njit
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+PACKAGES = ("bridge", "cdpr", "replays", "tools", "washout")
+"""The project's packages whose sources name the kernel cache (see the module notes)."""
+
+
+def source_digest(root: Path) -> str:
+    """A digest of (path, size, mtime) of every ``.py`` file of :data:`PACKAGES` under root."""
+    digest = hashlib.blake2b(digest_size=8)
+    for package in PACKAGES:
+        for path in sorted((root / package).rglob("*.py")):
+            st = path.stat()
+            digest.update(f"{path.relative_to(root)}:{st.st_size}:{st.st_mtime_ns};".encode())
+    return digest.hexdigest()
+
+
+def _writable(folder: Path) -> bool:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(folder, os.W_OK)
+
+
+def _use_cache_dir() -> Path | None:
+    """Point numba's cache at the folder of this source digest; remove older digests'."""
+    root = Path(__file__).resolve().parents[1]
+    user = os.environ.get("CABLESIM_NUMBA_BASE") or os.environ.get("NUMBA_CACHE_DIR")
+    bases = [Path(user)] if user else [root / "cdpr" / "__pycache__",
+                                       Path.home() / ".cache" / "cablesim"]
+    name = f"numba-{source_digest(root)}"
+    for base in bases:
+        folder = base / name
+        if not _writable(folder):
+            continue
+        for old in base.glob("numba-*"):
+            if old.name != name:
+                shutil.rmtree(old, ignore_errors=True)
+        # the base, not the folder, stays in the environment: subprocesses compute their own
+        os.environ.setdefault("CABLESIM_NUMBA_BASE", str(base))
+        numba.config.CACHE_DIR = str(folder)
+        return folder
+    return None
+
+
+CACHE_DIR = _use_cache_dir()
+"""Where the compiled kernels are cached (None: numba's default places)."""
 
 
 def kernel(fn: F) -> F:
