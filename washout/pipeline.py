@@ -14,25 +14,35 @@ from pathlib import Path
 from time import perf_counter
 
 import numpy as np
+from numpy.typing import NDArray
 
 from cdpr.robot import Robot
 from cdpr.rotation import quaternion_from_rpy
-from washout.cueing import DEFAULT_ALGORITHM, make_cueing
+from washout.cueing import DEFAULT_ALGORITHM, make_cueing, new_target
 from washout.limiter import DT_NOMINAL, SafetyLimiter
 from washout.messages import PlatformTarget, VehicleState
 from washout.profile import DEFAULT_PROFILE, Profile
 from washout.sanitize import InputSanitizer
 
+FloatArray = NDArray[np.float64]
 
-def _blend(cue: PlatformTarget, home: tuple[float, ...], gain: float) -> PlatformTarget:
-    """home + gain (cue - home), rates and accelerations times gain (rpy blended per angle,
-    fine for the small angles of a motion platform); floats, home as 6 floats."""
-    pose = [h + gain * (c - h) for h, c in zip(home, cue.position.tolist() + cue.rpy.tolist(),
-                                                strict=True)]
-    return PlatformTarget(float(cue.t), np.array(pose[:3]), np.array(pose[3:]),
-                          quaternion_from_rpy(pose[3], pose[4], pose[5]), gain * cue.velocity,
-                          gain * cue.angular_velocity, gain * cue.acceleration,
-                          gain * cue.angular_acceleration, tuple(cue.limited))
+
+def _blend(cue: PlatformTarget, home: FloatArray, gain: float) -> PlatformTarget:
+    """home + gain (cue - home) on the pose, rates and accelerations times gain (rpy blended
+    per angle, fine for the small angles of a motion platform); ``home`` the 6-pose array.
+
+    One 18-vector and four in-place numpy operations (the soft start, pause and park run it
+    every tick: ~20 us as floats and eight arrays, ~7 us this way); the fields are views of
+    the new vector, which nothing else holds."""
+    out = np.concatenate((cue.position, cue.rpy, cue.velocity, cue.angular_velocity,
+                          cue.acceleration, cue.angular_acceleration))
+    pose = out[:6]
+    np.subtract(pose, home, out=pose)
+    out *= gain
+    pose += home
+    roll, pitch, yaw = out[3:6].tolist()
+    return new_target(float(cue.t), out[0:3], out[3:6], quaternion_from_rpy(roll, pitch, yaw),
+                      out[6:9], out[9:12], out[12:15], out[15:18], tuple(cue.limited))
 
 
 class Washout:
@@ -60,20 +70,22 @@ class Washout:
         self.cueing = make_cueing(algorithm, robot, profile)
         self.sanitizer = InputSanitizer()
         self.limiter = SafetyLimiter(robot)
-        self._home = tuple(robot.home_pose.tolist())
+        self._home = np.array(robot.home_pose, dtype=float)
         self._t: float | None = None
         self.last_stage_s: tuple[float, ...] = (0.0,) * len(self.STAGE_NAMES)
 
-    def prepare(self, dt: float) -> None:
-        """Build the cueing filters' step matrices for ticks ``dt`` (s) apart and for the
+    def prepare(self, *dts: float) -> None:
+        """Build the cueing filters' step matrices for ticks ``dts`` (s) apart and for the
         first tick (:data:`DT_NOMINAL`) now, not in the first ticks of a session (~3 ms of
-        matrix exponentials, three deadlines at 1 kHz). Changes no state."""
+        matrix exponentials, three deadlines at 1 kHz; in the wake mode every dt of the
+        loop's grid would otherwise cost ~0.1-0.2 ms the first time it occurs). Changes no
+        state."""
         from washout.filters import LtiFilter
 
         for value in vars(self.cueing).values():
             if isinstance(value, LtiFilter):
-                value.discrete(dt)
-                value.discrete(DT_NOMINAL)
+                for dt in (*dts, DT_NOMINAL):
+                    value.discrete(dt)
 
     @property
     def algorithm(self) -> str:
