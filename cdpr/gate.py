@@ -35,13 +35,13 @@ when their residual is within tolerance), exactly as the QP path did.
 from __future__ import annotations
 
 import math
-from dataclasses import fields
 from time import perf_counter
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cdpr.dynamics import WRENCH_CONSTANTS, WrenchModel, wrench_kernel
+from cdpr.fastinit import slot_filler
 from cdpr.jit import kernel
 from cdpr.kinematics import CableGeometry, PoseKinematics, geometry_from, straight_ik
 from cdpr.robot import Robot
@@ -350,29 +350,13 @@ class Gate:
         return geometry_from(block, self._exits, self._wrap)
 
 
-_SOLUTION_FIELDS = ("tensions", "feasible", "status", "residual", "method", "solve_time_s",
-                    "raw")
-_new = object.__new__
-_SET_SOLUTION = tuple(TensionSolution.__dict__[name].__set__ for name in _SOLUTION_FIELDS)
-if tuple(f.name for f in fields(TensionSolution)) != _SOLUTION_FIELDS:  # pragma: no cover
-    raise ImportError("cdpr.gate._new_solution: TensionSolution's fields changed")
+_make_solution = slot_filler(TensionSolution)
 
 
 def _new_solution(tensions: FloatArray, residual: float, elapsed: float) -> TensionSolution:
-    """``TensionSolution(tensions, True, "feasible", residual, "qp", elapsed, None)`` with
-    the slots filled directly (the frozen dataclass's ``__init__``, one
-    ``object.__setattr__`` per field, costs ~2 us of the 1 kHz tick; this ~1 us). The same
-    (frozen) object afterwards."""
-    sol = _new(TensionSolution)
-    s_tau, s_ok, s_status, s_res, s_method, s_time, s_raw = _SET_SOLUTION
-    s_tau(sol, tensions)
-    s_ok(sol, True)
-    s_status(sol, FEASIBLE)
-    s_res(sol, residual)
-    s_method(sol, "qp")
-    s_time(sol, elapsed)
-    s_raw(sol, None)
-    return sol
+    """``TensionSolution(tensions, True, "feasible", residual, "qp", elapsed, None)`` without
+    the frozen ``__init__`` (:mod:`cdpr.fastinit`)."""
+    return _make_solution(tensions, True, FEASIBLE, residual, "qp", elapsed, None)
 
 
 def _share(G: FloatArray, X: FloatArray, W: FloatArray, n: int = 50) -> float:

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from cdpr.cable import length_per_motor_radian
 from cdpr.dynamics import required_wrench
+from cdpr.fastinit import slot_filler
 from cdpr.jit import kernel
 from cdpr.kinematics import CableGeometry, inverse_kinematics_rotation
 from cdpr.robot import Robot
@@ -199,24 +200,5 @@ class SetpointGenerator:
                              bool(sol.feasible), self.method)
 
 
-_new = object.__new__
-_SET_FIELDS = tuple(CableSetpoint.__dict__[name].__set__ for name in (
-    "t", "lengths", "velocities", "tensions", "motor_angles", "feasible", "method"))
-
-
-def _new_setpoint(t: float, lengths: FloatArray, velocities: FloatArray,
-                  tensions: FloatArray, motor_angles: FloatArray, feasible: bool,
-                  method: str) -> CableSetpoint:
-    """``CableSetpoint(...)`` with the slots filled directly: the frozen dataclass's
-    generated ``__init__`` (one ``object.__setattr__`` per field) costs ~2 us a tick on
-    the dev box, this ~1 us. Same object, same (frozen) behaviour afterwards."""
-    sp = _new(CableSetpoint)
-    st, sl, sv, sten, sm, sf, smeth = _SET_FIELDS
-    st(sp, t)
-    sl(sp, lengths)
-    sv(sp, velocities)
-    sten(sp, tensions)
-    sm(sp, motor_angles)
-    sf(sp, feasible)
-    smeth(sp, method)
-    return sp
+_new_setpoint = slot_filler(CableSetpoint)
+"""CableSetpoint(...) without the frozen ``__init__`` (:mod:`cdpr.fastinit`)."""

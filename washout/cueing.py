@@ -22,13 +22,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import fields
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from cdpr.fastinit import slot_filler
 from cdpr.jit import kernel
 from cdpr.robot import Robot
 from cdpr.rotation import (
@@ -241,32 +241,10 @@ def compose_level(home: FloatArray, out: FloatArray) -> None:
     out[ANGULAR_ACCELERATION + 2] = -sb * qa + qg - cb * rb * ra
 
 
-_TARGET_FIELDS = ("t", "position", "rpy", "quaternion", "velocity", "angular_velocity",
-                  "acceleration", "angular_acceleration", "limited")
-_new = object.__new__
-_SET_TARGET = tuple(PlatformTarget.__dict__[name].__set__ for name in _TARGET_FIELDS)
-if tuple(f.name for f in fields(PlatformTarget)) != _TARGET_FIELDS:  # pragma: no cover
-    raise ImportError("washout.cueing.new_target: PlatformTarget's fields changed")
-
-
-def new_target(t: float, position: FloatArray, rpy: FloatArray, quaternion: FloatArray,
-               velocity: FloatArray, angular_velocity: FloatArray, acceleration: FloatArray,
-               angular_acceleration: FloatArray, limited: tuple[str, ...]) -> PlatformTarget:
-    """``PlatformTarget(...)`` with the slots filled directly: the frozen dataclass's
-    generated ``__init__`` (one ``object.__setattr__`` per field) costs ~2.5 us on the dev
-    box, this ~1.2 us. The same (frozen) object afterwards."""
-    tg = _new(PlatformTarget)
-    s_t, s_p, s_rpy, s_q, s_v, s_w, s_a, s_al, s_lim = _SET_TARGET
-    s_t(tg, t)
-    s_p(tg, position)
-    s_rpy(tg, rpy)
-    s_q(tg, quaternion)
-    s_v(tg, velocity)
-    s_w(tg, angular_velocity)
-    s_a(tg, acceleration)
-    s_al(tg, angular_acceleration)
-    s_lim(tg, limited)
-    return tg
+new_target = slot_filler(PlatformTarget)
+"""``PlatformTarget(t, position, rpy, quaternion, velocity, angular_velocity, acceleration,
+angular_acceleration, limited)`` without the frozen ``__init__`` (~2.5 -> ~1 us a tick;
+:mod:`cdpr.fastinit`): the same frozen object."""
 
 
 class TargetBuilder:
