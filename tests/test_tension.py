@@ -369,6 +369,17 @@ def test_infeasible_returns_nearest_admissible(method: str) -> None:
     assert sol.residual == pytest.approx(ref_res, rel=1e-6)
 
 
+@pytest.mark.parametrize("scale", [1e160, 1e300])
+def test_huge_wrench_is_infeasible_not_overflowed(scale: float) -> None:
+    # ||w||^2 overflows to inf at these scales; the tolerance must not (it made every
+    # nearest-admissible answer "feasible")
+    A = spatial_matrix(*POSES[2])
+    w = scale * W_HOVER / np.linalg.norm(W_HOVER)
+    sol = distribute(A, w, LO, HI, method="qp")
+    assert not sol.feasible and sol.status == "infeasible"
+    assert np.all(sol.tensions >= LO) and np.all(sol.tensions <= HI)
+
+
 def test_zero_width_bounds() -> None:
     A = spatial_matrix(*POSES[0])
     lo = np.full(8, LO)

@@ -90,8 +90,13 @@ def unknown_method(method: str) -> ValueError:
 
 
 def residual_tolerance(w: FloatArray) -> float:
-    """Absolute residual tolerance for wrench ``w`` (n,): ``FEASIBILITY_RTOL * max(1, ||w||)``."""
-    return FEASIBILITY_RTOL * max(1.0, math.sqrt(w.dot(w)))
+    """Absolute residual tolerance for wrench ``w`` (n,): ``FEASIBILITY_RTOL * max(1, ||w||)``.
+
+    The norm is taken without overflow (``w.dot(w)`` is inf for entries ~1e160 and up, which
+    made every answer "feasible"); a non-finite ``w`` gets tolerance 0 (nothing is feasible).
+    """
+    norm = math.hypot(*w.tolist())
+    return FEASIBILITY_RTOL * max(1.0, norm) if math.isfinite(norm) else 0.0
 
 
 class Box(NamedTuple):
