@@ -325,6 +325,8 @@ class Gate:
             geo = self._ik.geometry(X[:3], R)
             A = geo.structure_matrix
             w = self._wm.wrench(R, X[12:15], W[OMEGA:OMEGA + 3], W[ALPHA:ALPHA + 3])
+            if self.robot.dof != 6:  # the planar robot's A has the rows fx, fy, mz only
+                w = tuple(w[i] for i in self.robot.wrench_rows)
             if not (math.isfinite(A.sum()) and math.isfinite(sum(w))):
                 return False
             t1 = perf_counter()

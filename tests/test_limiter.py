@@ -32,7 +32,7 @@ from washout.limiter import (
     soft_saturate,
     stop_distance,
 )
-from washout.messages import VehicleState
+from washout.messages import PlatformTarget, VehicleState
 from washout.sanitize import InputSanitizer
 
 VRMS8 = load("vrms8")
@@ -405,3 +405,23 @@ def test_read_only_and_strided_input_arrays_give_the_same_output() -> None:
         np.testing.assert_array_equal(a.angular_acceleration, b.angular_acceleration)
     assert plain.last_gate is not None and odd.last_gate is not None
     np.testing.assert_array_equal(plain.last_gate[1].tensions, odd.last_gate[1].tensions)
+
+
+def test_planar_robot_gate_checks_its_reduced_wrench(planar4) -> None:
+    # the planar robot's structure matrix has the rows fx, fy, mz: the gate must pass the
+    # same rows of the wrench (it passed all six and refused every state)
+    lim = SafetyLimiter(planar4)
+    assert lim.start_admissible
+    home = neutral_target(planar4, 0.0)
+    out = lim.apply(home, 1e-3)
+    assert "feasibility" not in out.limited
+    geo, sol = lim.last_gate
+    assert sol.feasible and geo.structure_matrix.shape == (3, planar4.n_cables)
+    assert np.all(sol.tensions >= planar4.tension_min)
+    assert np.all(sol.tensions <= planar4.tension_max)
+    # a small displacement is reached, not refused
+    moved = PlatformTarget.from_pose(0.0, planar4.home_pose + np.array([0.01, 0, 0, 0, 0, 0]))
+    for _ in range(2000):
+        out = lim.apply(moved, 1e-3)
+    assert out.position[0] == pytest.approx(planar4.home_pose[0] + 0.01, abs=1e-4)
+    assert "feasibility" not in out.limited
