@@ -403,6 +403,12 @@ class RealTimeLoop:
         self.wake_on_input = self.stats.wake_on_input = True
         self.wake_min_spacing = min_spacing * self.period
         self.dt_quantum_s = dt_quantum_s
+        prepare = getattr(self.washout, "prepare", None)
+        if prepare is not None and dt_quantum_s > 0.0:
+            # every dt of the grid up to two periods (a late tick): its filter matrices now,
+            # not the first time it occurs in a session (~0.1-0.2 ms each, a p99.9 tail)
+            count = math.ceil(2.0 * self.period / dt_quantum_s - 1e-9)
+            prepare(*(k * dt_quantum_s for k in range(1, count + 1)))
 
     # ------------------------------------------------------------------ one tick
 

@@ -20,9 +20,9 @@ Options:
 
 Cache directory: numba checks a cached kernel against its own source file only, so a kernel
 that calls a kernel of another module would keep stale machine code after that module is
-edited. The cache therefore lives in a directory named by a digest of every source file of
-the project's packages (path, size, mtime: one ``stat`` each, ~1 ms): any edit starts a fresh
-cache, and the directories of older digests are removed. It is ``cdpr/__pycache__/
+edited. The cache therefore lives in a directory named by a digest of the sources of every
+module that defines kernels (~3 ms at import): an edit of any of them starts a fresh cache,
+and the directories of older digests are removed. It is ``cdpr/__pycache__/
 numba-<digest>`` (or, where that is not writable, ``~/.cache/cablesim``), under
 ``NUMBA_CACHE_DIR`` when that is set.
 
@@ -50,12 +50,15 @@ PACKAGES = ("bridge", "cdpr", "replays", "tools", "washout")
 
 
 def source_digest(root: Path) -> str:
-    """A digest of (path, size, mtime) of every ``.py`` file of :data:`PACKAGES` under root."""
+    """A digest of the sources of every module of :data:`PACKAGES` under root that defines
+    kernels (imports this module), and of this module: an edit of any of them (and only of
+    them) starts a fresh cache."""
     digest = hashlib.blake2b(digest_size=8)
     for package in PACKAGES:
         for path in sorted((root / package).rglob("*.py")):
-            st = path.stat()
-            digest.update(f"{path.relative_to(root)}:{st.st_size}:{st.st_mtime_ns};".encode())
+            text = path.read_bytes()
+            if b"cdpr.jit" in text or (path.name == "jit.py" and package == "cdpr"):
+                digest.update(str(path.relative_to(root)).encode() + b"\0" + text + b"\0")
     return digest.hexdigest()
 
 
