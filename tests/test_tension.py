@@ -369,6 +369,7 @@ def test_infeasible_returns_nearest_admissible(method: str) -> None:
     assert sol.residual == pytest.approx(ref_res, rel=1e-6)
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 @pytest.mark.parametrize("scale", [1e160, 1e300])
 def test_huge_wrench_is_infeasible_not_overflowed(scale: float) -> None:
     # ||w||^2 overflows to inf at these scales; the tolerance must not (it made every
