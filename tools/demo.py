@@ -33,7 +33,7 @@ from cdpr.robot import DEFAULT_ROBOT, load
 from tools.ports import free_udp_port
 
 READY_LINE = "cablesim live: listening on"
-STARTUP_TIMEOUT_S = 60.0
+STARTUP_TIMEOUT_S = 180.0  # the first run on a machine compiles the kernels (~20-40 s)
 PARK_ALLOWANCE_S = 4.0
 """Extra seconds the live session runs after the drive: the supervisor parks the cabin."""
 

@@ -69,7 +69,7 @@ from tools.ports import free_tcp_port, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 MODES = ("fixed", "wake")
-START_TIMEOUT_S = 60.0
+START_TIMEOUT_S = 180.0  # the first run on a machine compiles the kernels (~20-40 s)
 RIG_TRANSPORTS = ("tcp", "ipc")
 DEFAULT_RIG_TRANSPORT = "ipc"
 """The rig hop (bridge -> rig probe) runs over a Unix-domain socket by default: the same
