@@ -340,6 +340,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="allow listening on a non-loopback address")
     p.add_argument("--allow-source", action="append",
                    help="accept datagrams only from this IP (repeatable)")
+    p.add_argument("--rt-priority", type=int, metavar="1-99", help="run under SCHED_FIFO "
+                   "at this priority, as a rig PC should (like chrt -f; needs root or "
+                   "CAP_SYS_NICE)")
+    p.add_argument("--lock-memory", action="store_true", help="lock the process's memory in "
+                   "RAM (mlockall): no tick waits for a page fault (needs root or "
+                   "CAP_IPC_LOCK)")
     p.add_argument("--quiet", action="store_true", help="no status line")
 
     p = add("send", cmd_send, "the stand-in game: stream a capture or a synthetic drive")

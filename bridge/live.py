@@ -28,6 +28,7 @@ from typing import Any
 
 from bridge.decoders import make_decoder
 from bridge.loop import HOLD_POLICY, LoopStatus, RealTimeLoop, Recorder
+from bridge.realtime import lock_memory, set_fifo_priority
 from bridge.rigs import open_rig
 from bridge.supervisor import Supervisor
 from cdpr.robot import Robot, resolve_robot_path
@@ -160,6 +161,12 @@ def run_live(robot: Robot, args: Any) -> int:
     """The ``live`` subcommand (``args`` from :func:`bridge.cli.build_parser`)."""
     record = getattr(args, "record", None)
     record_path = check_record_path(record) if record else None
+    priority = getattr(args, "rt_priority", None)
+    locked = bool(getattr(args, "lock_memory", False))
+    if priority is not None:  # before anything starts: the threads started later inherit it
+        set_fifo_priority(priority)
+    if locked:
+        lock_memory()
     loop = build_loop(robot, args.listen, args.format, args.rig, args.profile, args.algorithm,
                       args.rate, args.method, args.feedback, args.allow_remote,
                       args.allow_source, drive=getattr(args, "drive", None))
@@ -230,6 +237,7 @@ def run_live(robot: Robot, args: Any) -> int:
     summary["listen"] = args.listen
     summary["rig"] = args.rig
     summary["final_mode"] = loop.supervisor.mode.value
+    summary["realtime"] = {"fifo_priority": priority, "memory_locked": locked}
     if hasattr(loop.listener, "stats"):
         summary["listener"] = loop.listener.stats.as_dict()
         summary["superseded"] += summary["listener"]["superseded"]
