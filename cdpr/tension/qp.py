@@ -228,6 +228,25 @@ def warm_up() -> None:
     solve_kernel(A, P, previous, 1.0, out)
 
 
+def _solve_exact(A: FloatArray, P: FloatArray, box: Box, previous: FloatArray | None,
+                 continuity: float, t0: float) -> TensionSolution | None:
+    """One :func:`solve_kernel` call for an n + 2 problem (``P`` with the wrench in its
+    WRENCH row): the solution, the slow path's nearest admissible tensions when none is
+    admissible, or None when the kernel refused the problem (DAQP takes it then)."""
+    n, m = A.shape
+    out = np.empty(m)
+    if previous is not None and continuity > 0.0:
+        status, res = solve_kernel(A, P, previous, continuity, out)
+    else:
+        status, res = solve_kernel(A, P, box.mid, 0.0, out)
+    if status == 1:
+        out.flags.writeable = False
+        return TensionSolution(out, True, FEASIBLE, res, METHOD, perf_counter() - t0)
+    if status == 0:
+        return finish(A, P[WRENCH, :n].copy(), box, None, METHOD, t0)
+    return None
+
+
 def qp_prepared(A: FloatArray, w: FloatArray, box: Box, previous: FloatArray | None = None,
                 continuity: float = DEFAULT_CONTINUITY) -> TensionSolution:
     """:func:`qp` on float64 ``A`` (n, m), ``w`` (n,), validated ``box`` and ``previous`` (m,)."""
@@ -238,16 +257,9 @@ def qp_prepared(A: FloatArray, w: FloatArray, box: Box, previous: FloatArray | N
         P[WRENCH, :n] = w
         if not (A.flags.c_contiguous and A.flags.writeable):
             A = np.array(A, order="C")
-        out = np.empty(m)
-        if previous is not None and continuity > 0.0:
-            status, res = solve_kernel(A, P, previous, continuity, out)
-        else:
-            status, res = solve_kernel(A, P, box.mid, 0.0, out)
-        if status == 1:
-            out.flags.writeable = False
-            return TensionSolution(out, True, FEASIBLE, res, METHOD, perf_counter() - t0)
-        if status == 0:
-            return finish(A, w, box, None, METHOD, t0)
+        sol = _solve_exact(A, P, box, previous, continuity, t0)
+        if sol is not None:
+            return sol
     if previous is not None and continuity > 0.0:
         target = (box.mid + continuity * previous) / (1.0 + continuity)
     else:
@@ -306,19 +318,10 @@ class QpWorkspace:
         box = self.box
         t0 = perf_counter()
         if self._exact:
-            P = self._P
-            n = self.n
-            P[WRENCH, :n] = w
-            out = np.empty(self._m)
-            if previous is not None and continuity > 0.0:
-                status, res = solve_kernel(A, P, previous, continuity, out)
-            else:
-                status, res = solve_kernel(A, P, box.mid, 0.0, out)
-            if status == 1:
-                out.flags.writeable = False
-                return TensionSolution(out, True, FEASIBLE, res, METHOD, perf_counter() - t0)
-            if status == 0:
-                return finish(A, P[WRENCH, :n].copy(), box, None, METHOD, t0)
+            self._P[WRENCH, :self.n] = w
+            sol = _solve_exact(A, self._P, box, previous, continuity, t0)
+            if sol is not None:
+                return sol
         if _daqp is None:  # pragma: no cover - depends on the environment
             return qp_prepared(A, np.asarray(w, dtype=np.float64), box, previous, continuity)
         f = self._f
