@@ -116,12 +116,17 @@ def test_kernel_feasible_and_infeasible_cases_both_occur() -> None:
     assert seen == {0, 1}
 
 
-def test_kernel_at_hover_is_the_projection_of_mid() -> None:
-    """Inside case: lambda = 0, tau = mid + A^T (A A^T)^-1 (w - A mid)."""
+def _hover_problem() -> tuple[np.ndarray, ...]:
+    """vrms8 hovering at a fixed pose: A, w, the bounds and their mid-range."""
     robot = ROBOTS["vrms8"]
     A, w = problem(robot, np.full(6, 0.5), np.zeros(3), np.zeros(3), np.zeros(3))
     lo, hi = robot.tension_min.astype(float), robot.tension_max.astype(float)
-    mid = 0.5 * (lo + hi)
+    return A, w, lo, hi, 0.5 * (lo + hi)
+
+
+def test_kernel_at_hover_is_the_projection_of_mid() -> None:
+    """Inside case: lambda = 0, tau = mid + A^T (A A^T)^-1 (w - A mid)."""
+    A, w, lo, hi, mid = _hover_problem()
     out = np.empty(8)
     assert project_tensions(A, w, lo, hi, mid, out) == 1
     expect = mid + A.T @ np.linalg.solve(A @ A.T, w - A @ mid)
@@ -157,10 +162,7 @@ def test_zero_width_bounds_and_fixed_tension() -> None:
 
 
 def test_hostile_input_gives_minus_one() -> None:
-    robot = ROBOTS["vrms8"]
-    A, w = problem(robot, np.full(6, 0.5), np.zeros(3), np.zeros(3), np.zeros(3))
-    lo, hi = robot.tension_min.astype(float), robot.tension_max.astype(float)
-    mid = 0.5 * (lo + hi)
+    A, w, lo, hi, mid = _hover_problem()
     out = np.empty(8)
     for bad in (math.nan, math.inf, -math.inf):
         for which in range(5):
