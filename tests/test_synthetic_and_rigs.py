@@ -4,6 +4,7 @@ sockets."""
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -28,6 +29,12 @@ from bridge.synthetic import synthetic_drive
 from cdpr.setpoint import CableSetpoint
 from tests.conftest import free_tcp_port
 
+
+def _assert_refused(unpack: Callable[[bytes], object], messages: tuple[bytes, ...]) -> None:
+    """Every one of ``messages`` raises RigProtocolError (none is accepted)."""
+    for bad in messages:
+        with pytest.raises(RigProtocolError):
+            unpack(bad)
 
 def test_synthetic_drive_is_plausible_and_keeps_the_sign_sense() -> None:
     drive = synthetic_drive(120.0)
@@ -65,12 +72,7 @@ def test_setpoint_and_rigstate_round_trip() -> None:
     back_rs = unpack_rigstate(pack_rigstate(rs, 3))
     assert back_rs.t == rs.t and np.array_equal(back_rs.tensions, rs.tensions)
     assert np.array_equal(back_rs.rpy, rs.rpy)
-    for bad in (b"", b"XXXX" + bytes(40), pack_setpoint(sp, 1)[:-8]):
-        try:
-            unpack_setpoint(bad)
-        except RigProtocolError:
-            continue
-        raise AssertionError("a bad setpoint message was accepted")
+    _assert_refused(unpack_setpoint, (b"", b"XXXX" + bytes(40), pack_setpoint(sp, 1)[:-8]))
 
 
 def test_zmq_rig_publishes_and_reads_feedback_on_loopback() -> None:
@@ -131,12 +133,7 @@ def test_setpoint_v2_says_which_input_it_used_and_v1_still_decodes() -> None:
     seq1, back1, stamp1 = unpack_setpoint_stamped(v1)
     assert len(v1) == 24 + 32 * 8 and seq1 == 4 and back1.feasible and stamp1 == NO_INPUT
     assert np.array_equal(back1.tensions, sp.tensions)
-    for bad in (v1[:-8], data[:-1], b"CSSP\x03\x00" + data[6:]):
-        try:
-            unpack_setpoint_stamped(bad)
-        except RigProtocolError:
-            continue
-        raise AssertionError("a bad setpoint message was accepted")
+    _assert_refused(unpack_setpoint_stamped, (v1[:-8], data[:-1], b"CSSP\x03\x00" + data[6:]))
 
 
 def test_zmq_rig_stamps_every_setpoint_with_the_noted_input() -> None:
