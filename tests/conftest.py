@@ -10,7 +10,7 @@ import pytest
 from cdpr.robot import Robot, load
 from tools.ports import free_tcp_port, free_udp_port
 
-__all__ = ["free_tcp_port", "free_udp_port", "shared_data"]
+__all__ = ["free_tcp_port", "free_udp_port", "shared_data", "zeroed_copy"]
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -57,3 +57,11 @@ def shared_data(name: str) -> Path:
         pytest.skip(f"{path} is missing (a fresh clone has no ../shared/data)")
     return path
 
+
+
+def zeroed_copy(data: bytes, path: Path, at: int, count: int = 64) -> Path:
+    """Write ``data`` to ``path`` with ``count`` bytes from ``at`` zeroed (a corrupt file)."""
+    damaged = bytearray(data)
+    damaged[at:at + count] = bytes(count)
+    path.write_bytes(bytes(damaged))
+    return path

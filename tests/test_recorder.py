@@ -39,6 +39,7 @@ from replays.schemas import (
     schema_for,
     to_json,
 )
+from tests.conftest import zeroed_copy
 from tests.test_scene import check_schema
 from washout.messages import PlatformTarget, VehicleState
 
@@ -200,11 +201,7 @@ def test_corrupt_or_truncated_file_raises_naming_it(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match=r"garbage\.mcap"):
         list(read_session(garbage, allow_truncated=True))
 
-    flipped = bytearray(data)
-    mid = len(data) // 2
-    flipped[mid: mid + 64] = bytes(64)
-    corrupt = tmp_path / "corrupt.mcap"
-    corrupt.write_bytes(bytes(flipped))
+    corrupt = zeroed_copy(data, tmp_path / "corrupt.mcap", len(data) // 2)
     with pytest.raises(RecordingError, match=r"corrupt\.mcap"):
         list(read_session(corrupt))
 

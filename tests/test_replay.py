@@ -26,6 +26,7 @@ from replays.replay import (
     replay_session,
     vehicle_state_from_json,
 )
+from tests.conftest import zeroed_copy
 from washout.messages import VehicleState
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -192,11 +193,7 @@ def test_truncated_and_corrupt_files_name_the_file(replayed: tuple[dict[str, Any
         replay_session(cut)
     partial = load_session(cut, allow_truncated=True)  # up to the last complete chunk
     assert 0 < len(partial.raw) <= 90 and partial.t_last < load_session(out).t_last
-    bad = bytearray(data)
-    middle = len(bad) // 3
-    bad[middle:middle + 64] = bytes(64)
-    corrupt = tmp_path / "corrupt.mcap"
-    corrupt.write_bytes(bytes(bad))
+    corrupt = zeroed_copy(data, tmp_path / "corrupt.mcap", len(data) // 3)
     with pytest.raises(RecordingError, match=r"corrupt\.mcap"):
         replay_session(corrupt)
 
