@@ -330,14 +330,18 @@ def _plots(arrays: dict[str, Any], robot: Robot, out_dir: Path, period_s: float 
     # tensions
     fig, ax = plt.subplots(figsize=(10, 5))
     colors = plt.cm.tab10(np.arange(n) % 10)
-    if rig.msgs:
-        tens = rig.array("tensions", n)
+
+    def per_cable(ax: Any, stream: Any, field: str, style: str, labelled: bool) -> None:
+        """One line per cable of ``stream``'s ``field`` (a cable's colour in every plot)."""
+        if not stream.msgs:
+            return
+        values = stream.array(field, n)
         for i in range(n):
-            ax.plot(rig.t() - t0, tens[:, i], color=colors[i], lw=1.0, label=f"cable {i + 1}")
-    if setp.msgs:
-        tens = setp.array("tensions", n)
-        for i in range(n):
-            ax.plot(setp.t() - t0, tens[:, i], ":", color=colors[i], lw=0.8)
+            ax.plot(stream.t() - t0, values[:, i], style, color=colors[i],
+                    lw=1.0 if labelled else 0.8, label=f"cable {i + 1}" if labelled else None)
+
+    per_cable(ax, rig, "tensions", "-", True)
+    per_cable(ax, setp, "tensions", ":", False)
     ax.axhline(float(np.min(robot.tension_min)), color="r", lw=1.0, label="tension limits")
     ax.axhline(float(np.max(robot.tension_max)), color="r", lw=1.0)
     ax.set_xlabel("time from the start [s]")
@@ -349,15 +353,8 @@ def _plots(arrays: dict[str, Any], robot: Robot, out_dir: Path, period_s: float 
 
     # lengths
     fig, ax = plt.subplots(figsize=(10, 5))
-    if setp.msgs:
-        lengths = setp.array("lengths", n)
-        for i in range(n):
-            ax.plot(setp.t() - t0, lengths[:, i], color=colors[i], lw=1.0,
-                    label=f"cable {i + 1}")
-    if rig.msgs:
-        lengths = rig.array("lengths", n)
-        for i in range(n):
-            ax.plot(rig.t() - t0, lengths[:, i], "--", color=colors[i], lw=0.8)
+    per_cable(ax, setp, "lengths", "-", True)
+    per_cable(ax, rig, "lengths", "--", False)
     ax.set_xlabel("time from the start [s]")
     ax.set_ylabel("length [m]")
     ax.set_title("cable lengths: commanded (solid), rig encoders (dashed)")
