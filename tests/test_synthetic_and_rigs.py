@@ -30,6 +30,15 @@ from cdpr.setpoint import CableSetpoint
 from tests.conftest import free_tcp_port
 
 
+def _controller(ctx: zmq.Context, port: int) -> zmq.Socket:
+    """A motion controller's SUB socket on the rig's setpoints at 127.0.0.1:port."""
+    controller = ctx.socket(zmq.SUB)
+    controller.setsockopt(zmq.SUBSCRIBE, b"")
+    controller.setsockopt(zmq.LINGER, 0)
+    controller.connect(f"tcp://127.0.0.1:{port}")
+    return controller
+
+
 def _assert_refused(unpack: Callable[[bytes], object], messages: tuple[bytes, ...]) -> None:
     """Every one of ``messages`` raises RigProtocolError (none is accepted)."""
     for bad in messages:
@@ -81,10 +90,7 @@ def test_zmq_rig_publishes_and_reads_feedback_on_loopback() -> None:
     fb_pub = ctx.socket(zmq.PUB)
     fb_port = fb_pub.bind_to_random_port("tcp://127.0.0.1")
     rig = open_rig(f"zmq+pub://127.0.0.1:{port}", f"zmq+sub://127.0.0.1:{fb_port}")
-    controller = ctx.socket(zmq.SUB)
-    controller.setsockopt(zmq.SUBSCRIBE, b"")
-    controller.setsockopt(zmq.LINGER, 0)
-    controller.connect(f"tcp://127.0.0.1:{port}")
+    controller = _controller(ctx, port)
     sp = CableSetpoint(0.5, np.full(8, 3.0), np.zeros(8), np.full(8, 300.0), np.zeros(8),
                        True, "qp")
     got = None
@@ -140,10 +146,7 @@ def test_zmq_rig_stamps_every_setpoint_with_the_noted_input() -> None:
     ctx = zmq.Context.instance()
     port = free_tcp_port()
     rig = open_rig(f"zmq+pub://127.0.0.1:{port}")
-    controller = ctx.socket(zmq.SUB)
-    controller.setsockopt(zmq.SUBSCRIBE, b"")
-    controller.setsockopt(zmq.LINGER, 0)
-    controller.connect(f"tcp://127.0.0.1:{port}")
+    controller = _controller(ctx, port)
     sp = CableSetpoint(0.5, np.full(8, 3.0), np.zeros(8), np.full(8, 300.0), np.zeros(8),
                        True, "qp")
     rig.note_input(77, 12.5, None)  # a format without a sender timestamp
