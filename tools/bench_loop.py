@@ -49,11 +49,14 @@ TARGET_FIELDS = ("position", "rpy", "quaternion", "velocity", "angular_velocity"
 SETPOINT_FIELDS = ("lengths", "velocities", "tensions", "motor_angles")
 
 
-def _game(source: str, seconds: float) -> tuple[list[tuple[float, Any]], bool]:
+def _game(source: str, seconds: float, input_rate_hz: float = 60.0,
+          ) -> tuple[list[tuple[float, Any]], bool]:
     """(t_recv, payload) pairs in time order; payload is a VehicleState, or raw bytes for
-    f1 (decoded in the tick). Returns the pairs and whether they need decoding."""
+    f1 (decoded in the tick). Returns the pairs and whether they need decoding.
+    ``input_rate_hz`` is the synthetic drive's sample rate (a new sample every tick at
+    1000: the sanitizer's and decoder's full path every tick, as the 1 kHz bench input)."""
     if source == "synthetic":
-        return [(s.t_recv, s) for s in synthetic_drive(seconds)], False
+        return [(s.t_recv, s) for s in synthetic_drive(seconds, input_rate_hz)], False
     if source == "dirt":
         from bridge.decoders import dirt
 
@@ -84,11 +87,11 @@ def _tick_times(n: int, rate_hz: float, jitter: bool, seed: int = 7) -> np.ndarr
 
 def run(robot_name: str = DEFAULT_ROBOT, ticks: int = 10_000, source: str = "synthetic",
         rate_hz: float = 1000.0, jitter: bool = False, algorithm: str = "classical",
-        ) -> dict[str, Any]:
+        input_rate_hz: float = 60.0) -> dict[str, Any]:
     """Run the ticks; returns {"times": {stage: ndarray s}, "trace": {field: ndarray}}."""
     robot = load(robot_name)
     times_t = _tick_times(ticks, rate_hz, jitter)
-    game, needs_decode = _game(source, float(times_t[-1]) + 1.0)
+    game, needs_decode = _game(source, float(times_t[-1]) + 1.0, input_rate_hz)
     decoder = None
     if needs_decode:
         from bridge.decoders.f1 import F1Decoder
@@ -177,12 +180,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--algorithm", default="classical", choices=("classical", "pose"))
     parser.add_argument("--rate", type=float, default=1000.0)
     parser.add_argument("--jitter", action="store_true")
+    parser.add_argument("--input-rate", type=float, default=60.0,
+                        help="the synthetic drive's sample rate, Hz (default 60, the game's)")
     parser.add_argument("--save", help="write the output trace to this .npz")
     parser.add_argument("--compare", help="compare the output trace with this .npz")
     parser.add_argument("--tol", type=float, default=1e-9)
     args = parser.parse_args(argv)
-    result = run(args.robot, args.ticks, args.source, args.rate, args.jitter, args.algorithm)
-    print(f"{args.ticks} ticks, {args.source}{' jitter' if args.jitter else ''}, "
+    result = run(args.robot, args.ticks, args.source, args.rate, args.jitter, args.algorithm,
+                 args.input_rate)
+    print(f"{args.ticks} ticks, {args.source}"
+          f"{f' at {args.input_rate:g} Hz' if args.source == 'synthetic' else ''}"
+          f"{' jitter' if args.jitter else ''}, "
           f"{args.algorithm}, {args.robot}")
     print(table(result["times"]))
     if args.save:
