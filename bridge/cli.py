@@ -199,6 +199,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return run_from_args(args)
 
 
+def cmd_stalls(args: argparse.Namespace) -> int:
+    """``cablesim stalls``: :mod:`tools.stall_probe` (its options, ``--json``)."""
+    from tools.stall_probe import run_from_args
+
+    return run_from_args(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from tools.demo import DemoError, run
 
@@ -396,6 +403,13 @@ def build_parser() -> argparse.ArgumentParser:
     from tools.latency_bench import add_arguments as add_bench_arguments
 
     add_bench_arguments(p)
+
+    p = add("stalls", cmd_stalls, "machine stall probe: can this PC hold a 1 kHz deadline? "
+            "clock-read gaps (like hwlatdetect), 1 kHz wake latency (like cyclictest), "
+            "steal time and preemptions")
+    from tools.stall_probe import add_arguments as add_stall_arguments
+
+    add_stall_arguments(p)
     return parser
 
 
