@@ -37,11 +37,13 @@ from collections.abc import Mapping
 import numpy as np
 from numpy.typing import NDArray
 
+from cdpr.fastinit import slot_filler
 from cdpr.jit import kernel
 from washout.messages import AT_REST_SPECIFIC_FORCE, GRAVITY, VehicleState
 
 FloatArray = NDArray[np.float64]
 _F64 = np.dtype(np.float64)  # compared by identity in the hot path (5x cheaper than ==)
+_SHAPE3 = (3,)
 
 DEFAULT_CLAMPS: dict[str, float] = {"specific_force": 60.0, "angular_velocity": 10.0}
 """Per-axis limits: m/s^2 (about 6 g, beyond any road car and most crashes in games) and
@@ -188,7 +190,7 @@ _NO_VALUE = np.full(3, math.nan)
 def _as3(value: object) -> FloatArray:
     """``value`` as a float64 (3,) array (itself when it is one: the common case); NaNs
     when it cannot be read as 3 numbers (the kernel then holds the last good values)."""
-    if type(value) is np.ndarray and value.shape == (3,) and (
+    if type(value) is np.ndarray and value.shape == _SHAPE3 and (
             value.dtype is _F64 or value.dtype == _F64):  # numba's arrays: an equal dtype
         flags = value.flags
         if flags.c_contiguous and flags.writeable:  # the kernel's compiled array type
@@ -320,7 +322,7 @@ class InputSanitizer:
             w = self._w - dt / self.fade_s
             self._w = w if w > 0.0 else 0.0
             stale = True
-        s = smoothstep(self._w)
+        s = 1.0 if self._w >= 1.0 else smoothstep(self._w)  # live: no call
         if s < 1.0:
             stale = True
 
@@ -359,19 +361,17 @@ class InputSanitizer:
                                      extra={})
             return out_state, acted
         t_recv = last.t_recv
-        out_state = VehicleState(
-            t_recv=float(t_recv) if _finite(t_recv) else t_now,
-            specific_force=out[0:3],
-            angular_velocity=out[3:6],
-            source=last.source,
-            t_game=last.t_game,
-            seq=last.seq,
+        # VehicleState(t_recv, specific_force, angular_velocity, source, t_game, seq, rpy,
+        # velocity, position, extra) with its slots filled directly (~1 us, not ~4)
+        out_state = _new_state(
+            t_recv if type(t_recv) is float and t_recv - t_recv == 0.0
+            else float(t_recv) if _finite(t_recv) else t_now,
+            out[0:3], out[3:6], last.source, last.t_game, last.seq,
             # level the vehicle (roll, pitch faded), keep the heading
-            rpy=out[6:9] if mem[_RPY_OUT + 3] != 0.0 else None,
-            velocity=out[9:12] if mem[_VEL + 3] != 0.0 else None,
-            position=out[12:15] if mem[_POS + 3] != 0.0 else None,
-            extra=dict(last.extra),
-        )
+            out[6:9] if mem[_RPY_OUT + 3] != 0.0 else None,
+            out[9:12] if mem[_VEL + 3] != 0.0 else None,
+            out[12:15] if mem[_POS + 3] != 0.0 else None,
+            dict(last.extra))
         self._emitted = (out_state, acted, s)
         return out_state, acted
 
@@ -381,6 +381,10 @@ _ACTED: tuple[tuple[str, ...], ...] = tuple(
     tuple(name for bit, name in ((_NAN, "nan"), (_CLAMP, "clamp"), (_SPIKE, "spike"),
                                  (_STALE, "stale")) if mask & bit) for mask in range(16))
 """The names of the stages that acted, by bit mask (in the order the docstring lists)."""
+
+
+_new_state = slot_filler(VehicleState)
+"""VehicleState(...) (all ten fields, in order) without the frozen ``__init__``."""
 
 
 def _finite(value: object) -> bool:
