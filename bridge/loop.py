@@ -459,7 +459,7 @@ class RealTimeLoop:
             self.washout.cueing.reset()
         target = self.washout.step(state, t if t_washout is None else t_washout, gain)
         c2 = clock()
-        setpoint = self.setpoints.compute_target(target, self.washout.limiter.last_gate)
+        setpoint = self.setpoints.compute_gated(target, self.washout.limiter)
         c3 = clock()
         if self._rig_takes_target:
             self.rig.send(setpoint, target)  # type: ignore[call-arg]

@@ -259,21 +259,26 @@ class Gate:
         self.W[self._flag_o] = 0.0
         self.checked = False
         self._result = None
+        self._solved: tuple[FloatArray, float, float] | None = None
 
-    def solved(self, elapsed: float) -> tuple[CableGeometry, TensionSolution]:
+    def solved(self, elapsed: float) -> FloatArray:
         """Finish a :func:`gate` call with status 1 made by a caller's kernel on ``W`` (its
-        wall time, s): the result of the checked state, built now (fresh, read-only arrays:
-        views of one copy of W's result block)."""
+        wall time, s); returns the checked state's result rows: one fresh read-only copy
+        of W's (11, m) block (lengths, A rows 1-6, arms rows 7-9, tensions row 10), what
+        :meth:`cdpr.setpoint.SetpointGenerator.compute_rows` takes.
+
+        :meth:`result` builds the (CableGeometry, TensionSolution) of it, views of the same
+        copy, when it is first asked for (~4 us the 1 kHz loop does not spend before the
+        rig's send)."""
         share = self.kinematics_share
         self.kinematics_s += share * elapsed
         self.tensions_s += elapsed - share * elapsed
         self.checked = self._feasible = True
         block = self._block.copy()
         block.setflags(write=False)
-        result = self._result = (
-            geometry_from(block, self._exits, self._wrap),
-            _new_solution(block[10], float(self._residual[0]), elapsed))
-        return result
+        self._result = None
+        self._solved = (block, float(self._residual[0]), elapsed)
+        return block
 
     def status_result(self, status: int, elapsed: float) -> bool:
         """Finish a :func:`gate` call made by a caller's kernel on ``W`` (status, wall
@@ -286,7 +291,7 @@ class Gate:
         self.kinematics_s += share * elapsed
         self.tensions_s += (1.0 - share) * elapsed
         self.checked = True
-        self._result = None
+        self._result = self._solved = None
         self._feasible = False
         if status == -2:
             return False
@@ -315,7 +320,7 @@ class Gate:
     def _check_generic(self, X: FloatArray) -> bool:
         t0 = perf_counter()
         self.checked = True
-        self._result = None
+        self._result = self._solved = None
         self._feasible = False
         W = self.W
         try:
@@ -344,6 +349,12 @@ class Gate:
     def result(self) -> tuple[CableGeometry, TensionSolution] | None:
         """(CableGeometry, TensionSolution) of the last checked state (fresh arrays), or
         None when it had none (non-finite problem)."""
+        solved = self._solved
+        if solved is not None:  # the rows of the last solved() call, built on first use
+            self._solved = None
+            block, residual, elapsed = solved
+            self._result = (geometry_from(block, self._exits, self._wrap),
+                            _new_solution(block[10], residual, elapsed))
         return self._result
 
     def _geometry(self) -> CableGeometry:

@@ -93,6 +93,17 @@ class PlatformState(Protocol):
     angular_acceleration: FloatArray
 
 
+class SolvedGate(Protocol):
+    """What a setpoint reuses of the stage that checked the target's feasibility
+    (``washout.limiter.SafetyLimiter`` has these)."""
+
+    @property
+    def last_rows(self) -> FloatArray | None: ...
+
+    @property
+    def last_gate(self) -> tuple[CableGeometry, TensionSolution] | None: ...
+
+
 @dataclass(frozen=True, slots=True)
 class CableSetpoint:
     """What the rig is asked to do this tick (DESIGN.md field names).
@@ -187,6 +198,30 @@ class SetpointGenerator:
                         target.angular_velocity, self._constants, out)
         return _new_setpoint(float(target.t), out[0], out[1], sol.tensions, out[2],
                              bool(sol.feasible), self.method)
+
+    def compute_gated(self, target: PlatformState, gate: SolvedGate) -> CableSetpoint:
+        """The setpoint of the target ``gate`` (the safety limiter) emitted last, reusing
+        its IK and tensions: :meth:`compute_rows` of its ``last_rows`` (the common path),
+        else :meth:`compute_target` of its ``last_gate`` (which may be None: solved here).
+        """
+        rows = gate.last_rows
+        if rows is not None:
+            return self.compute_rows(target, rows)
+        return self.compute_target(target, gate.last_gate)
+
+    def compute_rows(self, target: PlatformState, rows: FloatArray) -> CableSetpoint:
+        """:meth:`compute_target` of a target whose IK and tensions are the feasibility
+        gate's result rows ``rows`` (11, m): lengths (row 0), A (rows 1-6), tensions
+        (row 10), as :meth:`cdpr.gate.Gate.solved` returns them for a feasible state
+        (:attr:`washout.limiter.SafetyLimiter.last_rows`): the same setpoint, without
+        building the (CableGeometry, TensionSolution) first. ``rows`` must not change
+        afterwards (its tensions row is the setpoint's)."""
+        out = np.empty(self._shape)
+        tensions = rows[10]
+        setpoint_kernel(rows[1:7], rows[0], tensions, target.velocity,
+                        target.angular_velocity, self._constants, out)
+        return _new_setpoint(float(target.t), out[0], out[1], tensions, out[2], True,
+                             self.method)
 
     def _setpoint(self, t: float, velocity: FloatArray, angular_velocity: FloatArray,
                   geo: CableGeometry, sol: TensionSolution) -> CableSetpoint:

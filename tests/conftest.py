@@ -45,7 +45,7 @@ def pytest_sessionstart(session: pytest.Session) -> None:
         setpoints = SetpointGenerator(robot)
         for i, state in enumerate(synthetic_drive(0.1)):
             target = washout.step(state, 1e-3 * (i + 1), 0.5 if i < 2 else 1.0)
-            setpoints.compute_target(target, washout.limiter.last_gate)
+            setpoints.compute_gated(target, washout.limiter)
 
 
 def shared_data(name: str) -> Path:

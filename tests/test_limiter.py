@@ -407,6 +407,27 @@ def test_read_only_and_strided_input_arrays_give_the_same_output() -> None:
     np.testing.assert_array_equal(plain.last_gate[1].tensions, odd.last_gate[1].tensions)
 
 
+def test_last_gate_is_the_emitted_states_solution_also_after_a_reset() -> None:
+    """last_gate is built from the gate's result rows when first read; a reset (whose
+    start check solves another state) in between does not change what it is."""
+    lim = SafetyLimiter(VRMS8)
+    pose = [0.05, -0.03, 1.0, 0.02, 0.0, 0.1]
+    for _ in range(200):
+        out = lim.apply(target(pose, [0.05, 0, 0, 0, 0, 0]), 1e-3)
+    rows = lim.last_rows
+    assert rows is not None and not rows.flags.writeable
+    lim.reset()
+    geo, sol = lim.last_gate
+    np.testing.assert_array_equal(sol.tensions, rows[10])
+    np.testing.assert_array_equal(geo.lengths, rows[0])
+    A = geo.structure_matrix
+    w = required_wrench(VRMS8, matrix_from_rpy(out.rpy), out.acceleration,
+                        out.angular_velocity, out.angular_acceleration)
+    np.testing.assert_allclose(A @ sol.tensions, w, atol=1e-6 * max(1.0, np.abs(w).max()))
+    np.testing.assert_allclose(geo.lengths, inverse_kinematics_rotation(
+        VRMS8, out.position, matrix_from_rpy(out.rpy)).lengths, atol=1e-12)
+
+
 def test_planar_robot_gate_checks_its_reduced_wrench(planar4) -> None:
     # the planar robot's structure matrix has the rows fx, fy, mz: the gate must pass the
     # same rows of the wrench (it passed all six and refused every state)

@@ -88,6 +88,39 @@ def test_reusing_the_limiters_gate_gives_the_same_setpoint(vrms8) -> None:
     assert hits > 1400  # the gate's solution is there on (almost) every tick
 
 
+def test_the_gates_rows_give_the_setpoint_of_its_solution_bit_for_bit(vrms8) -> None:
+    """compute_gated (the loop's call: the limiter's result rows, no objects built first)
+    equals compute_target of the (CableGeometry, TensionSolution) built from the same rows,
+    read after the setpoint; the rows are there on the common path."""
+    from washout.messages import VehicleState
+    from washout.pipeline import Washout
+
+    washout = Washout(vrms8)
+    gated, plain = SetpointGenerator(vrms8), SetpointGenerator(vrms8)
+    with_rows = 0
+    for k in range(1500):
+        f = (-5.0 if k < 700 else 40.0, 3.0, 9.81 if k < 700 else -30.0)  # a hard push
+        state = VehicleState(t_recv=k / 1000, specific_force=np.array(f),
+                             angular_velocity=np.array([0.0, 0.0, 0.2 if k < 700 else 6.0]),
+                             seq=k)
+        target = washout.step(state, k / 1000)
+        limiter = washout.limiter
+        rows = limiter.last_rows
+        a = gated.compute_gated(target, limiter)
+        gate = limiter.last_gate  # built from the rows now, after the setpoint
+        b = plain.compute_target(target, gate)
+        for name in ("lengths", "velocities", "tensions", "motor_angles"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (k, name)
+        assert a.feasible == b.feasible and a.t == b.t
+        if rows is not None:
+            with_rows += 1
+            assert gate is not None and not rows.flags.writeable
+            assert np.array_equal(gate[0].lengths, rows[0])
+            assert np.array_equal(gate[1].tensions, rows[10])
+            assert limiter.last_gate is gate  # built once
+    assert with_rows > 1400
+
+
 def test_planar_setpoint_matches_the_reference_functions(planar4) -> None:
     """The kernel's twist rows follow the robot's wrench rows (vx, vy, wz for planar)."""
     gen = SetpointGenerator(planar4)

@@ -125,7 +125,7 @@ def run(robot_name: str = DEFAULT_ROBOT, ticks: int = 10_000, source: str = "syn
         c1 = clock()
         target = washout.step(state, t, gain)
         c2 = clock()
-        sp = setpoints.compute_target(target, washout.limiter.last_gate)
+        sp = setpoints.compute_gated(target, washout.limiter)
         c3 = clock()
         stage["decode"][k], stage["washout"][k] = c1 - c0, c2 - c1
         stage["cdpr"][k], stage["total"][k] = c3 - c2, c3 - c0

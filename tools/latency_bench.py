@@ -381,7 +381,7 @@ def measure_baseline(robot_name: str = "vrms8", ticks: int = 1500) -> dict[str, 
         state = drive[int(k * 60 / 1000)]
         c0 = clock()
         target = washout.step(state, 100.0 + k * 1e-3)
-        gen.compute_target(target, washout.limiter.last_gate)
+        gen.compute_gated(target, washout.limiter)
         compute.append(clock() - c0)
         gate = washout.limiter.last_gate
         if gate is not None and gate[1].feasible:

@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import math
 from time import perf_counter
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -95,6 +96,21 @@ _NAMES_ORDER = ("dt", "nan", "box", "velocity", "acceleration", "jerk", "feasibi
 # bit k of the kernels' flags is _NAMES_ORDER[k]
 _DT, _NAN, _BOX, _VEL, _ACC, _JERK, _FEAS, _CLAMP = (1 << k for k in range(8))
 _SAME = 256  # _commit: the emitted state is the gate's last checked state
+_NAME_TUPLES: set[tuple[str, ...]] = {()}
+"""Tuples of names (str only) seen as a target's ``limited``: a set lookup (~0.1 us)
+instead of checking every element again (~1-3 us) on the next tick."""
+
+
+def _known_names(names: tuple[Any, ...]) -> bool:
+    """``names`` is in :data:`_NAME_TUPLES` (False for an unhashable tuple)."""
+    try:
+        return names in _NAME_TUPLES
+    except TypeError:
+        return False
+
+
+_FROM_ROWS: Any = object()
+"""SafetyLimiter._last_gate: build it from the gate's last solved rows when it is read."""
 _FLAG_NAMES = tuple(tuple(n for k, n in enumerate(_NAMES_ORDER) if f >> k & 1)
                     for f in range(256))
 
@@ -609,7 +625,14 @@ class SafetyLimiter:
         Accumulated gate time, s (see the module docstring for the split).
     last_gate : tuple (CableGeometry, TensionSolution) or None
         The gate's IK and tensions of exactly the last emitted state (None when that
-        state was not solved this tick): the setpoint stage reuses them.
+        state was not solved this tick): the setpoint stage reuses them. Built when first
+        read after a tick of the common path (from :attr:`last_rows`).
+    last_rows : ndarray (11, m) or None
+        On the common path (the fast gate's state committed as it was checked): the
+        gate's read-only result rows of the emitted state (lengths, A, arms, tensions:
+        :meth:`cdpr.gate.Gate.solved`), which
+        :meth:`cdpr.setpoint.SetpointGenerator.compute_rows` takes without building
+        :attr:`last_gate`; None otherwise (then use :attr:`last_gate`).
     """
 
     def __init__(self, robot: Robot, *, feasibility_method: str = "qp",
@@ -649,7 +672,8 @@ class SafetyLimiter:
         lo_t = np.asarray(robot.tension_min, dtype=float) + tension_margin
         hi_t = np.asarray(robot.tension_max, dtype=float) - tension_margin
         self._gate = Gate(robot, lo_t, hi_t, method=feasibility_method)
-        self.last_gate: tuple[CableGeometry, TensionSolution] | None = None
+        self._last_gate: tuple[CableGeometry, TensionSolution] | None = None
+        self.last_rows: FloatArray | None = None
         self.kinematics_s = 0.0  # the gate's IK + wrench time, s (module docstring)
         self.tensions_s = 0.0  # the gate's tension-solve time, s
         self.hard_clamps = 0
@@ -708,6 +732,8 @@ class SafetyLimiter:
         S[_X0:_X0 + 6] = p
         S[_HELD:_HELD + 6] = p  # last good raw target pose
         self._t = 0.0
+        if self._last_gate is _FROM_ROWS:  # the gate is about to check another state
+            self._last_gate = self._gate.result()
         self._gate.reset()
         self.start_admissible = self._admissible(self._X)
         self.kinematics_s, self.tensions_s = self._gate.kinematics_s, self._gate.tensions_s
@@ -726,6 +752,14 @@ class SafetyLimiter:
         return self._gate.check(X)
 
     # ----------------------------------------------------------------- main entry
+
+    @property
+    def last_gate(self) -> tuple[CableGeometry, TensionSolution] | None:
+        """See the class docstring."""
+        last = self._last_gate
+        if last is _FROM_ROWS:
+            last = self._last_gate = self._gate.result()
+        return last  # type: ignore[return-value]
 
     def apply(self, target: PlatformTarget, dt: float) -> PlatformTarget:
         """Limit one target; ``dt`` is the time since the previous call, s.
@@ -780,13 +814,15 @@ class SafetyLimiter:
             status = (code >> 16) - 2
             if status == 1:  # the common path: feasible, committed
                 if flags & _SAME:
-                    self.last_gate = gate_.solved(elapsed)
+                    self.last_rows = gate_.solved(elapsed)
+                    self._last_gate = _FROM_ROWS  # built from the rows when asked for
                 else:
                     gate_.solved(elapsed)
-                    self.last_gate = None
+                    self._last_gate = self.last_rows = None
             else:
                 flags |= self._rare(gate_.status_result(status, elapsed), n_sub, h)
-                self.last_gate = gate_.result() if flags & _SAME and gate_.checked else None
+                self.last_rows = None
+                self._last_gate = gate_.result() if flags & _SAME and gate_.checked else None
         else:
             try:
                 flags |= _advance(P, S, p, r, v, w, a, al, n_sub, h)
@@ -795,7 +831,8 @@ class SafetyLimiter:
                 p, r, v, w, a, al = (_vec3(x) for x in (p, r, v, w, a, al))
                 flags |= _advance(P, S, p, r, v, w, a, al, n_sub, h)
             flags |= self._rare(gate_.check(self._views[_CAND]), n_sub, h)
-            self.last_gate = gate_.result() if flags & _SAME and gate_.checked else None
+            self.last_rows = None
+            self._last_gate = gate_.result() if flags & _SAME and gate_.checked else None
         if flags & _CLAMP:
             self.hard_clamps += 1
         self.kinematics_s, self.tensions_s = gate_.kinematics_s, gate_.tensions_s
@@ -806,10 +843,14 @@ class SafetyLimiter:
         self._t = t if math.isfinite(t) else self._t + dt_f
         incoming = getattr(target, "limited", ())
         names = flags & 255
-        if type(incoming) is tuple and (not incoming
-                                        or all(type(n) is str for n in incoming)):
+        if not names and type(incoming) is tuple and _known_names(incoming):
+            ordered = incoming  # the cueing's own names, as they are
+        elif type(incoming) is tuple and (not incoming
+                                          or all(type(n) is str for n in incoming)):
             if not names:
                 ordered = incoming
+                if len(_NAME_TUPLES) < 256:
+                    _NAME_TUPLES.add(incoming)
             elif not incoming:
                 ordered = _FLAG_NAMES[names]
             else:
