@@ -54,6 +54,8 @@ def test_injected_stalls_are_found_exactly() -> None:
     assert [e["gap_us"] for e in s["largest"]] == [5000.0, 1200.0, 150.0]
     assert s["max_gap_us"] == 5000.0 and s["total_gap_us"] == 6350.0
     assert s["gaps_over_period"] == 2  # 1.2 ms and 5 ms exceed the 1 ms period
+    assert all(e["preempted"] is None and e["cpu"] is None for e in s["largest"])
+    assert s["gaps_preempted"] == 0  # recorded readings carry no context switches
     bins = {(b["lo_us"], b["hi_us"]): b["count"] for b in s["histogram"] if b["count"]}
     assert bins == {(100.0, 200.0): 1, (1000.0, 2000.0): 1, (5000.0, 10_000.0): 1}
     assert s["reads"] == t.size
@@ -132,6 +134,10 @@ def test_short_run_gives_well_formed_json() -> None:
     assert spin["max_gap_us"] == (gaps[0] if gaps else 0.0)
     assert spin["total_gap_us"] >= sum(gaps) - 1e-6
     assert all(0.0 <= g["at_s"] <= 0.6 for g in spin["largest"])
+    assert all(g["cpu"] in result["cpus"] and isinstance(g["preempted"], bool)
+               for g in spin["largest"])
+    assert 0 <= spin["gaps_preempted"] <= spin["gaps"]
+    assert spin["gaps_preempted"] <= spin["system"]["involuntary_switches"]
     # cyclic: every period is a wake or a skip; percentiles are ordered
     assert cyclic["wakes"] + cyclic["skipped_periods"] == 500
     p = cyclic["wake_latency_us"]

@@ -69,8 +69,11 @@ NS_PER_S = 1_000_000_000
 NS_PER_US = 1000
 
 # stats array slots (int64) shared by the spin and scan kernels
-READS, COUNT, TOTAL, MAX, STORED, MEASURED = range(6)
-N_STATS = 6
+READS, COUNT, TOTAL, MAX, STORED, MEASURED, PREEMPTED = range(7)
+N_STATS = 7
+# columns of a gap record (the event list and the largest gaps)
+GAP, AT, SWITCHES, CPU = range(4)
+N_COLS = 4
 
 
 # --------------------------------------------------------------------------- the clock
@@ -86,6 +89,15 @@ if numba.config.DISABLE_JIT:
         if delay > 0:
             time.sleep(delay / NS_PER_S)
 
+    def _involuntary_switches() -> int:
+        """The calling thread's involuntary context switches (Python fallback)."""
+        who = getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF)
+        return int(resource.getrusage(who).ru_nivcsw)
+
+    def _current_cpu() -> int:
+        """The CPU the calling thread runs on (-1: unknown; Python fallback)."""
+        return -1
+
     CLOCK_SOURCE = "time.monotonic_ns / time.sleep (NUMBA_DISABLE_JIT)"
 else:
     from llvmlite import binding as _llvm
@@ -94,7 +106,7 @@ else:
     from numba.core import cgutils
     from numba.extending import intrinsic
 
-    for _symbol in ("clock_gettime", "clock_nanosleep"):
+    for _symbol in ("clock_gettime", "clock_nanosleep", "getrusage", "sched_getcpu"):
         if _llvm.address_of_symbol(_symbol) is None:  # pragma: no cover - glibc has both
             _libc = ctypes.util.find_library("c")
             if _libc:
@@ -137,6 +149,48 @@ else:
                                      ir.Constant(_TIMESPEC.as_pointer(), None)])
         return types.int32(types.int64, types.int64), codegen
 
+    _RUSAGE_LONGS = 18
+    """``struct rusage`` on 64-bit Linux as longs: two timevals (4), then 14 longs of
+    which ``ru_nivcsw`` is the last."""
+    _RUSAGE_THREAD = 1
+
+    @intrinsic
+    def _getrusage_nivcsw(typingctx: Any) -> Any:
+        """``getrusage(RUSAGE_THREAD, &ru)``; ``ru.ru_nivcsw`` (-1 on failure or where
+        ``long`` is not 64 bits)."""
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            i64 = ir.IntType(64)
+            if _LONG.width != 64:  # pragma: no cover - 32-bit builds
+                return ir.Constant(i64, -1)
+            ru_t = ir.ArrayType(i64, _RUSAGE_LONGS)
+            fnty = ir.FunctionType(_I32, [_I32, ru_t.as_pointer()])
+            fn = cgutils.get_or_insert_function(builder.module, fnty, "getrusage")
+            ru = cgutils.alloca_once(builder, ru_t)
+            rc = builder.call(fn, [ir.Constant(_I32, _RUSAGE_THREAD), ru])
+            value = builder.load(cgutils.gep_inbounds(builder, ru, 0, _RUSAGE_LONGS - 1))
+            return builder.select(builder.icmp_signed("==", rc, ir.Constant(_I32, 0)),
+                                  value, ir.Constant(i64, -1))
+        return types.int64(), codegen
+
+    @intrinsic
+    def _sched_getcpu(typingctx: Any) -> Any:
+        """libc ``sched_getcpu()``: the CPU the calling thread runs on (-1 on failure)."""
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_I32, []),
+                                                "sched_getcpu")
+            return builder.sext(builder.call(fn, []), ir.IntType(64))
+        return types.int64(), codegen
+
+    @kernel
+    def _involuntary_switches() -> int:
+        """The calling thread's involuntary context switches so far (a syscall, ~1 us)."""
+        return _getrusage_nivcsw()
+
+    @kernel
+    def _current_cpu() -> int:
+        """The CPU the calling thread runs on."""
+        return _sched_getcpu()
+
     @kernel
     def _monotonic_ns() -> int:
         """CLOCK_MONOTONIC in ns, from compiled code (libc ``clock_gettime``, vDSO)."""
@@ -155,33 +209,42 @@ else:
 
 
 @kernel
-def _account_gap(gap: int, at: int, edges: np.ndarray, hist: np.ndarray,
-                 events: np.ndarray, top: np.ndarray, stats: np.ndarray) -> None:
-    """Record one gap of ``gap`` ns that started ``at`` ns after the probe's start: count,
-    total, max, histogram bin ``edges[b] <= gap < edges[b+1]``, the event list (while it
-    has room) and the ``top`` rows ``(gap, at)`` kept sorted by gap, largest first."""
+def _account_gap(gap: int, at: int, switches: int, cpu: int, edges: np.ndarray,
+                 hist: np.ndarray, events: np.ndarray, top: np.ndarray,
+                 stats: np.ndarray) -> None:
+    """Record one gap of ``gap`` ns that started ``at`` ns after the probe's start, with
+    the involuntary context switches since the previous record (``switches``; -1 unknown)
+    and the CPU after it: count, total, max, histogram bin ``edges[b] <= gap <
+    edges[b+1]``, the event list (while it has room) and the ``top`` rows, kept sorted by
+    gap, largest first (rows: :data:`GAP`, :data:`AT`, :data:`SWITCHES`, :data:`CPU`)."""
     stats[COUNT] += 1
     stats[TOTAL] += gap
     if gap > stats[MAX]:
         stats[MAX] = gap
+    if switches > 0:
+        stats[PREEMPTED] += 1
     b = 0
     while b < hist.shape[0] - 1 and gap >= edges[b + 1]:
         b += 1
     hist[b] += 1
     n = stats[STORED]
     if n < events.shape[0]:
-        events[n, 0] = at
-        events[n, 1] = gap
+        events[n, GAP] = gap
+        events[n, AT] = at
+        events[n, SWITCHES] = switches
+        events[n, CPU] = cpu
         stats[STORED] = n + 1
     k = top.shape[0]
-    if gap > top[k - 1, 0]:
+    if gap > top[k - 1, GAP]:
         i = k - 1
-        while i > 0 and top[i - 1, 0] < gap:
-            top[i, 0] = top[i - 1, 0]
-            top[i, 1] = top[i - 1, 1]
+        while i > 0 and top[i - 1, GAP] < gap:
+            for c in range(N_COLS):
+                top[i, c] = top[i - 1, c]
             i -= 1
-        top[i, 0] = gap
-        top[i, 1] = at
+        top[i, GAP] = gap
+        top[i, AT] = at
+        top[i, SWITCHES] = switches
+        top[i, CPU] = cpu
 
 
 @kernel
@@ -197,7 +260,8 @@ def scan_readings(times_ns: np.ndarray, threshold_ns: int, t0_ns: int, edges: np
     for i in range(n - 1):
         gap = times_ns[i + 1] - times_ns[i]
         if gap > threshold_ns:
-            _account_gap(gap, times_ns[i] - t0_ns, edges, hist, events, top, stats)
+            _account_gap(gap, times_ns[i] - t0_ns, -1, -1, edges, hist, events, top,
+                         stats)
     stats[READS] += n
     stats[MEASURED] += times_ns[n - 1] - times_ns[0]
 
@@ -207,7 +271,12 @@ def spin_window(width_ns: int, threshold_ns: int, t0_ns: int, edges: np.ndarray,
                 hist: np.ndarray, events: np.ndarray, top: np.ndarray,
                 stats: np.ndarray) -> None:
     """Read CLOCK_MONOTONIC back to back for ``width_ns`` and record every gap above
-    ``threshold_ns`` (:func:`_account_gap`); the counters add up across calls."""
+    ``threshold_ns`` (:func:`_account_gap`); the counters add up across calls. After a
+    gap it asks the kernel whether this thread was preempted meanwhile (involuntary
+    context switches: another task ran) and on which CPU it is, then reads the clock
+    again, so those two calls never count as a gap: a gap without a switch is time the
+    CPU was taken below the scheduler (interrupts, the hypervisor, SMIs)."""
+    switches = _involuntary_switches()
     start = _monotonic_ns()
     end = start + width_ns
     prev = start
@@ -217,7 +286,11 @@ def spin_window(width_ns: int, threshold_ns: int, t0_ns: int, edges: np.ndarray,
         reads += 1
         gap = now - prev
         if gap > threshold_ns:
-            _account_gap(gap, prev - t0_ns, edges, hist, events, top, stats)
+            after = _involuntary_switches()
+            _account_gap(gap, prev - t0_ns, after - switches if after >= 0 else -1,
+                         _current_cpu(), edges, hist, events, top, stats)
+            switches = after
+            now = _monotonic_ns()
         prev = now
     stats[READS] += reads
     stats[MEASURED] += prev - start
@@ -337,8 +410,8 @@ class GapRecorder:
         self.threshold_ns = round(threshold_us * NS_PER_US)
         self.edges = gap_edges_ns(threshold_us)
         self.hist = np.zeros(self.edges.shape[0] - 1, dtype=np.int64)
-        self.events = np.full((capacity, 2), -1, dtype=np.int64)
-        self.top = np.full((TOP_K, 2), -1, dtype=np.int64)
+        self.events = np.full((capacity, N_COLS), -1, dtype=np.int64)
+        self.top = np.full((TOP_K, N_COLS), -1, dtype=np.int64)
         self.stats = np.zeros(N_STATS, dtype=np.int64)
 
     def scan(self, times_ns: np.ndarray, t0_ns: int = 0) -> None:
@@ -350,7 +423,7 @@ class GapRecorder:
         """Counts, total, max, histogram, largest gaps (us; start times in s)."""
         s = self.stats
         stored = int(s[STORED])
-        gaps = self.events[:stored, 1]
+        gaps = self.events[:stored, GAP]
         measured_s = s[MEASURED] / NS_PER_S
         over = int(np.count_nonzero(gaps > period_us * NS_PER_US))
         hist = [{"lo_us": self.edges[b] / NS_PER_US,
@@ -367,8 +440,12 @@ class GapRecorder:
                                          if measured_s > 0 and stored == s[COUNT] else None),
             "stolen_fraction": s[TOTAL] / s[MEASURED] if s[MEASURED] > 0 else 0.0,
             "histogram": hist,
-            "largest": [{"gap_us": int(g) / NS_PER_US, "at_s": int(a) / NS_PER_S}
-                        for g, a in self.top if g >= 0],
+            "gaps_preempted": int(s[PREEMPTED]),
+            "largest": [{"gap_us": int(row[GAP]) / NS_PER_US,
+                         "at_s": int(row[AT]) / NS_PER_S,
+                         "preempted": None if row[SWITCHES] < 0 else bool(row[SWITCHES] > 0),
+                         "cpu": None if row[CPU] < 0 else int(row[CPU])}
+                        for row in self.top if row[GAP] >= 0],
             "events_stored": stored, "events_dropped": int(s[COUNT]) - stored,
         }
 
@@ -563,14 +640,16 @@ def format_report(result: dict[str, Any]) -> str:
                     f"  gaps > {run['threshold_us']:g} us     {run['gaps']} "
                     f"(total {run['total_gap_us'] / 1e3:.1f} ms = "
                     f"{100 * run['stolen_fraction']:.3f} % of the spin), "
-                    f"max {run['max_gap_us']:.0f} us",
+                    f"max {run['max_gap_us']:.0f} us; {run['gaps_preempted']} with a "
+                    "context switch (another task ran), the rest below the scheduler",
                     f"  gaps > period      {run['gaps_over_period']}"
                     + (f" ({per_min:.1f} per min)" if per_min is not None else "")]
             hist = "  ".join(f"[{b['lo_us']:g},{_us(b['hi_us'])}) {b['count']}"
                              for b in run["histogram"] if b["count"])
             out.append(f"  histogram (us)     {hist or 'empty'}")
             out.append("  largest            " + ", ".join(
-                f"{g['gap_us']:.0f} us @ {g['at_s']:.3f} s" for g in run["largest"][:5]))
+                f"{g['gap_us']:.0f} us @ {g['at_s']:.3f} s (cpu{g['cpu']}"
+                f"{', switch' if g['preempted'] else ''})" for g in run["largest"][:5]))
         else:
             p = run["wake_latency_us"]
             out += [f"cyclic {run['duration_s']:g} s at {run['period_us']:g} us "
