@@ -300,6 +300,61 @@ def test_sanitizer_nan_holds_last_value() -> None:
     assert out.angular_velocity[0] == 0.0
 
 
+_ODD_KINDS = ("array", "list", "float32", "read_only", "strided", "column", "short", "none")
+
+
+def _as_kind(values: list[float], kind: str) -> object:
+    a = np.array(values, dtype=float)
+    if kind == "list":
+        return values
+    if kind == "float32":
+        return a.astype(np.float32)
+    if kind == "read_only":
+        a.setflags(write=False)
+        return a
+    if kind == "strided":
+        return np.repeat(a, 2)[::2]
+    if kind == "column":
+        return a.reshape(3, 1)
+    if kind == "short":
+        return a[:2]
+    return None if kind == "none" else a
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.lists(st.floats(-100, 100), min_size=3, max_size=3),
+                          st.sampled_from(_ODD_KINDS), st.sampled_from(_ODD_KINDS)),
+                min_size=1, max_size=12))
+def test_sanitizer_takes_any_array_kind_as_its_float64_values(samples) -> None:
+    """Lists, float32, read-only, strided, (3, 1) or too short arrays (the kernel's
+    dispatch refuses all but float64 (3,) C arrays) give exactly what the same values as
+    float64 arrays give: NaN (held) where they cannot be read as three numbers."""
+    odd, plain = InputSanitizer(), InputSanitizer()
+    for k, (values, kind_f, kind_rpy) in enumerate(samples):
+        t = k / 60.0
+
+        def readable(kind: str, values: list[float] = values) -> np.ndarray:
+            if kind in ("short", "none"):
+                return np.full(3, math.nan)
+            return np.array(_as_kind(values, kind), dtype=float).reshape(3)  # float32 rounding
+
+        a, names_a = odd.clean(VehicleState(
+            t_recv=t, seq=k, specific_force=_as_kind(values, kind_f),
+            angular_velocity=_as_kind(values, kind_rpy), rpy=_as_kind(values, kind_rpy),
+            velocity=np.array(values)), t)
+        b, names_b = plain.clean(VehicleState(
+            t_recv=t, seq=k, specific_force=readable(kind_f),
+            angular_velocity=readable(kind_rpy),
+            rpy=None if kind_rpy == "none" else readable(kind_rpy),
+            velocity=np.array(values)), t)
+        assert names_a == names_b
+        for name in ("specific_force", "angular_velocity", "rpy", "velocity"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert (x is None) == (y is None), name
+            if x is not None:
+                assert np.array_equal(x, y) and np.all(np.isfinite(x)), name
+
+
 def test_sanitizer_clamps() -> None:
     san = InputSanitizer()
     san.clean(state(0.0), 0.0)

@@ -257,6 +257,10 @@ class InputSanitizer:
         x = np.zeros(3)
         _sanitize_kernel(mem, self._params, x, x, x, x, x, _HAS_RPY | _HAS_VEL | _HAS_POS,
                          True, 1.0, np.empty(_OUT_SIZE))
+        if getattr(_sanitize_kernel, "signatures", None):
+            # a tick never compiles: other array types (read-only, strided, not float64)
+            # raise TypeError, and clean() passes them as _as3 copies instead
+            _sanitize_kernel.disable_compile()
 
     def reset(self) -> None:
         """Forget everything: the next sample starts from the neutral state."""
@@ -335,21 +339,38 @@ class InputSanitizer:
         mem = self._mem
         if is_new:
             assert state is not None
-            present = 0
+            sf, w = state.specific_force, state.angular_velocity
             rpy, vel, pos = state.rpy, state.velocity, state.position
-            if rpy is not None:
-                present |= _HAS_RPY
-                rpy = _as3(rpy)
-            if vel is not None:
+            present = 0
+            if rpy is None:
+                rpy = _NO_VALUE
+            else:
+                present = _HAS_RPY
+            if vel is None:
+                vel = _NO_VALUE
+            else:
                 present |= _HAS_VEL
-                vel = _as3(vel)
-            if pos is not None:
+            if pos is None:
+                pos = _NO_VALUE
+            else:
                 present |= _HAS_POS
-                pos = _as3(pos)
-            self._acted_new = _sanitize_kernel(
-                mem, self._params, _as3(state.specific_force), _as3(state.angular_velocity),
-                _NO_VALUE if rpy is None else rpy, _NO_VALUE if vel is None else vel,
-                _NO_VALUE if pos is None else pos, present, True, s, out)
+            nd = np.ndarray
+            try:
+                # the common case, five float64 (3,) arrays as they are: the shapes here,
+                # the rest (dtype, C order, writeable) by the kernel's dispatch (TypeError)
+                if not (type(sf) is nd and type(w) is nd and type(rpy) is nd
+                        and type(vel) is nd and type(pos) is nd
+                        and sf.shape == w.shape == rpy.shape == vel.shape == pos.shape
+                        == _SHAPE3):
+                    raise TypeError
+                acted_new = _sanitize_kernel(mem, self._params, sf, w, rpy, vel, pos,
+                                             present, True, s, out)
+            except TypeError:  # anything else: as float64 (3,) copies, NaN when unreadable
+                acted_new = _sanitize_kernel(
+                    mem, self._params, _as3(sf), _as3(w), _as3(rpy) if present & _HAS_RPY
+                    else _NO_VALUE, _as3(vel) if present & _HAS_VEL else _NO_VALUE,
+                    _as3(pos) if present & _HAS_POS else _NO_VALUE, present, True, s, out)
+            self._acted_new = acted_new
         else:
             _sanitize_kernel(mem, self._params, _NO_VALUE, _NO_VALUE, _NO_VALUE, _NO_VALUE,
                              _NO_VALUE, 0, False, s, out)
