@@ -26,8 +26,10 @@ def test_same_object_as_the_constructor(cls: type) -> None:
 
 def test_wrong_arity_and_wrong_class_are_refused() -> None:
     make = slot_filler(CableSetpoint)
-    with pytest.raises(TypeError, match="takes 7 values, got 2"):
+    with pytest.raises(TypeError, match="missing 5 required positional arguments"):
         make(1.0, 2.0)
+    with pytest.raises(TypeError, match="takes 7 positional arguments but 8 were given"):
+        make(*range(8))
 
     @dataclasses.dataclass(frozen=True)
     class NoSlots:
