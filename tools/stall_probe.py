@@ -30,7 +30,9 @@ for a debugger only).
 ``--rt-priority N`` runs the probe under SCHED_FIFO (:func:`bridge.realtime.
 set_fifo_priority`, as ``cablesim live --rt-priority``), ``--cpu N`` pins it to one CPU.
 ``--json`` prints only JSON on stdout; times in it are microseconds (``_us``) or seconds
-(``_s``), as the keys say.
+(``_s``), as the keys say; a gap's or wake's ``at_s`` counts from its run's
+``t0_monotonic_s`` (CLOCK_MONOTONIC, the clock of ``time.monotonic()`` and of the kernel
+log's timestamps), so stalls can be lined up with other traces and with each other.
 """
 
 from __future__ import annotations
@@ -94,9 +96,12 @@ if numba.config.DISABLE_JIT:
         who = getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF)
         return int(resource.getrusage(who).ru_nivcsw)
 
+    _LIBC = ctypes.CDLL(ctypes.util.find_library("c"))
+
     def _current_cpu() -> int:
-        """The CPU the calling thread runs on (-1: unknown; Python fallback)."""
-        return -1
+        """The CPU the calling thread runs on (-1: unknown; libc through ctypes)."""
+        getcpu = getattr(_LIBC, "sched_getcpu", None)
+        return int(getcpu()) if getcpu is not None else -1
 
     CLOCK_SOURCE = "time.monotonic_ns / time.sleep (NUMBA_DISABLE_JIT)"
 else:
@@ -467,7 +472,8 @@ def run_spin(duration_s: float, threshold_us: float, period_us: float, width_s: 
         spin_window(int(width * NS_PER_S), rec.threshold_ns, t0, rec.edges, rec.hist,
                     rec.events, rec.top, rec.stats)
         k += 1
-    out = {"mode": "spin", "duration_s": duration_s, "width_s": width_s,
+    out = {"mode": "spin", "t0_monotonic_s": t0 / NS_PER_S, "duration_s": duration_s,
+           "width_s": width_s,
            "window_s": window_s, "threshold_us": threshold_us, **rec.summary(period_us)}
     out["system"] = counters.delta(cpus)
     return out
@@ -507,8 +513,10 @@ def run_cyclic(duration_s: float, period_us: float, compute_us: float,
     wake_at.fill(0)
     cyclic_run(1, period_ns, 0, latency[:1].copy(), wake_at[:1].copy())  # compile / load
     counters = Counters()
-    wakes, skipped = cyclic_run(periods, period_ns, _monotonic_ns(), latency, wake_at)
-    out = {"mode": "cyclic", "duration_s": duration_s, "period_us": period_us,
+    t0 = _monotonic_ns()
+    wakes, skipped = cyclic_run(periods, period_ns, t0, latency, wake_at)
+    out = {"mode": "cyclic", "t0_monotonic_s": t0 / NS_PER_S, "duration_s": duration_s,
+           "period_us": period_us,
            "compute_us": compute_us,
            **latency_summary(latency[:wakes], wake_at[:wakes], int(skipped), period_us,
                              compute_us)}
