@@ -559,3 +559,45 @@ def test_native_kernel_arrays_and_buffer_types() -> None:
     pkt = bytearray(native.encode_native(_state(), seq=6, flags=flags))
     struct.pack_into("<f", pkt, 20, math.inf)
     assert native.NativeDecoder().decode(bytes(pkt), 1.0).position is None
+
+
+def test_native_fast_state_equals_the_dataclass_and_packets_own_their_arrays() -> None:
+    """The decoder builds its VehicleState through the slots (no frozen ``__init__``): the
+    same fields and extra as the constructor, in the same order; each packet's vectors are
+    rows of its own output block, so decoding the next packet (or a malformed one, which
+    reuses the input buffer) leaves the previous state's values alone."""
+    dec = native.NativeDecoder()
+    a_in = _state(rpy=np.array([0.1, 0.2, 0.3]), velocity=np.array([3.0, 4.0, 0.0]),
+                  position=np.array([1.0, 2.0, 3.0]), seq=1, t_game=0.5)
+    a = dec.decode(native.encode_native(a_in), 2.0)
+    ref = VehicleState(t_recv=2.0, specific_force=a.specific_force.copy(),
+                       angular_velocity=a.angular_velocity.copy(), source="native",
+                       t_game=0.5, seq=1, rpy=a.rpy.copy(), velocity=a.velocity.copy(),
+                       position=a.position.copy(),
+                       extra={"flags": native.FLAGS_ALL, "paused": False, "speed": 5.0})
+    for name in VehicleState.__dataclass_fields__:
+        got, want = getattr(a, name), getattr(ref, name)
+        if isinstance(want, np.ndarray):
+            assert got.shape == (3,) and np.array_equal(got, want), name
+        else:
+            assert got == want and type(got) is type(want), name
+    assert list(a.extra) == ["flags", "paused", "speed"]
+    with pytest.raises(AttributeError):
+        a.seq = 2  # type: ignore[misc]  # still frozen
+    kept = {n: getattr(a, n).copy() for n in ("specific_force", "rpy", "velocity", "position")}
+    b = dec.decode(native.encode_native(_state(rpy=np.array([-0.5, 0.0, 1.0]),
+                                               velocity=np.array([9.0, 0.0, 0.0]),
+                                               position=np.array([7.0, 8.0, 9.0]), seq=2)), 3.0)
+    bad = bytearray(native.encode_native(_state(seq=3)))
+    struct.pack_into("<f", bad, 72, math.nan)
+    with pytest.raises(DecodeError, match="0x10"):
+        dec.decode(bytes(bad), 4.0)
+    for name, values in kept.items():
+        assert np.array_equal(getattr(a, name), values), name
+        assert not np.shares_memory(getattr(a, name), getattr(b, name)), name
+    assert b.extra["speed"] == 9.0 and b.position.tolist() == [7.0, 8.0, 9.0]
+    # a paused packet without velocity: no speed, the pause flag kept
+    c = dec.decode(native.encode_native(_state(seq=4, velocity=None, extra={"paused": True})),
+                   5.0)
+    assert c.velocity is None and c.extra == {"flags": c.extra["flags"], "paused": True}
+    assert c.extra["flags"] & native.FLAG_PAUSED

@@ -35,6 +35,8 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
+from dataclasses import fields
 
 import numpy as np
 from numpy.typing import NDArray
@@ -124,15 +126,21 @@ def encode_native(state: VehicleState, seq: int | None = None,
 _F4 = np.dtype("<f4")
 _HEADER = struct.Struct("<4sHHId")
 """The header before the 16 float32 values (20 bytes)."""
-_OUT = 16
-"""The kernel's output: the 16 values as float64 [0:16], then R row-major [16:25], rpy
-[25:28], the quaternion's norm [28], the speed [29], the status [30]."""
-_OUT_SIZE = 31
+_WORDS = PACKET_SIZE // 4
+"""The datagram as float32 words (21): the header's 5, then the 16 values."""
+_VALUES = _HEADER.size // 4
+"""Index of the first value among the words (5)."""
+_ROWS = 10
+"""The kernel's output, ``(_ROWS, 3)`` float64: position [0], velocity [1], angular velocity
+[2], specific force [3] (the blocks as sent), rpy [4], R row-major [5:8], the quaternion's x,
+y, z [8], its w, its norm and the speed [9] (the rows are the state's vectors, as views)."""
+_BOTH_RATES = FLAG_ANGULAR_VELOCITY | FLAG_SPECIFIC_FORCE
 
 
 @kernel
-def _decode_kernel(values: NDArray[np.float32], flags: int, out: FloatArray) -> None:
-    """The 16 float32 values of a packet -> ``out``, the block of :data:`_OUT` (zeros).
+def _decode_kernel(words: NDArray[np.float32], flags: int, out: FloatArray) -> int:
+    """The 16 float32 values of a packet (``words[5:21]``, after the header) -> ``out``
+    (zeros, the rows of :data:`_ROWS`); returns the status.
 
     Status: 0 ok; ``-bit`` for the first block (:data:`_BLOCKS` order) whose flag is set
     and that holds a non-finite value; 1 for a non-unit quaternion (norm outside
@@ -143,48 +151,102 @@ def _decode_kernel(values: NDArray[np.float32], flags: int, out: FloatArray) -> 
     """
     finite = True
     for i in range(16):
-        x = np.float64(values[i])
-        out[i] = x
-        if not math.isfinite(x):
+        if not math.isfinite(np.float64(words[_VALUES + i])):
             finite = False
     if not finite:
         for b in range(len(_BLOCKS)):
             bit, lo, hi = _BLOCKS[b]
             if flags & bit:
                 for i in range(lo, hi):
-                    if not math.isfinite(out[i]):
-                        out[_OUT + 14] = -bit
-                        return
+                    if not math.isfinite(np.float64(words[_VALUES + i])):
+                        return -bit
+    for c in range(3):  # the blocks as sent: position, velocity, angular velocity, force
+        out[0, c] = np.float64(words[_VALUES + c])
+        out[1, c] = np.float64(words[_VALUES + 7 + c])
+        out[2, c] = np.float64(words[_VALUES + 10 + c])
+        out[3, c] = np.float64(words[_VALUES + 13 + c])
+        out[8, c] = np.float64(words[_VALUES + 3 + c])
+    out[9, 0] = np.float64(words[_VALUES + 6])
     if flags & FLAG_ORIENTATION:
-        qx, qy, qz, qw = out[3], out[4], out[5], out[6]
+        qx, qy, qz, qw = out[8, 0], out[8, 1], out[8, 2], out[9, 0]
         norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-        out[_OUT + 12] = norm
+        out[9, 1] = norm
         if not 0.9 < norm < 1.1:
-            out[_OUT + 14] = 1.0
-            return
+            return 1
         x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
         r00, r10 = 1 - 2 * (y * y + z * z), 2 * (x * y + z * w)
         r20, r21, r22 = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
-        out[16], out[17], out[18] = r00, 2 * (x * y - z * w), 2 * (x * z + y * w)
-        out[19], out[20], out[21] = r10, 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
-        out[22], out[23], out[24] = r20, r21, r22
-        out[25] = math.atan2(r21, r22)
-        out[26] = math.asin(min(1.0, max(-1.0, -r20)))
-        out[27] = math.atan2(r10, r00)
-    out[_OUT + 13] = math.sqrt(out[7] * out[7] + out[8] * out[8] + out[9] * out[9])
+        out[5, 0], out[5, 1], out[5, 2] = r00, 2 * (x * y - z * w), 2 * (x * z + y * w)
+        out[6, 0], out[6, 1], out[6, 2] = r10, 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+        out[7, 0], out[7, 1], out[7, 2] = r20, r21, r22
+        out[4, 0] = math.atan2(r21, r22)
+        out[4, 1] = math.asin(min(1.0, max(-1.0, -r20)))
+        out[4, 2] = math.atan2(r10, r00)
+    out[9, 2] = math.sqrt(out[1, 0] * out[1, 0] + out[1, 1] * out[1, 1] + out[1, 2] * out[1, 2])
+    return 0
+
+
+def _state_maker() -> Callable[..., VehicleState]:
+    """``make(t_recv, specific_force, angular_velocity, source, t_game, seq, rpy, velocity,
+    position, extra)``, equal to ``VehicleState(...)`` with those fields, built by the slots'
+    descriptors (~1.5 us instead of the frozen ``__init__``'s ~3.7 us per packet).
+
+    Raises
+    ------
+    TypeError
+        ``VehicleState`` has other fields or a ``__post_init__`` (checked at import), so
+        that this constructor cannot silently leave a slot unset.
+    """
+    names = ("t_recv", "specific_force", "angular_velocity", "source", "t_game", "seq",
+             "rpy", "velocity", "position", "extra")
+    if (tuple(f.name for f in fields(VehicleState)) != names
+            or "__slots__" not in vars(VehicleState)
+            or hasattr(VehicleState, "__post_init__")):
+        raise TypeError("VehicleState changed: update bridge.decoders.native._state_maker")
+    s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = (vars(VehicleState)[n].__set__ for n in names)
+    new = object.__new__
+
+    def make(t_recv: float, specific_force: FloatArray, angular_velocity: FloatArray,
+             source: str, t_game: float, seq: int, rpy: FloatArray | None,
+             velocity: FloatArray | None, position: FloatArray | None,
+             extra: dict[str, object]) -> VehicleState:
+        state = new(VehicleState)
+        s0(state, t_recv)
+        s1(state, specific_force)
+        s2(state, angular_velocity)
+        s3(state, source)
+        s4(state, t_game)
+        s5(state, seq)
+        s6(state, rpy)
+        s7(state, velocity)
+        s8(state, position)
+        s9(state, extra)
+        return state
+
+    return make
+
+
+_new_state = _state_maker()
 
 
 class NativeDecoder:
     """``CSIM`` decoder (name ``native``); keeps the previous sample for derived fields.
 
-    The values are read and checked by one compiled call (:func:`_decode_kernel`); the
-    state's vectors are views of its output block (one new array per packet)."""
+    The values are read and checked by one compiled call (:func:`_decode_kernel`) from a
+    word buffer the datagram is copied into; the state's vectors are rows of its output
+    block (one new array per packet)."""
 
     name = SOURCE
 
     def __init__(self) -> None:
+        # (seq, stamp, the output block if it holds R, velocity) of the last sample
         self._prev: tuple[int, float, FloatArray | None, FloatArray | None] | None = None
-        _decode_kernel(np.zeros(16, dtype=_F4), FLAGS_ALL, np.zeros(_OUT_SIZE))  # compile now
+        # a writable, aligned buffer the datagram is copied into (~0.15 us, where
+        # np.frombuffer(...).copy() costs ~1.3 us): numba's dispatcher types a read-only
+        # array ~10 us slower
+        self._words = np.zeros(_WORDS, dtype=_F4)
+        self._bytes = memoryview(self._words).cast("B")
+        _decode_kernel(self._words, FLAGS_ALL, np.zeros((_ROWS, 3)))  # compile now
 
     def reset(self) -> None:
         """Forget the previous sample."""
@@ -217,71 +279,72 @@ class NativeDecoder:
                               f"(this bridge reads version {VERSION})")
         if not math.isfinite(stamp):
             raise DecodeError("native timestamp is not finite")
-        # a writable copy: numba's dispatcher types a read-only array ~10 us slower
+        try:
+            self._bytes[:] = datagram
+        except (TypeError, ValueError):  # a buffer of another format or layout
+            self._bytes[:] = bytes(datagram)
         # allocated here, not in the kernel: numpy's own float64 dtype object, which the
         # later stages' type checks compare by identity
-        out = np.zeros(_OUT_SIZE)
-        _decode_kernel(np.frombuffer(datagram, _F4, 16, _HEADER.size).copy(), flags, out)
-        status = out[_OUT + 14]
-        if status < 0.0:
-            raise DecodeError(f"native block 0x{int(-status):02x} has non-finite values")
-        if self._prev is not None:
-            behind = (self._prev[0] - seq) & 0xFFFFFFFF
+        out = np.zeros((_ROWS, 3))
+        status = _decode_kernel(self._words, flags, out)
+        if status < 0:
+            raise DecodeError(f"native block 0x{-status:02x} has non-finite values")
+        prev = self._prev
+        if prev is not None:
+            behind = (prev[0] - seq) & 0xFFFFFFFF
             if behind < _LATE_WINDOW:
                 return None  # duplicate (0) or late
             if behind < 0x80000000:
                 self._prev = None  # far behind: the game restarted
-        R: FloatArray | None = None
         rpy: FloatArray | None = None
         if flags & FLAG_ORIENTATION:
-            if status > 0.0:
+            if status > 0:
                 raise DecodeError(f"native orientation is not a unit quaternion "
-                                  f"(norm {out[_OUT + 12]:.3g})")
-            R = out[16:25]  # row-major; reshaped only to derive a missing field
-            rpy = out[25:28]
-        velocity = out[7:10] if flags & FLAG_VELOCITY else None
-        position = out[0:3] if flags & FLAG_POSITION else None
-        derived: dict[str, str] = {}
-        if flags & FLAG_ANGULAR_VELOCITY and flags & FLAG_SPECIFIC_FORCE:
-            omega = out[10:13]  # finite: checked above
-            specific_force = out[13:16]
+                                  f"(norm {out[9, 1]:.3g})")
+            rpy = out[4]
+        velocity = out[1] if flags & FLAG_VELOCITY else None
+        if flags & _BOTH_RATES == _BOTH_RATES:
+            omega = out[2]  # finite: checked above
+            specific_force = out[3]
+            derived = None
         else:
-            omega, specific_force = self._derived(flags, out, stamp, R, velocity, derived)
-        self._prev = (seq, stamp, R, velocity)
-        extra: dict[str, object] = {"flags": flags, "paused": bool(flags & FLAG_PAUSED)}
+            derived = {}
+            omega, specific_force = self._derived(flags, out, stamp, velocity, derived)
+        self._prev = (seq, stamp, out if rpy is not None else None, velocity)
         if velocity is not None:
-            extra["speed"] = float(out[_OUT + 13])
+            extra: dict[str, object] = {"flags": flags, "paused": bool(flags & FLAG_PAUSED),
+                                        "speed": out.item(29)}
+        else:
+            extra = {"flags": flags, "paused": bool(flags & FLAG_PAUSED)}
         if derived:
             extra["derived"] = derived
-        return VehicleState(t_recv=float(t_recv), specific_force=specific_force,
-                            angular_velocity=omega, source=SOURCE, t_game=stamp,
-                            seq=seq, rpy=rpy, velocity=velocity, position=position,
-                            extra=extra)
+        return _new_state(float(t_recv), specific_force, omega, SOURCE, stamp, seq, rpy,
+                          velocity, out[0] if flags & FLAG_POSITION else None, extra)
 
-    def _derived(self, flags: int, v: FloatArray, stamp: float, R: FloatArray | None,
+    def _derived(self, flags: int, out: FloatArray, stamp: float,
                  velocity: FloatArray | None, derived: dict[str, str],
                  ) -> tuple[FloatArray, FloatArray]:
         """Angular velocity and specific force when the packet lacks one of them (module
         docstring), from the previous sample when usable; names what was derived in
-        ``derived``."""
+        ``derived``. ``out`` is the kernel's output block (:data:`_ROWS`)."""
         prev = self._prev
-        R = None if R is None else R.reshape(3, 3)
+        R = out[5:8] if flags & FLAG_ORIENTATION else None
         dt = stamp - prev[1] if prev is not None else 0.0
         usable = prev is not None and 0.0 < dt <= _MAX_DERIVATIVE_DT
         with np.errstate(all="ignore"):
             if flags & FLAG_ANGULAR_VELOCITY:
-                omega = np.array(v[10:13], dtype=float)
+                omega = np.array(out[2], dtype=float)
             elif usable and R is not None and prev is not None and prev[2] is not None:
-                omega = Rotation.from_matrix(prev[2].reshape(3, 3).T @ R).as_rotvec() / dt
+                omega = Rotation.from_matrix(prev[2][5:8].T @ R).as_rotvec() / dt
                 derived["angular_velocity"] = "orientation differences (rotation log)"
             else:
                 omega = np.zeros(3)
                 derived["angular_velocity"] = "not sent: zero"
             Rw = np.eye(3) if R is None else R
             if flags & FLAG_SPECIFIC_FORCE:
-                specific_force = np.array(v[13:16], dtype=float)
+                specific_force = np.array(out[3], dtype=float)
             elif usable and velocity is not None and prev is not None and prev[3] is not None:
-                prev_R = np.eye(3) if prev[2] is None else prev[2].reshape(3, 3)
+                prev_R = np.eye(3) if prev[2] is None else prev[2][5:8]
                 acc_w = (Rw @ velocity - prev_R @ prev[3]) / dt
                 specific_force = Rw.T @ (acc_w - GRAVITY_WORLD)
                 derived["specific_force"] = "velocity differences, minus gravity"
