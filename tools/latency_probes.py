@@ -4,7 +4,9 @@ Run as ``python -m tools.latency_probes ROLE ...``, each in its own process:
 
 ``sender``
     The stand-in game: the synthetic drive (``bridge.synthetic``) in the native format
-    (``docs/native_protocol.md``), one datagram every 1 / rate s over UDP (``udp://``) or
+    (``docs/native_protocol.md``), one continuous drive for the whole run (a cycled one
+    would jump back to its start: a teleport to the safety supervisor, which then fades
+    the cue out), one datagram every 1 / rate s over UDP (``udp://``) or
     a ZeroMQ PUSH socket (``zmq+push://``); above :data:`SPIN_MAX_HZ` the packets due
     since the last wake-up go out together. Packet k carries sequence number k (1, 2, ...)
     and, as its timestamp field, the send time ``t_send = time.monotonic()`` taken just
@@ -26,6 +28,7 @@ same host can be subtracted directly (not across machines).
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import socket
 import struct
@@ -55,21 +58,30 @@ def _host_port(url: str, schemes: tuple[str, ...]) -> tuple[str, str, int]:
     return parsed.scheme, parsed.hostname, parsed.port
 
 
-def native_packets(rate_hz: float, count: int = 2000) -> list[bytearray]:
-    """Native datagrams of the synthetic drive sampled at min(rate, 1 kHz), to be cycled
-    (their sequence and timestamp are overwritten when sent)."""
+def native_packets(rate_hz: float, duration: float) -> tuple[list[bytearray], float]:
+    """Native datagrams of the synthetic drive for the whole ``duration`` (s), sampled at
+    min(rate, 1 kHz) (their sequence and timestamp are overwritten when sent), and that
+    sample rate. Packet k sends sample ``k sample_rate / rate`` (a 10 kHz flood sends each
+    sample 10 times): one continuous drive, never cycled, since a drive that starts over
+    jumps back to its start position, which the safety supervisor takes for a teleport
+    (it fades the cue out and soft-starts again: a bench of that measures the blended
+    fade path, never the running one)."""
     from bridge.decoders.native import encode_native
     from bridge.synthetic import synthetic_drive
 
     sample_hz = min(rate_hz, 1000.0)
+    count = max(1, math.ceil(duration * sample_hz) + 2)
     states = synthetic_drive(count / sample_hz, sample_hz)
-    return [bytearray(encode_native(s, seq=0, timestamp=0.0)) for s in states[:count]]
+    return [bytearray(encode_native(s, seq=0, timestamp=0.0)) for s in states[:count]], \
+        sample_hz
 
 
 def run_sender(url: str, rate_hz: float, duration: float, log: str) -> int:
     """Send for ``duration`` s at ``rate_hz``; write the log (see the module docstring)."""
     scheme, host, port = _host_port(url, ("udp", "zmq+push"))
-    packets = native_packets(rate_hz)
+    packets, sample_hz = native_packets(rate_hz, duration)
+    last = len(packets) - 1
+    per_packet = sample_hz / rate_hz
     n_max = int(duration * rate_hz) + 1
     seqs = np.zeros(n_max, dtype=np.int64)
     sends = np.zeros(n_max, dtype=np.float64)
@@ -113,7 +125,7 @@ def run_sender(url: str, rate_hz: float, duration: float, log: str) -> int:
                 pass
         elif due > now:  # a flood: sleep, then send every packet due (no core spinning)
             time.sleep(due - now)
-        data = packets[k % len(packets)]
+        data = packets[min(int(k * per_packet), last)]
         seq = k + 1
         pack_into("<I", data, SEQ_OFFSET, seq)
         t_send = clock()

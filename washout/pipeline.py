@@ -16,8 +16,8 @@ from time import perf_counter
 import numpy as np
 from numpy.typing import NDArray
 
+from cdpr.jit import kernel
 from cdpr.robot import Robot
-from cdpr.rotation import quaternion_from_rpy
 from washout.cueing import DEFAULT_ALGORITHM, make_cueing, new_target
 from washout.limiter import DT_NOMINAL, SafetyLimiter
 from washout.messages import PlatformTarget, VehicleState
@@ -27,22 +27,49 @@ from washout.sanitize import InputSanitizer
 FloatArray = NDArray[np.float64]
 
 
-def _blend(cue: PlatformTarget, home: FloatArray, gain: float) -> PlatformTarget:
-    """home + gain (cue - home) on the pose, rates and accelerations times gain (rpy blended
-    per angle, fine for the small angles of a motion platform); ``home`` the 6-pose array.
+@kernel
+def blend_kernel(p: FloatArray, r: FloatArray, v: FloatArray, w: FloatArray,
+                 a: FloatArray, al: FloatArray, home: FloatArray, gain: float,
+                 out: FloatArray) -> None:
+    """``out`` (22) = [pose (6), quaternion (4), rates (6), accelerations (6)] of the cue
+    blended with the neutral pose ``home`` (6): ``pose = home + gain (cue - home)`` (rpy
+    blended per angle, fine for the small angles of a motion platform), rates and
+    accelerations times ``gain``; the quaternion (x, y, z, w), w >= 0, of the blended rpy
+    as :func:`cdpr.rotation.quaternion_from_rpy` computes it (its half-angle products,
+    written out here)."""
+    for i in range(3):
+        out[i] = (p[i] - home[i]) * gain + home[i]
+        out[3 + i] = (r[i] - home[3 + i]) * gain + home[3 + i]
+        out[10 + i] = v[i] * gain
+        out[13 + i] = w[i] * gain
+        out[16 + i] = a[i] * gain
+        out[19 + i] = al[i] * gain
+    cr, sr = math.cos(0.5 * out[3]), math.sin(0.5 * out[3])
+    cp, sp = math.cos(0.5 * out[4]), math.sin(0.5 * out[4])
+    cy, sy = math.cos(0.5 * out[5]), math.sin(0.5 * out[5])
+    qw = cr * cp * cy + sr * sp * sy
+    sign = -1.0 if qw < 0.0 else 1.0
+    out[6] = sign * (sr * cp * cy - cr * sp * sy)
+    out[7] = sign * (cr * sp * cy + sr * cp * sy)
+    out[8] = sign * (cr * cp * sy - sr * sp * cy)
+    out[9] = sign * qw
 
-    One 18-vector and four in-place numpy operations (the soft start, pause and park run it
-    every tick: ~20 us as floats and eight arrays, ~7 us this way); the fields are views of
-    the new vector, which nothing else holds."""
-    out = np.concatenate((cue.position, cue.rpy, cue.velocity, cue.angular_velocity,
-                          cue.acceleration, cue.angular_acceleration))
-    pose = out[:6]
-    np.subtract(pose, home, out=pose)
-    out *= gain
-    pose += home
-    roll, pitch, yaw = out[3:6].tolist()
-    return new_target(float(cue.t), out[0:3], out[3:6], quaternion_from_rpy(roll, pitch, yaw),
-                      out[6:9], out[9:12], out[12:15], out[15:18], tuple(cue.limited))
+
+def _blend(cue: PlatformTarget, home: FloatArray, gain: float) -> PlatformTarget:
+    """The cue blended with ``home`` (the 6-pose array) by ``gain``: :func:`blend_kernel`
+    (the soft start, pause and park run it every tick: ~7 us as four numpy operations and
+    a Python quaternion, one compiled call now); the fields are views of one new vector,
+    which nothing else holds."""
+    out = np.empty(22)
+    fields = (cue.position, cue.rpy, cue.velocity, cue.angular_velocity, cue.acceleration,
+              cue.angular_acceleration)
+    try:
+        blend_kernel(*fields, home, float(gain), out)
+    except TypeError:  # arrays the kernel was not built for (read-only, strided, lists)
+        blend_kernel(*(np.array(f, dtype=np.float64).reshape(3) for f in fields), home,
+                     float(gain), out)
+    return new_target(float(cue.t), out[0:3], out[3:6], out[6:10], out[10:13], out[13:16],
+                      out[16:19], out[19:22], tuple(cue.limited))
 
 
 class Washout:
@@ -71,6 +98,9 @@ class Washout:
         self.sanitizer = InputSanitizer()
         self.limiter = SafetyLimiter(robot)
         self._home = np.array(robot.home_pose, dtype=float)
+        blend_kernel(*([self._home[:3]] * 6), self._home, 0.5, np.empty(22))  # compile now
+        if getattr(blend_kernel, "signatures", None):
+            blend_kernel.disable_compile()  # a tick never compiles: other kinds TypeError
         self._t: float | None = None
         self.last_stage_s: tuple[float, ...] = (0.0,) * len(self.STAGE_NAMES)
 
