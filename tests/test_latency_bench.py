@@ -106,3 +106,32 @@ def test_rig_url_for_both_transports(tmp_path: Path) -> None:
     assert rig_url_for("tcp", tmp_path, "x").startswith("zmq+pub://127.0.0.1:")
     with pytest.raises(ValueError, match="rig-transport"):
         rig_url_for("udp", tmp_path, "x")
+
+
+@pytest.mark.parametrize("rate_hz", [60.0, 1000.0, 10_000.0])
+def test_the_stand_in_game_drives_on_without_a_teleport(rate_hz: float) -> None:
+    """The sender's packets over a whole 6 s run, as the bridge decodes them at the send
+    rate: the supervisor soft-starts once and then runs at full gain (a drive that started
+    over would jump back to its start: a teleport, and a bench of the faded path)."""
+    from bridge.decoders.native import NativeDecoder
+    from bridge.supervisor import Mode, Supervisor
+    from tools.latency_probes import SEQ_OFFSET, STAMP_OFFSET, native_packets
+
+    duration = 6.0
+    packets, sample_hz = native_packets(rate_hz, duration)
+    assert sample_hz == min(rate_hz, 1000.0) and len(packets) >= duration * sample_hz
+    decoder, supervisor = NativeDecoder(), Supervisor()
+    per_packet, last = sample_hz / rate_hz, len(packets) - 1
+    step = max(1, int(rate_hz // 1000))  # the bridge's 1 kHz ticks see every step-th packet
+    gains = []
+    for k in range(0, int(duration * rate_hz), step):
+        data = bytearray(packets[min(int(k * per_packet), last)])
+        t = k / rate_hz
+        data[SEQ_OFFSET:SEQ_OFFSET + 4] = (k + 1).to_bytes(4, "little")
+        data[STAMP_OFFSET:STAMP_OFFSET + 8] = np.float64(t).tobytes()
+        state = decoder.decode(bytes(data), t)
+        gains.append(supervisor.update(t, state))
+    modes = [e.mode for e in supervisor.events]
+    assert Mode.TELEPORT.value not in modes, supervisor.events
+    assert supervisor.mode is Mode.RUNNING
+    assert gains[-1] == 1.0 and min(gains[len(gains) // 2:]) == 1.0
