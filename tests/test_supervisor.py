@@ -165,3 +165,44 @@ def test_teleport_kernel_takes_any_vector_type() -> None:
     c = VehicleState(t_recv=1.001, specific_force=np.zeros(3), angular_velocity=np.zeros(3),
                      rpy=np.array([0.0, 0.0, 3.1 - np.radians(61.0)]))
     assert sup._teleported(c)
+
+
+def test_ramp_settled_value_is_the_formula_bit_for_bit() -> None:
+    """A finished ramp returns its cached end value: the very float the smootherstep formula
+    gives there (any start and end, also just past the end, far past it, and for a zero or
+    negative duration)."""
+    from bridge.supervisor import _Ramp
+
+    rng = np.random.default_rng(11)
+    for _ in range(2000):
+        t0 = float(rng.uniform(-10.0, 1e4))
+        duration = float(rng.choice([0.0, -1.0, rng.uniform(1e-6, 5.0)]))
+        start, end = (float(x) for x in rng.uniform(-0.5, 1.5, 2))
+        ramp = _Ramp(t0, duration, start, end)
+        for t in (t0 + duration, np.nextafter(t0 + duration, np.inf), t0 + 2 * duration,
+                  t0 + duration + 1e6, t0 - 1.0, t0 + 0.5 * duration):
+            if duration <= 0.0:
+                want = end
+            else:
+                want = min(max(start + (end - start) * smootherstep((t - t0) / duration),
+                               0.0), 1.0)
+            assert ramp.value(t) == want, (ramp, t)
+
+
+def test_held_state_ticks_keep_the_gain_and_the_timeout() -> None:
+    """Ticks that see the same state object again (the loop holds the last state) are not
+    new packets: the gain stays 1 in RUNNING, and the signal still times out on time; a new
+    object with the same (t_recv, seq) is not new either."""
+    cfg = SupervisorConfig()
+    sup = Supervisor(cfg)
+    drive(sup, 0.0, 4.0)
+    assert sup.mode is Mode.RUNNING
+    last = packet(4.0, 1000, position=(80.0, 0.0, 0.0))
+    assert sup.update(4.0, last) == 1.0
+    for k in range(1, 500):
+        assert sup.update(4.0 + k * DT, last) == 1.0
+    twin = VehicleState(**{f: getattr(last, f) for f in last.__slots__})
+    assert sup.update(4.0 + 0.5, twin) == 1.0 and sup.mode is Mode.RUNNING
+    sup.update(4.0 + 0.5 + DT, last)
+    assert sup.mode is Mode.SIGNAL_LOST  # 0.5 s after the last valid packet's t_recv
+    assert [e.mode for e in sup.events][-1] == "signal-lost"
