@@ -101,6 +101,9 @@ _MIN_RCVBUF = 65536
 _RCVBUF_DATAGRAMS = 64
 _WSAEMSGSIZE = 10040  # Windows reports a truncated datagram as an error, not a short read
 _SOURCE_CACHE_LIMIT = 256
+_RECVFROM_MAX_SIZE = 65536
+"""Below this max_size (bytes) a poll reads each datagram into a new bytes object
+(``recvfrom``); above, into the listener's buffer, then copies it."""
 _TRUE = frozenset({"1", "true", "yes", "on"})
 _FALSE = frozenset({"0", "false", "no", "off"})
 
@@ -123,6 +126,36 @@ class Packet:
     data: bytes
     t_recv: float
     source: str
+
+
+def _packet_maker() -> Callable[[bytes, float, str], Packet]:
+    """``make(data, t_recv, source)``, equal to ``Packet(data, t_recv, source)``, built by
+    the slots' descriptors: ~0.4 us per datagram instead of the frozen ``__init__``'s ~1.1.
+
+    Raises
+    ------
+    TypeError
+        ``Packet`` has other fields or a ``__post_init__`` (checked at import), so that
+        this constructor cannot silently leave a slot unset.
+    """
+    names = ("data", "t_recv", "source")
+    if (tuple(f.name for f in fields(Packet)) != names or "__slots__" not in vars(Packet)
+            or hasattr(Packet, "__post_init__")):
+        raise TypeError("Packet changed: update bridge.listeners._packet_maker")
+    set_data, set_t_recv, set_source = (vars(Packet)[n].__set__ for n in names)
+    new = object.__new__
+
+    def make(data: bytes, t_recv: float, source: str) -> Packet:
+        packet = new(Packet)
+        set_data(packet, data)
+        set_t_recv(packet, t_recv)
+        set_source(packet, source)
+        return packet
+
+    return make
+
+
+_new_packet = _packet_maker()
 
 
 @dataclass(slots=True)
@@ -478,10 +511,14 @@ class UdpListener(_ListenerBase):
         ValueError
             ``max_packets`` is not a positive integer.
         """
-        limit = self._limit(max_packets)
         sock = self._sock
-        assert sock is not None
-        buf, view, max_size = self._buf, self._view, self._max_size
+        if sock is None or max_packets is not None:
+            limit = self._limit(max_packets)  # raises when closed or for a bad bound
+        else:
+            limit = self._max_packets
+        max_size = self._max_size
+        bufsize = max_size + 1 if max_size < _RECVFROM_MAX_SIZE else 0
+        recvfrom, buf, view = sock.recvfrom, self._buf, self._view
         allowed, clock, stats = self._allowed, self._clock, self._stats
         latest_only, ready, sources = self._latest_only, self._ready, self._sources
         out: list[Packet] = []
@@ -490,7 +527,13 @@ class UdpListener(_ListenerBase):
             if ready is not None and not ready(0):
                 break
             try:
-                n, addr = sock.recvfrom_into(buf)
+                if bufsize:
+                    # a bytes object of bufsize, shrunk in place to the datagram: ~1 us
+                    # cheaper than recvfrom_into the buffer and a copy of its first n bytes
+                    data, addr = recvfrom(bufsize)
+                else:  # a huge max_size: no allocation of that size per datagram
+                    n, addr = sock.recvfrom_into(buf)
+                    data = bytes(view[:n])
             except BlockingIOError:
                 break
             except OSError as exc:
@@ -502,7 +545,7 @@ class UdpListener(_ListenerBase):
                 break
             t_recv = clock()
             stats.received += 1
-            if n > max_size:
+            if len(data) > max_size:
                 stats.dropped_size += 1
                 continue
             if allowed is not None and addr[0] not in allowed:
@@ -512,16 +555,16 @@ class UdpListener(_ListenerBase):
             if latest_only:
                 if newest is not None:
                     stats.superseded += 1
-                newest = (bytes(view[:n]), t_recv, addr)
+                newest = (data, t_recv, addr)
                 continue
             source = sources.get(addr)
-            out.append(Packet(bytes(view[:n]), t_recv,
-                              source if source is not None else self._source(addr)))
+            out.append(_new_packet(data, t_recv,
+                                   source if source is not None else self._source(addr)))
         if newest is not None:
             data, t_recv, addr = newest
             source = sources.get(addr)
-            out.append(Packet(data, t_recv, source if source is not None
-                              else self._source(addr)))
+            out.append(_new_packet(data, t_recv, source if source is not None
+                                   else self._source(addr)))
         return out
 
     def close(self) -> None:

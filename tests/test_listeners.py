@@ -130,6 +130,45 @@ def test_udp_oversize_dropped_and_counted_exactly(sender: socket.socket) -> None
     _stats_add_up(lst.stats)
 
 
+@pytest.mark.parametrize("max_size", [0, 100, 65535, 70000])
+def test_udp_size_limit_is_exact_on_both_read_paths(sender: socket.socket,
+                                                    max_size: int) -> None:
+    """Below 64 KiB a poll reads each datagram into its own bytes (``recvfrom``), above it
+    into the listener's buffer: the same packets (bytes, unchanged), the same counts."""
+    big = min(max_size + 1, 65507)  # the largest IPv4 UDP payload
+    sizes = [0, max_size, big, 3, max_size]
+    sizes = [n for n in sizes if n <= 65507]
+    with UdpListener(max_size=max_size, rcvbuf=1 << 20) as lst:
+        for i, size in enumerate(sizes):
+            sender.sendto(bytes([i + 1]) * size, lst.address)
+        packets, _ = _drain(lst, lambda _: lst.stats.received >= len(sizes))
+    want = [bytes([i + 1]) * n for i, n in enumerate(sizes) if n <= max_size]
+    assert [p.data for p in packets] == want
+    assert all(type(p.data) is bytes and type(p) is Packet for p in packets)
+    assert lst.stats.accepted == len(want)
+    assert lst.stats.dropped_size == len(sizes) - len(want)
+    _stats_add_up(lst.stats)
+
+
+def test_udp_packets_equal_the_dataclass_and_stay_frozen(sender: socket.socket) -> None:
+    """Packets are built through their slots: equal to ``Packet(...)``, hashable, frozen;
+    with and without ``latest_only``."""
+    for latest_only in (False, True):
+        with UdpListener(latest_only=latest_only) as lst:
+            sender.sendto(b"one", lst.address)
+            sender.sendto(b"two", lst.address)
+            packets, _ = _drain(lst, lambda _: lst.stats.received >= 2)
+        source = f"127.0.0.1:{sender.getsockname()[1]}"
+        data = [b"two"] if latest_only else [b"one", b"two"]
+        assert len(packets) == len(data)  # loopback: both queued before the first poll
+        assert packets == [Packet(d, p.t_recv, source)
+                           for d, p in zip(data, packets, strict=True)]
+        assert len({hash(p) for p in packets}) == len(packets)
+        with pytest.raises(AttributeError):
+            packets[0].data = b"x"  # type: ignore[misc]
+        assert repr(packets[0]).startswith("Packet(data=b")
+
+
 @pytest.mark.skipif(not HAVE_127_0_0_2, reason=NO_127_0_0_2)
 def test_udp_source_allowlist(sender: socket.socket) -> None:
     other = _udp_sender("127.0.0.2")
