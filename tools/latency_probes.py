@@ -169,31 +169,29 @@ def run_rig(url: str, log: str, max_seconds: float = 600.0) -> int:
     clock = time.monotonic
     end = clock() + max_seconds
     first = True
+    # a blocking recv (50 ms timeout, to see the stop signal): the message is stamped as
+    # soon as ZeroMQ hands it over; a poll() before a non-blocking recv measured 10-20 us
+    # more per message on this box, the probe's own cost, not the bridge's
+    sub.setsockopt(zmq.RCVTIMEO, 50)
     while not stop and clock() < end:
         try:
-            if not sub.poll(50):
-                continue
-        except zmq.ZMQError:  # interrupted by the stop signal
+            data = sub.recv()
+        except zmq.ZMQError:  # the timeout (zmq.Again) or interrupted by the stop signal
             continue
-        while True:
-            try:
-                data = sub.recv(zmq.NOBLOCK)
-            except zmq.Again:
-                break
-            t_arrival = clock()
-            try:
-                stamp = peek_input(data)
-                if first:  # check the whole message once
-                    unpack_setpoint(data)
-            except RigProtocolError:
-                bad += 1
-                continue
-            seq = int.from_bytes(data[8:12], "little")
-            rows.append((seq, int(stamp.valid), stamp.seq, stamp.t_recv, t_arrival))
-            if first:
-                sys.stdout.write("first\n")
-                sys.stdout.flush()
-                first = False
+        t_arrival = clock()
+        try:
+            stamp = peek_input(data)
+            if first:  # check the whole message once
+                unpack_setpoint(data)
+        except RigProtocolError:
+            bad += 1
+            continue
+        seq = int.from_bytes(data[8:12], "little")
+        rows.append((seq, int(stamp.valid), stamp.seq, stamp.t_recv, t_arrival))
+        if first:
+            sys.stdout.write("first\n")
+            sys.stdout.flush()
+            first = False
     table = np.array(rows, dtype=np.float64).reshape(-1, 5)
     np.savez(log, setpoint_seq=table[:, 0].astype(np.int64), valid=table[:, 1] > 0,
              input_seq=table[:, 2].astype(np.int64), input_t_recv=table[:, 3],
