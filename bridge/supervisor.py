@@ -48,6 +48,13 @@ class Mode(Enum):
     STOPPED = "stopped"
 
 
+# the members as module globals: reading ``Mode.RUNNING`` goes through the enum class's
+# attribute machinery (~0.18 us each on CPython 3.11), a tick tests up to a dozen of them
+_STARTING, _RUNNING, _PAUSED = Mode.STARTING, Mode.RUNNING, Mode.PAUSED
+_SIGNAL_LOST, _TELEPORT = Mode.SIGNAL_LOST, Mode.TELEPORT
+_PARKING, _STOPPED = Mode.PARKING, Mode.STOPPED
+
+
 @dataclass(frozen=True, slots=True)
 class Event:
     """One transition: at time ``t`` (s) from ``previous`` to ``mode``, and why."""
@@ -173,45 +180,47 @@ class Supervisor:
         paused = bool(state is not None and state.extra.get("paused", False))
         mode = self.mode
 
-        if mode is Mode.RUNNING and alive and not paused and not new:
+        if mode is _RUNNING and alive and not paused and not new:
             return gain  # the steady state: no transition can happen this tick
-        if mode is Mode.PARKING:
+        if mode is _PARKING:
             if ramp.done(t):
                 self.events.append(Event(t, mode.value, Mode.STOPPED.value, "parked"))
-                self.mode = Mode.STOPPED
+                self.mode = _STOPPED
             return gain
-        if mode is Mode.STOPPED:
+        if mode is _STOPPED:
             return 0.0
 
         if not alive:
-            if mode is not Mode.SIGNAL_LOST:
+            if mode is not _SIGNAL_LOST:
                 reason = "no packet yet" if self._last_valid_t is None else \
                     f"no valid packet for {cfg.signal_timeout_s:g} s"
-                self._go(t, Mode.SIGNAL_LOST, reason, gain, 0.0, cfg.park_s)
+                self._go(t, _SIGNAL_LOST, reason, gain, 0.0, cfg.park_s)
             return self._gain(t, ramp, gain)
 
-        if new and mode in (Mode.RUNNING, Mode.STARTING) and self._teleported(state):
-            self._go(t, Mode.TELEPORT, "position or orientation jumped", gain, 0.0,
+        if new and (mode is _RUNNING or mode is _STARTING) and self._teleported(state):
+            self._go(t, _TELEPORT, "position or orientation jumped", gain, 0.0,
                      cfg.teleport_fade_s)
         if new:
             self._last_state = state
+            if self.mode is _RUNNING and not paused:
+                return gain  # a new packet, no jump: nothing else can change
 
-        if self.mode is Mode.SIGNAL_LOST:
-            self._go(t, Mode.STARTING, "packets again", gain, 1.0, cfg.soft_start_s)
-        elif self.mode is Mode.TELEPORT:
+        if self.mode is _SIGNAL_LOST:
+            self._go(t, _STARTING, "packets again", gain, 1.0, cfg.soft_start_s)
+        elif self.mode is _TELEPORT:
             if self._ramp.done(t):
                 self._reset_cueing = True
-                self._go(t, Mode.STARTING, "faded out after the jump", 0.0, 1.0,
+                self._go(t, _STARTING, "faded out after the jump", 0.0, 1.0,
                          cfg.soft_start_s)
-        elif paused and self.mode is not Mode.PAUSED:
-            self._go(t, Mode.PAUSED, "game paused or in a menu", gain, 0.0, cfg.pause_fade_s)
-        elif not paused and self.mode is Mode.PAUSED:
-            self._go(t, Mode.STARTING, "game resumed", gain, 1.0, cfg.soft_start_s)
-        elif self.mode is Mode.STARTING and self._ramp.done(t) and self._ramp.end == 1.0:
+        elif paused and self.mode is not _PAUSED:
+            self._go(t, _PAUSED, "game paused or in a menu", gain, 0.0, cfg.pause_fade_s)
+        elif not paused and self.mode is _PAUSED:
+            self._go(t, _STARTING, "game resumed", gain, 1.0, cfg.soft_start_s)
+        elif self.mode is _STARTING and self._ramp.done(t) and self._ramp.end == 1.0:
             self.events.append(Event(t, self.mode.value, Mode.RUNNING.value, "soft start done"))
-            self.mode = Mode.RUNNING
-        elif self.mode is Mode.STARTING and not self.events:
-            self._go(t, Mode.STARTING, "first packet", gain, 1.0, cfg.soft_start_s)
+            self.mode = _RUNNING
+        elif self.mode is _STARTING and not self.events:
+            self._go(t, _STARTING, "first packet", gain, 1.0, cfg.soft_start_s)
         return self._gain(t, ramp, gain)
 
     def _gain(self, t: float, ramp: _Ramp, gain: float) -> float:
