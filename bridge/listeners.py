@@ -74,6 +74,8 @@ from urllib.parse import parse_qsl, urlsplit
 
 import zmq
 
+from cdpr.fastinit import slot_filler
+
 __all__ = [
     "DEFAULT_MAX_PACKETS",
     "DEFAULT_UDP_MAX_SIZE",
@@ -128,34 +130,8 @@ class Packet:
     source: str
 
 
-def _packet_maker() -> Callable[[bytes, float, str], Packet]:
-    """``make(data, t_recv, source)``, equal to ``Packet(data, t_recv, source)``, built by
-    the slots' descriptors: ~0.4 us per datagram instead of the frozen ``__init__``'s ~1.1.
-
-    Raises
-    ------
-    TypeError
-        ``Packet`` has other fields or a ``__post_init__`` (checked at import), so that
-        this constructor cannot silently leave a slot unset.
-    """
-    names = ("data", "t_recv", "source")
-    if (tuple(f.name for f in fields(Packet)) != names or "__slots__" not in vars(Packet)
-            or hasattr(Packet, "__post_init__")):
-        raise TypeError("Packet changed: update bridge.listeners._packet_maker")
-    set_data, set_t_recv, set_source = (vars(Packet)[n].__set__ for n in names)
-    new = object.__new__
-
-    def make(data: bytes, t_recv: float, source: str) -> Packet:
-        packet = new(Packet)
-        set_data(packet, data)
-        set_t_recv(packet, t_recv)
-        set_source(packet, source)
-        return packet
-
-    return make
-
-
-_new_packet = _packet_maker()
+_new_packet = slot_filler(Packet)
+"""``Packet(data, t_recv, source)`` through its slots (~0.4 us a datagram instead of ~1.1)."""
 
 
 @dataclass(slots=True)
@@ -516,6 +492,7 @@ class UdpListener(_ListenerBase):
             limit = self._limit(max_packets)  # raises when closed or for a bad bound
         else:
             limit = self._max_packets
+        assert sock is not None
         max_size = self._max_size
         bufsize = max_size + 1 if max_size < _RECVFROM_MAX_SIZE else 0
         recvfrom, buf, view = sock.recvfrom, self._buf, self._view
@@ -738,7 +715,7 @@ class _ZmqListener(_ListenerBase):
                 stats.dropped_source += 1
                 continue
             stats.accepted += 1
-            packet = Packet(frame.bytes, t_recv, source)
+            packet = _new_packet(frame.bytes, t_recv, source)
             if latest_only and out:
                 stats.superseded += 1
                 out[0] = packet

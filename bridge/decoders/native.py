@@ -35,14 +35,13 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Callable
-from dataclasses import fields
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from bridge.decoders.base import DecodeError
+from cdpr.fastinit import slot_filler
 from cdpr.jit import kernel
 from cdpr.rotation import quaternion_from_rpy
 from washout.messages import GRAVITY, VehicleState
@@ -134,6 +133,7 @@ _ROWS = 10
 """The kernel's output, ``(_ROWS, 3)`` float64: position [0], velocity [1], angular velocity
 [2], specific force [3] (the blocks as sent), rpy [4], R row-major [5:8], the quaternion's x,
 y, z [8], its w, its norm and the speed [9] (the rows are the state's vectors, as views)."""
+_SHAPE = (_ROWS, 3)
 _BOTH_RATES = FLAG_ANGULAR_VELOCITY | FLAG_SPECIFIC_FORCE
 
 
@@ -186,47 +186,8 @@ def _decode_kernel(words: NDArray[np.float32], flags: int, out: FloatArray) -> i
     return 0
 
 
-def _state_maker() -> Callable[..., VehicleState]:
-    """``make(t_recv, specific_force, angular_velocity, source, t_game, seq, rpy, velocity,
-    position, extra)``, equal to ``VehicleState(...)`` with those fields, built by the slots'
-    descriptors (~1.5 us instead of the frozen ``__init__``'s ~3.7 us per packet).
-
-    Raises
-    ------
-    TypeError
-        ``VehicleState`` has other fields or a ``__post_init__`` (checked at import), so
-        that this constructor cannot silently leave a slot unset.
-    """
-    names = ("t_recv", "specific_force", "angular_velocity", "source", "t_game", "seq",
-             "rpy", "velocity", "position", "extra")
-    if (tuple(f.name for f in fields(VehicleState)) != names
-            or "__slots__" not in vars(VehicleState)
-            or hasattr(VehicleState, "__post_init__")):
-        raise TypeError("VehicleState changed: update bridge.decoders.native._state_maker")
-    s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = (vars(VehicleState)[n].__set__ for n in names)
-    new = object.__new__
-
-    def make(t_recv: float, specific_force: FloatArray, angular_velocity: FloatArray,
-             source: str, t_game: float, seq: int, rpy: FloatArray | None,
-             velocity: FloatArray | None, position: FloatArray | None,
-             extra: dict[str, object]) -> VehicleState:
-        state = new(VehicleState)
-        s0(state, t_recv)
-        s1(state, specific_force)
-        s2(state, angular_velocity)
-        s3(state, source)
-        s4(state, t_game)
-        s5(state, seq)
-        s6(state, rpy)
-        s7(state, velocity)
-        s8(state, position)
-        s9(state, extra)
-        return state
-
-    return make
-
-
-_new_state = _state_maker()
+_new_state = slot_filler(VehicleState)
+"""``VehicleState(*fields)`` through its slots (~1.5 us a packet instead of ~3.7)."""
 
 
 class NativeDecoder:
@@ -285,7 +246,7 @@ class NativeDecoder:
             self._bytes[:] = bytes(datagram)
         # allocated here, not in the kernel: numpy's own float64 dtype object, which the
         # later stages' type checks compare by identity
-        out = np.zeros((_ROWS, 3))
+        out = np.zeros(_SHAPE)
         status = _decode_kernel(self._words, flags, out)
         if status < 0:
             raise DecodeError(f"native block 0x{-status:02x} has non-finite values")
