@@ -24,9 +24,10 @@ offset type    field              meaning
 Body axes are ISO 8855 (x forward, y left, z up), the vehicle frame of DESIGN.md, so the
 decoder converts nothing. Blocks whose flag is clear are ignored (send zeros). Missing
 angular velocity is derived from successive orientations (rotation log over the
-timestamp step); a missing specific force from successive velocities (``R^T (d(R v)/dt -
-g)``), or, without velocities, the static ``R^T (0, 0, 9.81)``; derived fields are named
-in ``extra["derived"]``. Duplicate or slightly late packets (sequence 1-63 behind the last)
+timestamp step, body axes: ``log(R_prev^T R) / dt``, :func:`_rotation_rate`); a missing
+specific force from successive velocities (``R^T (d(R v)/dt - g)``), or, without
+velocities, the static ``R^T (0, 0, 9.81)``; derived fields are named in
+``extra["derived"]``. Duplicate or slightly late packets (sequence 1-63 behind the last)
 decode to None; a larger jump backwards is a restart and resets the derivatives.
 Flag bit 15 (:data:`FLAG_PAUSED`) reports a paused game (``extra["paused"]``).
 """
@@ -38,7 +39,6 @@ import struct
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from bridge.decoders.base import DecodeError
 from cdpr.fastinit import slot_filler
@@ -131,8 +131,9 @@ _VALUES = _HEADER.size // 4
 """Index of the first value among the words (5)."""
 _ROWS = 10
 """The kernel's output, ``(_ROWS, 3)`` float64: position [0], velocity [1], angular velocity
-[2], specific force [3] (the blocks as sent), rpy [4], R row-major [5:8], the quaternion's x,
-y, z [8], its w, its norm and the speed [9] (the rows are the state's vectors, as views)."""
+[2], specific force [3] (the blocks as sent; :func:`_derive_kernel` writes the derived
+ones over them), rpy [4], R row-major [5:8], the quaternion's x, y, z [8], its w, its norm
+and the speed [9] (the rows are the state's vectors, as views)."""
 _SHAPE = (_ROWS, 3)
 _BOTH_RATES = FLAG_ANGULAR_VELOCITY | FLAG_SPECIFIC_FORCE
 
@@ -186,6 +187,108 @@ def _decode_kernel(words: NDArray[np.float32], flags: int, out: FloatArray) -> i
     return 0
 
 
+_SMALL_ANGLE = 1e-3
+"""rad; below it :func:`_rotation_rate` takes theta / sin(theta / 2) from its series."""
+
+
+@kernel
+def _rotation_rate(prev: FloatArray, out: FloatArray, dt: float) -> None:
+    """Body-axes angular velocity from two orientations: ``out[2] = log(R_prev^T R) / dt``
+    (rad/s), with R_prev, R the orientations (world <- body) of the kernel outputs ``prev``
+    and ``out`` (:data:`_ROWS`; raw quaternion in rows 8-9, its norm at ``[9, 1]``) and
+    ``dt`` > 0 the timestamp step (s).
+
+    The relative rotation R_prev^T R is the Hamilton product q_rel = q_prev^* q of the
+    normalised quaternions (x, y, z, w), i.e. for q_prev = (p, p_w), q = (v, w):
+    ``w_rel = p_w w + p . v``, ``v_rel = p_w v - w p - p x v``. Its rotation vector (the
+    log map, what ``scipy.spatial.transform.Rotation.as_rotvec`` returns) is, with the
+    sign fixed so that w_rel >= 0 (q and -q are the same rotation; the angle is then in
+    [0, pi]) and q_rel normalised, ``phi = theta v_rel / |v_rel|``, ``theta = 2
+    atan2(|v_rel|, w_rel)``; for theta <= 1e-3 rad the factor theta / |v_rel| = theta /
+    sin(theta / 2) is the series ``2 + theta^2 / 12 + 7 theta^4 / 2880`` (no 0/0 at
+    theta = 0; truncation ~1e-19 relative). Then omega = phi / dt. (The quaternion
+    logarithmic map: J. Sola, "Quaternion kinematics for the error-state Kalman filter",
+    arXiv:1711.02508; the same steps as scipy's ``as_rotvec``.)
+    """
+    pn = prev[9, 1]
+    px, py, pz, pw = prev[8, 0] / pn, prev[8, 1] / pn, prev[8, 2] / pn, prev[9, 0] / pn
+    n = out[9, 1]
+    x, y, z, w = out[8, 0] / n, out[8, 1] / n, out[8, 2] / n, out[9, 0] / n
+    rw = pw * w + px * x + py * y + pz * z
+    rx = pw * x - w * px - (py * z - pz * y)
+    ry = pw * y - w * py - (pz * x - px * z)
+    rz = pw * z - w * pz - (px * y - py * x)
+    if rw < 0.0:
+        rw, rx, ry, rz = -rw, -rx, -ry, -rz
+    norm = math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
+    rw, rx, ry, rz = rw / norm, rx / norm, ry / norm, rz / norm
+    s = math.sqrt(rx * rx + ry * ry + rz * rz)
+    theta = 2.0 * math.atan2(s, rw)
+    if theta <= _SMALL_ANGLE:
+        t2 = theta * theta
+        scale = 2.0 + t2 / 12.0 + 7.0 * t2 * t2 / 2880.0
+    else:
+        scale = theta / s
+    scale /= dt
+    out[2, 0], out[2, 1], out[2, 2] = scale * rx, scale * ry, scale * rz
+
+
+
+_OMEGA_SENT = 0x01
+""":func:`_derive_kernel` mode: the angular velocity block was sent (kept)."""
+_OMEGA_LOG = 0x02
+"""Mode: angular velocity from the orientations (:func:`_rotation_rate`); neither: zero."""
+_FORCE_SENT = 0x04
+"""Mode: the specific force block was sent (kept)."""
+_FORCE_DIFF = 0x08
+"""Mode: specific force from the velocities; neither: the static R^T (0, 0, g)."""
+_HAS_R = 0x10
+"""Mode: this packet holds an orientation (else R = I)."""
+_PREV_HAS_R = 0x20
+"""Mode: the previous sample holds an orientation (else R_prev = I)."""
+
+
+@kernel
+def _derive_kernel(prev: FloatArray, out: FloatArray, dt: float, mode: int) -> bool:
+    """The rates a packet lacks, into its output block ``out`` (:data:`_ROWS`) from the
+    previous sample's block ``prev`` over the timestamp step ``dt`` (s); ``mode`` is an
+    or of :data:`_OMEGA_SENT`... ; returns whether both rates are finite.
+
+    Angular velocity (row 2, rad/s, body axes): kept, ``log(R_prev^T R) / dt``
+    (:func:`_rotation_rate`) or zero. Specific force (row 3, m/s^2, body axes): kept, from
+    the velocities ``R^T ((R v - R_prev v_prev) / dt - g)`` with g = (0, 0, -9.81) world,
+    or the static ``R^T (0, 0, 9.81)``; R or R_prev is I for a sample without orientation.
+    """
+    if mode & _OMEGA_LOG:
+        _rotation_rate(prev, out, dt)
+    elif not mode & _OMEGA_SENT:
+        out[2, 0], out[2, 1], out[2, 2] = 0.0, 0.0, 0.0
+    if not mode & _FORCE_SENT:
+        r = np.eye(3)
+        if mode & _HAS_R:
+            r[:, :] = out[5:8]
+        if mode & _FORCE_DIFF:
+            rp = np.eye(3)
+            if mode & _PREV_HAS_R:
+                rp[:, :] = prev[5:8]
+            acc = np.empty(3)
+            for i in range(3):
+                rv = r[i, 0] * out[1, 0] + r[i, 1] * out[1, 1] + r[i, 2] * out[1, 2]
+                pv = rp[i, 0] * prev[1, 0] + rp[i, 1] * prev[1, 1] + rp[i, 2] * prev[1, 2]
+                acc[i] = (rv - pv) / dt
+            acc[2] += GRAVITY
+            for i in range(3):
+                out[3, i] = r[0, i] * acc[0] + r[1, i] * acc[1] + r[2, i] * acc[2]
+        else:
+            for i in range(3):
+                out[3, i] = r[2, i] * GRAVITY
+    finite = True
+    for i in range(2, 4):
+        for c in range(3):
+            if not math.isfinite(out[i, c]):
+                finite = False
+    return finite
+
 _new_state = slot_filler(VehicleState)
 """``VehicleState(*fields)`` through its slots (~1.5 us a packet instead of ~3.7)."""
 
@@ -200,14 +303,17 @@ class NativeDecoder:
     name = SOURCE
 
     def __init__(self) -> None:
-        # (seq, stamp, the output block if it holds R, velocity) of the last sample
-        self._prev: tuple[int, float, FloatArray | None, FloatArray | None] | None = None
+        # (seq, stamp, output block, flags) of the last sample
+        self._prev: tuple[int, float, FloatArray, int] | None = None
         # a writable, aligned buffer the datagram is copied into (~0.15 us, where
         # np.frombuffer(...).copy() costs ~1.3 us): numba's dispatcher types a read-only
         # array ~10 us slower
         self._words = np.zeros(_WORDS, dtype=_F4)
         self._bytes = memoryview(self._words).cast("B")
-        _decode_kernel(self._words, FLAGS_ALL, np.zeros((_ROWS, 3)))  # compile now
+        block = np.zeros((_ROWS, 3))  # compile now (identity quaternion, norm 1)
+        block[9, :2] = 1.0
+        _decode_kernel(self._words, FLAGS_ALL, block)
+        _derive_kernel(block, block, 1.0, _OMEGA_LOG | _FORCE_DIFF | _HAS_R | _PREV_HAS_R)
 
     def reset(self) -> None:
         """Forget the previous sample."""
@@ -270,8 +376,8 @@ class NativeDecoder:
             derived = None
         else:
             derived = {}
-            omega, specific_force = self._derived(flags, out, stamp, velocity, derived)
-        self._prev = (seq, stamp, out if rpy is not None else None, velocity)
+            omega, specific_force = self._derived(flags, out, stamp, derived)
+        self._prev = (seq, stamp, out, flags)
         if velocity is not None:
             extra: dict[str, object] = {"flags": flags, "paused": bool(flags & FLAG_PAUSED),
                                         "speed": out.item(29)}
@@ -282,36 +388,34 @@ class NativeDecoder:
         return _new_state(float(t_recv), specific_force, omega, SOURCE, stamp, seq, rpy,
                           velocity, out[0] if flags & FLAG_POSITION else None, extra)
 
-    def _derived(self, flags: int, out: FloatArray, stamp: float,
-                 velocity: FloatArray | None, derived: dict[str, str],
+    def _derived(self, flags: int, out: FloatArray, stamp: float, derived: dict[str, str],
                  ) -> tuple[FloatArray, FloatArray]:
         """Angular velocity and specific force when the packet lacks one of them (module
-        docstring), from the previous sample when usable; names what was derived in
-        ``derived``. ``out`` is the kernel's output block (:data:`_ROWS`)."""
+        docstring), from the previous sample when usable (a step 0 < dt <= 1 s), by
+        :func:`_derive_kernel` into rows 2 and 3 of ``out`` (the kernel's output block,
+        :data:`_ROWS`), which it returns; names what was derived in ``derived``."""
         prev = self._prev
-        R = out[5:8] if flags & FLAG_ORIENTATION else None
         dt = stamp - prev[1] if prev is not None else 0.0
         usable = prev is not None and 0.0 < dt <= _MAX_DERIVATIVE_DT
-        with np.errstate(all="ignore"):
-            if flags & FLAG_ANGULAR_VELOCITY:
-                omega = np.array(out[2], dtype=float)
-            elif usable and R is not None and prev is not None and prev[2] is not None:
-                omega = Rotation.from_matrix(prev[2][5:8].T @ R).as_rotvec() / dt
-                derived["angular_velocity"] = "orientation differences (rotation log)"
-            else:
-                omega = np.zeros(3)
-                derived["angular_velocity"] = "not sent: zero"
-            Rw = np.eye(3) if R is None else R
-            if flags & FLAG_SPECIFIC_FORCE:
-                specific_force = np.array(out[3], dtype=float)
-            elif usable and velocity is not None and prev is not None and prev[3] is not None:
-                prev_R = np.eye(3) if prev[2] is None else prev[2][5:8]
-                acc_w = (Rw @ velocity - prev_R @ prev[3]) / dt
-                specific_force = Rw.T @ (acc_w - GRAVITY_WORLD)
-                derived["specific_force"] = "velocity differences, minus gravity"
-            else:
-                specific_force = -(Rw.T @ GRAVITY_WORLD)
-                derived["specific_force"] = "not sent: gravity only (static)"
-        if not (np.all(np.isfinite(omega)) and np.all(np.isfinite(specific_force))):
+        prev_flags = prev[3] if usable and prev is not None else 0
+        mode = _HAS_R if flags & FLAG_ORIENTATION else 0
+        if prev_flags & FLAG_ORIENTATION:
+            mode |= _PREV_HAS_R
+        if flags & FLAG_ANGULAR_VELOCITY:
+            mode |= _OMEGA_SENT
+        elif mode & _HAS_R and mode & _PREV_HAS_R:
+            mode |= _OMEGA_LOG
+            derived["angular_velocity"] = "orientation differences (rotation log)"
+        else:
+            derived["angular_velocity"] = "not sent: zero"
+        if flags & FLAG_SPECIFIC_FORCE:
+            mode |= _FORCE_SENT
+        elif flags & FLAG_VELOCITY and prev_flags & FLAG_VELOCITY:
+            mode |= _FORCE_DIFF
+            derived["specific_force"] = "velocity differences, minus gravity"
+        else:
+            derived["specific_force"] = "not sent: gravity only (static)"
+        if not _derive_kernel(out if prev is None else prev[2], out, dt if usable else 1.0,
+                              mode):
             raise DecodeError("native datagram decodes to non-finite values")
-        return omega, specific_force
+        return out[2], out[3]
