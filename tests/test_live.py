@@ -67,7 +67,10 @@ def test_synthetic_drive_end_to_end_with_zmq_rig_and_signal_loss() -> None:
     port = free_udp_port()
     ctx = zmq.Context.instance()
     rig_port = free_tcp_port()
-    bridge = live(port, "--duration", "6", "--rig", f"zmq+pub://127.0.0.1:{rig_port}")
+    # --duration only caps a stuck run: the bridge is stopped by SIGINT 1 s after the game
+    # (the signal-loss timeout is 0.5 s), whenever the game's start-up let it finish; a
+    # fixed duration raced the game's start-up on a loaded machine
+    bridge = live(port, "--duration", "40", "--rig", f"zmq+pub://127.0.0.1:{rig_port}")
     controller = ctx.socket(zmq.SUB)
     controller.setsockopt(zmq.SUBSCRIBE, b"")
     controller.setsockopt(zmq.LINGER, 0)
@@ -75,6 +78,8 @@ def test_synthetic_drive_end_to_end_with_zmq_rig_and_signal_loss() -> None:
     wait_until_ready(bridge)
     code, out, err = send(port, "--duration", "3")
     assert code == 0, err
+    time.sleep(1.0)
+    bridge.send_signal(signal.SIGINT)
     setpoints = []
     while controller.poll(100):
         setpoints.append(unpack_setpoint(controller.recv())[1])
