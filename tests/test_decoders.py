@@ -376,6 +376,211 @@ def test_native_errors() -> None:
         dec.decode(bytes(nan), 0.0)
 
 
+# The rotation log of the derived angular velocity, against scipy's (the reference the
+# decoder used before its compiled kernel).
+
+_EPS = np.finfo(float).eps
+
+
+def _hamilton(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of quaternions (x, y, z, w)."""
+    av, aw, bv, bw = a[:3], a[3], b[:3], b[3]
+    return np.append(aw * bv + bw * av + np.cross(av, bv), aw * bw - av @ bv)
+
+
+def _block(q: np.ndarray) -> np.ndarray:
+    """A decoder output block holding the raw quaternion q and its norm (rows 8-9)."""
+    out = np.zeros((10, 3))
+    out[8], out[9, 0], out[9, 1] = q[:3], q[3], np.linalg.norm(q)
+    return out
+
+
+def _kernel_rate(q_prev: np.ndarray, q: np.ndarray, dt: float) -> np.ndarray:
+    out = _block(q)
+    native._rotation_rate(_block(q_prev), out, dt)
+    return out[2]
+
+
+def _scipy_rate(q_prev: np.ndarray, q: np.ndarray, dt: float) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    rel = Rotation.from_quat(q_prev).inv() * Rotation.from_quat(q)  # R_prev^T R
+    return rel.as_rotvec() / dt
+
+
+_unit4 = st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).map(np.array).filter(
+    lambda q: np.linalg.norm(q) > 0.1).map(lambda q: q / np.linalg.norm(q))
+_axis = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).map(np.array).filter(
+    lambda a: np.linalg.norm(a) > 0.1).map(lambda a: a / np.linalg.norm(a))
+_angle = st.one_of(st.floats(1e-9, 1e-6), st.floats(1e-6, 1e-2), st.floats(1e-2, 3.0),
+                   st.floats(1e-7, 1e-3).map(lambda e: math.pi - e))
+"""rad: tiny, small (the series' branch ends at 1e-3), large and near-pi rotations."""
+_sign = st.sampled_from([1.0, -1.0])
+_scale = st.floats(0.95, 1.05)
+"""The wire quaternion's norm (the decoder accepts 0.9-1.1 and normalises)."""
+_dt = st.floats(1e-4, 1.0)
+
+
+@settings(max_examples=400, deadline=None)
+@given(q_prev=_unit4, q=_unit4, signs=st.tuples(_sign, _sign),
+       scales=st.tuples(_scale, _scale), dt=_dt)
+def test_native_rotation_log_equals_scipy_for_any_pair(q_prev, q, signs, scales, dt) -> None:
+    """Any two orientations, either sign of either quaternion (q and -q are one rotation),
+    any norm the decoder accepts: omega = log(R_prev^T R) / dt equals scipy's to 1e-9
+    relative (random pairs rotate by ~1 rad: the round-off floor below is ~1e-16 of it)."""
+    qp, qq = signs[0] * scales[0] * q_prev, signs[1] * scales[1] * q
+    got, want = _kernel_rate(qp, qq, dt), _scipy_rate(qp, qq, dt)
+    if np.linalg.norm(want) * dt > math.pi - 1e-6:  # |w_rel| ~ round-off: phi or -phi
+        want = want if got @ want > 0 else -want
+    assert np.linalg.norm(got - want) <= 1e-9 * np.linalg.norm(want) + 8 * _EPS / dt
+
+
+@settings(max_examples=400, deadline=None)
+@given(q_prev=_unit4, axis=_axis, angle=_angle, signs=st.tuples(_sign, _sign), dt=_dt)
+def test_native_rotation_log_tiny_and_near_pi_rotations(q_prev, axis, angle, signs,
+                                                        dt) -> None:
+    """q = q_prev (x) exp(angle axis / 2), angle from 1e-9 rad to pi - 1e-7: the kernel's
+    omega is angle axis / dt and scipy's answer, to 1e-9 relative plus the floor of the
+    problem itself: R_prev^T R of two float64 quaternions is known to ~eps rad only (their
+    own rounding), which is 1e-7 of a 1e-9 rad rotation (the next test, from the identity,
+    has no such floor)."""
+    dq = np.append(math.sin(angle / 2) * axis, math.cos(angle / 2))
+    q = _hamilton(q_prev, dq)
+    qp, qq = signs[0] * q_prev, signs[1] * q
+    got, want = _kernel_rate(qp, qq, dt), _scipy_rate(qp, qq, dt)
+    floor = 8 * _EPS / dt
+    assert np.linalg.norm(got - want) <= 1e-9 * np.linalg.norm(want) + floor
+    assert np.linalg.norm(got - angle * axis / dt) <= 1e-9 * angle / dt + floor
+
+
+@settings(max_examples=200, deadline=None)
+@given(axis=_axis, angle=_angle, sign=_sign, dt=_dt)
+def test_native_rotation_log_from_the_identity_to_1e9_relative(axis, angle, sign,
+                                                               dt) -> None:
+    """From the identity the relative quaternion is q itself (no cancellation): 1e-9
+    relative against scipy and against angle axis / dt, down to 1e-9 rad; zero rotation
+    gives exactly zero (the small-angle series, no 0/0); exactly pi about an axis gives
+    pi axis / dt up to the sign (w = 0: q and -q are the same rotation)."""
+    ident = np.array([0.0, 0.0, 0.0, 1.0])
+    q = sign * np.append(math.sin(angle / 2) * axis, math.cos(angle / 2))
+    got, want = _kernel_rate(ident, q, dt), _scipy_rate(ident, q, dt)
+    assert np.linalg.norm(got - want) <= 1e-9 * np.linalg.norm(want)
+    assert np.linalg.norm(got - angle * axis / dt) <= 1e-9 * angle / dt
+    assert np.array_equal(_kernel_rate(q, q, dt), np.zeros(3))
+    flip = _kernel_rate(ident, np.append(axis, 0.0), dt)
+    assert min(np.linalg.norm(flip - s * math.pi * axis / dt) for s in (1, -1)) <= (
+        1e-12 * math.pi / dt)
+
+
+def _old_rates(flags: int, stamp: float, sent: dict, prev: tuple | None,
+               ) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The native decoder's derivation before its kernel (scipy's rotation log, numpy), as
+    the reference: (omega, specific force, extra["derived"]) of one accepted packet given
+    the previous one's (stamp, R or None, velocity or None)."""
+    from scipy.spatial.transform import Rotation
+
+    R = sent["R"] if flags & native.FLAG_ORIENTATION else None
+    v = sent["v"] if flags & native.FLAG_VELOCITY else None
+    dt = stamp - prev[0] if prev is not None else 0.0
+    usable = prev is not None and 0.0 < dt <= 1.0
+    derived = {}
+    if flags & native.FLAG_ANGULAR_VELOCITY:
+        omega = sent["omega"]
+    elif usable and R is not None and prev[1] is not None:
+        omega = Rotation.from_matrix(prev[1].T @ R).as_rotvec() / dt
+        derived["angular_velocity"] = "orientation differences (rotation log)"
+    else:
+        omega = np.zeros(3)
+        derived["angular_velocity"] = "not sent: zero"
+    Rw = np.eye(3) if R is None else R
+    g_world = np.array([0.0, 0.0, -GRAVITY])
+    if flags & native.FLAG_SPECIFIC_FORCE:
+        force = sent["force"]
+    elif usable and v is not None and prev[2] is not None:
+        prev_R = np.eye(3) if prev[1] is None else prev[1]
+        force = Rw.T @ ((Rw @ v - prev_R @ prev[2]) / dt - g_world)
+        derived["specific_force"] = "velocity differences, minus gravity"
+    else:
+        force = -(Rw.T @ g_world)
+        derived["specific_force"] = "not sent: gravity only (static)"
+    return omega, force, derived
+
+
+_RATE_FLAGS = st.sets(st.sampled_from([native.FLAG_ORIENTATION, native.FLAG_VELOCITY,
+                                       native.FLAG_ANGULAR_VELOCITY,
+                                       native.FLAG_SPECIFIC_FORCE])).map(sum)
+_STEP = st.tuples(_RATE_FLAGS,
+                  st.sampled_from([1, 1, 1, 1, 2, 0, -3, -1000]),  # seq step: late, restart
+                  st.one_of(st.floats(1e-3, 0.05), st.sampled_from([0.0, -0.01, 1.5])),
+                  st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),  # rpy, rad
+                  st.lists(st.floats(-40.0, 40.0), min_size=3, max_size=3))  # velocity
+
+
+@settings(max_examples=150, deadline=None)
+@given(steps=st.lists(_STEP, min_size=2, max_size=12))
+def test_native_derived_rates_equal_the_scipy_decoder(steps) -> None:
+    """A packet stream with any mix of blocks, late packets, restarts, stalled or long
+    timestamp steps: every state equals what the scipy/numpy derivation gave (omega and
+    specific force within 1e-9, the same ``extra["derived"]``, the same None for a late
+    packet), from the float32 values on the wire."""
+    dec, prev, last_seq, seq, stamp = native.NativeDecoder(), None, None, 100, 10.0
+    for flags, seq_step, dt, rpy, vel in steps:
+        seq, stamp = seq + seq_step, stamp + dt
+        pkt = native.encode_native(
+            _state(rpy=np.array(rpy), velocity=np.array(vel),
+                   angular_velocity=np.array([0.1, -0.2, 0.3]),
+                   specific_force=np.array([1.0, 2.0, 9.0])),
+            seq=seq, timestamp=stamp, flags=flags)
+        values = np.array(struct.unpack_from("<16f", pkt, 20), dtype=float)
+        q = values[3:7] / np.linalg.norm(values[3:7])
+        sent = {"R": native.matrix_from_quaternion(q), "v": values[7:10],
+                "omega": values[10:13], "force": values[13:16]}
+        s = dec.decode(pkt, 0.0)
+        if last_seq is not None:
+            behind = (last_seq - seq) & 0xFFFFFFFF
+            if behind < 64:
+                assert s is None
+                continue
+            if behind < 0x80000000:
+                prev = None
+        assert s is not None
+        omega, force, derived = _old_rates(flags, stamp, sent, prev)
+        np.testing.assert_allclose(s.angular_velocity, omega, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(s.specific_force, force, rtol=0, atol=1e-9)
+        assert s.extra.get("derived") == (derived or None)
+        prev = (stamp, sent["R"] if flags & native.FLAG_ORIENTATION else None,
+                sent["v"] if flags & native.FLAG_VELOCITY else None)
+        last_seq = seq
+
+
+def test_native_derived_omega_of_a_1khz_stream_equals_scipy() -> None:
+    """A 1 kHz stream without the angular velocity block (a game that sends orientation,
+    velocity and specific force), turning up to 3 rad/s: the derived omega equals scipy's
+    rotation log of R_prev^T R within 1e-9 rad/s, and the body rate of the trajectory
+    within the float32 quantisation of the quaternions."""
+    from scipy.spatial.transform import Rotation
+
+    dec = native.NativeDecoder()
+    flags = native.FLAGS_ALL & ~native.FLAG_ANGULAR_VELOCITY
+    t = np.arange(2000) * 1e-3
+    rpy = np.stack([0.2 * np.sin(3 * t), 0.1 * np.cos(2 * t), 3.0 * t], axis=1)
+    R_prev = None
+    worst = 0.0
+    for k in range(len(t)):
+        pkt = native.encode_native(_state(rpy=rpy[k]), seq=k + 1, timestamp=float(t[k]),
+                                   flags=flags)
+        q = np.array(struct.unpack_from("<4f", pkt, 32), dtype=float)
+        R = native.matrix_from_quaternion(q / np.linalg.norm(q))
+        s = dec.decode(pkt, 0.0)
+        if R_prev is not None:
+            want = Rotation.from_matrix(R_prev.T @ R).as_rotvec() / 1e-3
+            worst = max(worst, float(np.max(np.abs(s.angular_velocity - want))))
+            assert s.extra["derived"]["angular_velocity"].startswith("orientation")
+        R_prev = R
+    assert worst <= 1e-9
+    assert s.angular_velocity[2] == pytest.approx(3.0, abs=0.05)  # yaw rate, body z
+
+
 # ------------------------------------------------------------------- registry and detection
 
 
