@@ -156,8 +156,15 @@ class SetpointGenerator:
         rows = robot.wrench_rows if robot.dof != 6 else range(6)
         C[ROWS, :len(rows)] = rows
         zero = np.zeros(3)
-        self.compute(0.0, robot.home_position, robot.home_rpy, zero, zero, zero, zero)
+        sp = self.compute(0.0, robot.home_position, robot.home_rpy, zero, zero, zero, zero)
         self.reset()  # the warm-up call compiled the kernels; its tensions are forgotten
+        # and the read-only result rows of the limiter's gate (compute_rows): numba types
+        # them apart, and loading that version from the cache took ~5-9 ms in a first tick
+        gate_rows = np.zeros((11, robot.n_cables))
+        gate_rows[0], gate_rows[10] = self.home_lengths, sp.tensions
+        gate_rows.setflags(write=False)
+        setpoint_kernel(gate_rows[1:7], gate_rows[0], gate_rows[10], zero, zero, C,
+                        np.empty(self._shape))
 
     def reset(self) -> None:
         """Forget the previous tensions (the QP continuity term)."""
