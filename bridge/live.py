@@ -271,6 +271,12 @@ def print_summary(s: dict[str, Any]) -> None:
     print(f"  limits    {limits or 'none'} (ticks)")
     for e in s["events"]:
         print(f"  event     t={e['t']:.3f} s  {e['from']} -> {e['to']}: {e['reason']}")
+    for miss in s.get("missed_ticks", []):
+        stage, us = max(((k, miss["stages_us"][k]) for k in
+                         ("decode", "washout", "setpoint", "publish", "record")),
+                        key=lambda kv: kv[1])
+        print(f"  missed    t={miss['t']:.3f} s  compute {miss['compute_us']:.0f} us, "
+              f"{miss['late_us']:.0f} us late, {miss['mode']}; most in {stage} ({us:.0f} us)")
     r = s.get("recording")
     if r:
         print(f"  recorded  {r['path']}: {r['written']} messages + {r['transforms']} "

@@ -78,6 +78,8 @@ from washout.messages import PlatformTarget, VehicleState
 from washout.pipeline import Washout
 
 STAGES = ("decode", "washout", "cdpr", "rig", "record")
+MISSED_KEPT = 20
+"""The summary's ``missed_ticks`` keeps the last this many deadline misses."""
 WASHOUT_PARTS = ("sanitize", "cueing", "limiter", "kinematics", "tensions")
 DETAIL_STAGES = ("decode", *WASHOUT_PARTS, "washout", "setpoint", "publish", "record")
 """The summary's stages: ``washout`` is the whole washout (supervisor gain included),
@@ -196,6 +198,8 @@ class LoopStats:
     washout_parts: bool = False
     input_ticks: int = 0
     wake_on_input: bool = False
+    # the last MISSED_KEPT deadline misses: when, how late, and where the time went
+    missed: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=MISSED_KEPT))
 
     def _stages_us(self) -> dict[str, dict[str, float]]:
         """The summary's stages (:data:`DETAIL_STAGES`; the washout's parts only when the
@@ -233,6 +237,7 @@ class LoopStats:
             "events": [{"t": e.t, "from": e.previous, "to": e.mode, "reason": e.reason}
                        for e in events],
             "hold_policy": HOLD_POLICY,
+            "missed_ticks": list(self.missed),
         }
 
 
@@ -502,6 +507,7 @@ class RealTimeLoop:
         self._account_stages(timing)
         if not timing.deadline_met:
             s.deadline_misses += 1
+            self._note_miss(timing)
         if timing.late_s > 0.5 * self.period:
             s.late_ticks += 1
         if not setpoint.feasible:
@@ -527,6 +533,22 @@ class RealTimeLoop:
         s.max_abs_pose_offset = offset
         if target.limited:
             s.limits.update(target.limited)
+
+    def _note_miss(self, timing: LoopTiming) -> None:
+        """Keep a missed tick's account for the summary's ``missed_ticks``: its time (s,
+        monotonic), how late it started and its compute (us), the supervisor's mode and
+        every stage's time (us; the washout's parts too when it reports them), so that a
+        rig owner can tell a stall inside one stage (the machine: see ``cablesim stalls``)
+        from a slow stage."""
+        stages = dict(zip(("decode", "washout", "setpoint", "publish", "record"),
+                          (round(x * 1e6, 1) for x in timing.stages), strict=True))
+        parts = getattr(self.washout, "last_stage_s", None) if self._parts else None
+        if parts is not None and len(parts) == len(WASHOUT_PARTS):
+            stages.update(zip(WASHOUT_PARTS, (round(x * 1e6, 1) for x in parts),
+                              strict=True))
+        self.stats.missed.append({"t": timing.t, "late_us": round(timing.late_s * 1e6, 1),
+                                  "compute_us": round(timing.compute_s * 1e6, 1),
+                                  "mode": self.supervisor.mode.value, "stages_us": stages})
 
     def _account_stages(self, timing: LoopTiming) -> None:
         row = (*timing.stages, timing.late_s)

@@ -324,3 +324,42 @@ def test_busy_poll_window_wakes_on_input_and_is_checked(vrms8: Robot) -> None:
         assert time.monotonic() - t0 < 0.5
     finally:
         loop.listener.close()
+
+
+class SlowRig:
+    """A real rig driver's interface whose send takes ``delay_s`` every ``every``-th tick
+    (as a stalled rig link would)."""
+
+    def __init__(self, delay_s: float, every: int) -> None:
+        self.delay_s, self.every, self.sent = delay_s, every, 0
+
+    def send(self, setpoint: Any) -> None:
+        self.sent += 1
+        if self.sent % self.every == 0:
+            time.sleep(self.delay_s)
+
+    def feedback(self) -> None:
+        return None
+
+    def close(self) -> None:
+        pass
+
+
+def test_missed_ticks_are_kept_with_the_stage_that_took_the_time(vrms8: Robot) -> None:
+    loop = build_loop(vrms8, "udp://127.0.0.1:0", "native", "none")
+    loop.rig = SlowRig(3e-3, every=50)
+    try:
+        loop.run(duration=0.6)
+    finally:
+        loop.listener.close()
+    s = loop.stats.summary([])
+    missed = s["missed_ticks"]
+    slow = [m for m in missed if m["stages_us"]["publish"] >= 3000.0]
+    assert s["deadline_misses"] >= len(slow) >= 5  # every 50th of ~600 ticks, at least
+    assert len(missed) == min(s["deadline_misses"], 20)
+    for m in slow:
+        assert m["compute_us"] >= m["stages_us"]["publish"] >= 3000.0
+        assert m["mode"] in ("signal-lost", "starting", "parking")
+        assert {"decode", "washout", "setpoint", "record", "sanitize", "tensions"} <= \
+            set(m["stages_us"])
+    assert [m["t"] for m in missed] == sorted(m["t"] for m in missed)
