@@ -78,6 +78,9 @@ from washout.messages import PlatformTarget, VehicleState
 from washout.pipeline import Washout
 
 STAGES = ("decode", "washout", "cdpr", "rig", "record")
+SKIP_AHEAD_PREPARED = 8
+"""The washout's filter matrices are built up front for steps of 1 to this many periods
+(the dt after a stall of up to 7 periods)."""
 MISSED_KEPT = 20
 """The summary's ``missed_ticks`` keeps the last this many deadline misses."""
 WASHOUT_PARTS = ("sanitize", "cueing", "limiter", "kinematics", "tensions")
@@ -360,7 +363,10 @@ class RealTimeLoop:
         self._rig_takes_target = bool(getattr(rig, "takes_target", False))
         prepare = getattr(washout, "prepare", None)
         if prepare is not None:  # the filters' matrices now, not in the first ticks
-            prepare(1.0 / rate_hz)
+            # and for the steps after a late tick: the schedule skips ahead by whole
+            # periods, and a first-seen dt of 2 periods cost 1.3 ms of matrix building in
+            # the very next tick (a second deadline miss, seen in a 5-minute soak)
+            prepare(*(k / rate_hz for k in range(1, SKIP_AHEAD_PREPARED + 1)))
         self.supervisor = supervisor
         self.recorder = recorder or NullRecorder()
         self.period = 1.0 / rate_hz
@@ -410,9 +416,10 @@ class RealTimeLoop:
         self.dt_quantum_s = dt_quantum_s
         prepare = getattr(self.washout, "prepare", None)
         if prepare is not None and dt_quantum_s > 0.0:
-            # every dt of the grid up to two periods (a late tick): its filter matrices now,
-            # not the first time it occurs in a session (~0.1-0.2 ms each, a p99.9 tail)
-            count = math.ceil(2.0 * self.period / dt_quantum_s - 1e-9)
+            # every dt of the grid up to SKIP_AHEAD_PREPARED periods (late ticks, stalls):
+            # its filter matrices now, not the first time it occurs in a session (~0.1-1.3
+            # ms each, a p99.9 tail or a second miss; 160 of them take ~25 ms here)
+            count = math.ceil(SKIP_AHEAD_PREPARED * self.period / dt_quantum_s - 1e-9)
             prepare(*(k * dt_quantum_s for k in range(1, count + 1)))
 
     # ------------------------------------------------------------------ one tick

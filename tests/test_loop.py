@@ -363,3 +363,26 @@ def test_missed_ticks_are_kept_with_the_stage_that_took_the_time(vrms8: Robot) -
         assert {"decode", "washout", "setpoint", "record", "sanitize", "tensions"} <= \
             set(m["stages_us"])
     assert [m["t"] for m in missed] == sorted(m["t"] for m in missed)
+
+
+@pytest.mark.parametrize("wake", [False, True])
+def test_steps_after_a_stall_find_their_filter_matrices_built(vrms8: Robot, wake: bool) -> None:
+    """A late tick makes the next step whole periods long (fixed rate) or any multiple of
+    the dt grid (wake mode): up to 8 periods, the filters' matrices exist before the run,
+    so the tick after a stall builds none (building one took 1.3 ms: a second miss)."""
+    from washout.filters import LtiFilter
+
+    loop = build_loop(vrms8, "udp://127.0.0.1:0", "native", "none")
+    try:
+        if wake:
+            loop.enable_wake_on_input()
+        filters = [f for f in vars(loop.washout.cueing).values() if isinstance(f, LtiFilter)]
+        assert filters
+        sizes = [len(f._cache) for f in filters]
+        step = loop.dt_quantum_s if wake else loop.period
+        for k in range(1, round(8 * loop.period / step) + 1):
+            for f in filters:
+                f.step_matrix(k * step)
+        assert [len(f._cache) for f in filters] == sizes
+    finally:
+        loop.listener.close()
