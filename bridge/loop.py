@@ -31,11 +31,11 @@ a packet starts a tick at once; the schedule then restarts from that tick (the n
 timer tick is one period later). Two input-started ticks are never closer than
 ``wake_min_spacing`` periods (default 0.25; a timer tick does not delay the next
 packet), so a flood raises the tick rate to at most 4x and the rest is superseded,
-never queued. The trade-off, measured with ``cablesim bench`` under SCHED_FIFO: 0.25
-gives a 1 kHz game p50 ~550 us end to end, but in a 10 kHz flood ticks run back to back
-while compute exceeds a quarter period (a whole core; RT throttling showed one 53 ms
-stall); 0.9 keeps a flood at ~1 kHz but makes the second packet of a burst wait (1 kHz
-p50 ~800 us).
+never queued. The loop sleeps out the spacing (it does not spin: a flood that spun
+there took a whole core, and under SCHED_FIFO the kernel's RT throttling then stopped the
+loop for 50 ms). Measured with ``cablesim bench --rt-priority 20``: 0.25 gives a 1 kHz
+game p50 ~200 us end to end and a 10 kHz flood p50 ~230 us with no deadline miss; 0.9
+keeps a flood at ~1 kHz but makes the second packet of a burst wait.
 
 The washout's filters are discretised per dt and cached per dt rounded to 1 us
 (``washout.filters``, 256 entries, ~200-350 us per new dt). Handing the washout the
@@ -660,9 +660,12 @@ class RealTimeLoop:
             if now >= next_t:
                 return False
             if now < earliest:  # too soon after the last tick: input waits (superseded)
-                gap = min(earliest, next_t) - now
-                if gap > spin_s and now >= busy_until:
-                    time.sleep(gap - spin_s)
+                # sleep it out, no spin: the spacing is a rate limit, not a deadline (and
+                # next_t is a period after the last input tick, past ``earliest``). A flood
+                # spun here back to back, 100 % of a core: under SCHED_FIFO the kernel's RT
+                # throttling then stopped the loop for 50 ms (sched_rt_runtime_us)
+                if now >= busy_until:
+                    time.sleep(min(earliest, next_t) - now)
                 continue
             if now < busy_until:
                 if wait(0.0):
