@@ -261,15 +261,15 @@ class Gate:
         self._result = None
         self._solved: tuple[FloatArray, float, float] | None = None
 
-    def solved(self, elapsed: float) -> FloatArray:
+    def solved(self, elapsed: float) -> tuple[FloatArray, float, float]:
         """Finish a :func:`gate` call with status 1 made by a caller's kernel on ``W`` (its
-        wall time, s); returns the checked state's result rows: one fresh read-only copy
-        of W's (11, m) block (lengths, A rows 1-6, arms rows 7-9, tensions row 10), what
-        :meth:`cdpr.setpoint.SetpointGenerator.compute_rows` takes.
+        wall time, s); returns the checked state's ``(rows, residual, elapsed)``: ``rows``
+        one fresh read-only copy of W's (11, m) block (lengths, A rows 1-6, arms rows 7-9,
+        tensions row 10), what :meth:`cdpr.setpoint.SetpointGenerator.compute_rows` takes.
 
-        :meth:`result` builds the (CableGeometry, TensionSolution) of it, views of the same
-        copy, when it is first asked for (~4 us the 1 kHz loop does not spend before the
-        rig's send)."""
+        :meth:`build` makes the (CableGeometry, TensionSolution) of it, views of the same
+        copy, when it is asked for (:meth:`result` does on first use): ~4 us the 1 kHz
+        loop does not spend before the rig's send."""
         share = self.kinematics_share
         self.kinematics_s += share * elapsed
         self.tensions_s += elapsed - share * elapsed
@@ -277,8 +277,16 @@ class Gate:
         block = self._block.copy()
         block.setflags(write=False)
         self._result = None
-        self._solved = (block, float(self._residual[0]), elapsed)
-        return block
+        solved = self._solved = (block, float(self._residual[0]), elapsed)
+        return solved
+
+    def build(self, solved: tuple[FloatArray, float, float]
+              ) -> tuple[CableGeometry, TensionSolution]:
+        """The (CableGeometry, TensionSolution) of a :meth:`solved` answer (views of its
+        rows)."""
+        block, residual, elapsed = solved
+        return (geometry_from(block, self._exits, self._wrap),
+                _new_solution(block[10], residual, elapsed))
 
     def status_result(self, status: int, elapsed: float) -> bool:
         """Finish a :func:`gate` call made by a caller's kernel on ``W`` (status, wall
@@ -352,9 +360,7 @@ class Gate:
         solved = self._solved
         if solved is not None:  # the rows of the last solved() call, built on first use
             self._solved = None
-            block, residual, elapsed = solved
-            self._result = (geometry_from(block, self._exits, self._wrap),
-                            _new_solution(block[10], residual, elapsed))
+            self._result = self.build(solved)
         return self._result
 
     def _geometry(self) -> CableGeometry:

@@ -674,6 +674,7 @@ class SafetyLimiter:
         self._gate = Gate(robot, lo_t, hi_t, method=feasibility_method)
         self._last_gate: tuple[CableGeometry, TensionSolution] | None = None
         self.last_rows: FloatArray | None = None
+        self._solved: tuple[FloatArray, float, float] = (np.zeros((11, 0)), 0.0, 0.0)
         self.kinematics_s = 0.0  # the gate's IK + wrench time, s (module docstring)
         self.tensions_s = 0.0  # the gate's tension-solve time, s
         self.hard_clamps = 0
@@ -732,8 +733,6 @@ class SafetyLimiter:
         S[_X0:_X0 + 6] = p
         S[_HELD:_HELD + 6] = p  # last good raw target pose
         self._t = 0.0
-        if self._last_gate is _FROM_ROWS:  # the gate is about to check another state
-            self._last_gate = self._gate.result()
         self._gate.reset()
         self.start_admissible = self._admissible(self._X)
         self.kinematics_s, self.tensions_s = self._gate.kinematics_s, self._gate.tensions_s
@@ -757,8 +756,9 @@ class SafetyLimiter:
     def last_gate(self) -> tuple[CableGeometry, TensionSolution] | None:
         """See the class docstring."""
         last = self._last_gate
-        if last is _FROM_ROWS:
-            last = self._last_gate = self._gate.result()
+        if last is _FROM_ROWS:  # from this limiter's own copy of the rows: whatever the
+            # gate checked since (a reset's start state, say) does not change it
+            last = self._last_gate = self._gate.build(self._solved)
         return last  # type: ignore[return-value]
 
     def apply(self, target: PlatformTarget, dt: float) -> PlatformTarget:
@@ -814,7 +814,8 @@ class SafetyLimiter:
             status = (code >> 16) - 2
             if status == 1:  # the common path: feasible, committed
                 if flags & _SAME:
-                    self.last_rows = gate_.solved(elapsed)
+                    solved = self._solved = gate_.solved(elapsed)
+                    self.last_rows = solved[0]
                     self._last_gate = _FROM_ROWS  # built from the rows when asked for
                 else:
                     gate_.solved(elapsed)
