@@ -17,11 +17,10 @@ import numpy as np
 import pytest
 
 from bridge.cli import main as cli_main
+from cdpr.libc import monotonic_ns, sleep_until_ns
 from tools.stall_probe import (
     TOP_K,
     GapRecorder,
-    _monotonic_ns,
-    _sleep_until_ns,
     latency_summary,
     next_deadline,
     parse_steal,
@@ -108,11 +107,11 @@ def test_steal_is_the_eighth_value_of_each_cpu_line() -> None:
 
 def test_compiled_clock_is_monotonic_and_never_wakes_early() -> None:
     before = time.monotonic_ns()
-    now = _monotonic_ns()
+    now = monotonic_ns()
     assert before <= now <= time.monotonic_ns()  # the same CLOCK_MONOTONIC
-    deadline = _monotonic_ns() + 2_000_000
-    _sleep_until_ns(deadline)
-    assert _monotonic_ns() >= deadline  # TIMER_ABSTIME: the wake is never before it
+    deadline = monotonic_ns() + 2_000_000
+    sleep_until_ns(deadline)
+    assert monotonic_ns() >= deadline  # TIMER_ABSTIME: the wake is never before it
 
 
 def test_short_run_gives_well_formed_json() -> None:

@@ -22,10 +22,10 @@ The same questions as the rt-tests reference tools, asked from user space:
   ones are preemptions), so the report says how much of the run the hypervisor took.
 
 The clock: numba cannot call ``time.monotonic``, so the kernels call libc's
-``clock_gettime`` and ``clock_nanosleep`` directly (LLVM calls by symbol name, resolved in
-the running process: cacheable, no ctypes pointer, no GIL). ``NUMBA_DISABLE_JIT=1`` runs
-the same loops as Python with ``time.monotonic_ns`` / ``time.sleep`` (far larger gaps:
-for a debugger only).
+``clock_gettime`` and ``clock_nanosleep`` directly (:mod:`cdpr.libc`: LLVM calls by
+symbol name, resolved in the running process: cacheable, no ctypes pointer, no GIL).
+``NUMBA_DISABLE_JIT=1`` runs the same loops as Python with ``time.monotonic_ns`` /
+``time.sleep`` (far larger gaps: for a debugger only).
 
 ``--rt-priority N`` runs the probe under SCHED_FIFO (:func:`bridge.realtime.
 set_fifo_priority`, as ``cablesim live --rt-priority``), ``--cpu N`` pins it to one CPU.
@@ -38,8 +38,6 @@ log's timestamps), so stalls can be lined up with other traces and with each oth
 from __future__ import annotations
 
 import argparse
-import ctypes
-import ctypes.util
 import json
 import math
 import os
@@ -50,10 +48,17 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 
 from cdpr.jit import kernel
+from cdpr.libc import (
+    CLOCK_SOURCE,
+    NS_PER_S,
+    current_cpu,
+    involuntary_switches,
+    monotonic_ns,
+    sleep_until_ns,
+)
 
 MODES = ("spin", "cyclic", "both")
 TOP_K = 10
@@ -64,10 +69,6 @@ HIST_EDGES_US = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, 20_000, 50
                  100_000)
 """Histogram bin edges above the threshold, us (the first bin starts at the threshold)."""
 PROC_STAT = Path("/proc/stat")
-EINTR = 4
-CLOCK_MONOTONIC = 1
-TIMER_ABSTIME = 1
-NS_PER_S = 1_000_000_000
 NS_PER_US = 1000
 
 # stats array slots (int64) shared by the spin and scan kernels
@@ -79,136 +80,7 @@ N_COLS = 4
 
 
 # --------------------------------------------------------------------------- the clock
-
-if numba.config.DISABLE_JIT:
-    def _monotonic_ns() -> int:
-        """CLOCK_MONOTONIC in ns (Python fallback)."""
-        return time.monotonic_ns()
-
-    def _sleep_until_ns(deadline_ns: int) -> None:
-        """Sleep until CLOCK_MONOTONIC reaches ``deadline_ns`` (Python fallback)."""
-        delay = deadline_ns - time.monotonic_ns()
-        if delay > 0:
-            time.sleep(delay / NS_PER_S)
-
-    def _involuntary_switches() -> int:
-        """The calling thread's involuntary context switches (Python fallback)."""
-        who = getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF)
-        return int(resource.getrusage(who).ru_nivcsw)
-
-    _LIBC = ctypes.CDLL(ctypes.util.find_library("c"))
-
-    def _current_cpu() -> int:
-        """The CPU the calling thread runs on (-1: unknown; libc through ctypes)."""
-        getcpu = getattr(_LIBC, "sched_getcpu", None)
-        return int(getcpu()) if getcpu is not None else -1
-
-    CLOCK_SOURCE = "time.monotonic_ns / time.sleep (NUMBA_DISABLE_JIT)"
-else:
-    from llvmlite import binding as _llvm
-    from llvmlite import ir
-    from numba import types
-    from numba.core import cgutils
-    from numba.extending import intrinsic
-
-    for _symbol in ("clock_gettime", "clock_nanosleep", "getrusage", "sched_getcpu"):
-        if _llvm.address_of_symbol(_symbol) is None:  # pragma: no cover - glibc has both
-            _libc = ctypes.util.find_library("c")
-            if _libc:
-                _llvm.load_library_permanently(_libc)
-
-    _LONG = ir.IntType(8 * ctypes.sizeof(ctypes.c_long))  # time_t and long on Linux
-    _I32 = ir.IntType(32)
-    _TIMESPEC = ir.LiteralStructType([_LONG, _LONG])
-
-    @intrinsic
-    def _clock_gettime_ns(typingctx: Any) -> Any:
-        """``clock_gettime(CLOCK_MONOTONIC, &ts)``; ``ts.tv_sec * 1e9 + ts.tv_nsec`` (ns)."""
-        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-            fnty = ir.FunctionType(_I32, [_I32, _TIMESPEC.as_pointer()])
-            fn = cgutils.get_or_insert_function(builder.module, fnty, "clock_gettime")
-            ts = cgutils.alloca_once(builder, _TIMESPEC)
-            builder.call(fn, [ir.Constant(_I32, CLOCK_MONOTONIC), ts])
-            sec = builder.sext(builder.load(cgutils.gep_inbounds(builder, ts, 0, 0)),
-                               ir.IntType(64))
-            nsec = builder.sext(builder.load(cgutils.gep_inbounds(builder, ts, 0, 1)),
-                                ir.IntType(64))
-            return builder.add(builder.mul(sec, ir.Constant(ir.IntType(64), NS_PER_S)), nsec)
-        return types.int64(), codegen
-
-    @intrinsic
-    def _clock_nanosleep_abs(typingctx: Any, sec: Any, nsec: Any) -> Any:
-        """``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, {sec, nsec}, NULL)``: 0 or an
-        error number (EINTR: a signal woke it early)."""
-        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-            fnty = ir.FunctionType(_I32, [_I32, _I32, _TIMESPEC.as_pointer(),
-                                          _TIMESPEC.as_pointer()])
-            fn = cgutils.get_or_insert_function(builder.module, fnty, "clock_nanosleep")
-            ts = cgutils.alloca_once(builder, _TIMESPEC)
-            builder.store(builder.trunc(args[0], _LONG) if _LONG.width < 64 else args[0],
-                          cgutils.gep_inbounds(builder, ts, 0, 0))
-            builder.store(builder.trunc(args[1], _LONG) if _LONG.width < 64 else args[1],
-                          cgutils.gep_inbounds(builder, ts, 0, 1))
-            return builder.call(fn, [ir.Constant(_I32, CLOCK_MONOTONIC),
-                                     ir.Constant(_I32, TIMER_ABSTIME), ts,
-                                     ir.Constant(_TIMESPEC.as_pointer(), None)])
-        return types.int32(types.int64, types.int64), codegen
-
-    _RUSAGE_LONGS = 18
-    """``struct rusage`` on 64-bit Linux as longs: two timevals (4), then 14 longs of
-    which ``ru_nivcsw`` is the last."""
-    _RUSAGE_THREAD = 1
-
-    @intrinsic
-    def _getrusage_nivcsw(typingctx: Any) -> Any:
-        """``getrusage(RUSAGE_THREAD, &ru)``; ``ru.ru_nivcsw`` (-1 on failure or where
-        ``long`` is not 64 bits)."""
-        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-            i64 = ir.IntType(64)
-            if _LONG.width != 64:  # pragma: no cover - 32-bit builds
-                return ir.Constant(i64, -1)
-            ru_t = ir.ArrayType(i64, _RUSAGE_LONGS)
-            fnty = ir.FunctionType(_I32, [_I32, ru_t.as_pointer()])
-            fn = cgutils.get_or_insert_function(builder.module, fnty, "getrusage")
-            ru = cgutils.alloca_once(builder, ru_t)
-            rc = builder.call(fn, [ir.Constant(_I32, _RUSAGE_THREAD), ru])
-            value = builder.load(cgutils.gep_inbounds(builder, ru, 0, _RUSAGE_LONGS - 1))
-            return builder.select(builder.icmp_signed("==", rc, ir.Constant(_I32, 0)),
-                                  value, ir.Constant(i64, -1))
-        return types.int64(), codegen
-
-    @intrinsic
-    def _sched_getcpu(typingctx: Any) -> Any:
-        """libc ``sched_getcpu()``: the CPU the calling thread runs on (-1 on failure)."""
-        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_I32, []),
-                                                "sched_getcpu")
-            return builder.sext(builder.call(fn, []), ir.IntType(64))
-        return types.int64(), codegen
-
-    @kernel
-    def _involuntary_switches() -> int:
-        """The calling thread's involuntary context switches so far (a syscall, ~1 us)."""
-        return _getrusage_nivcsw()
-
-    @kernel
-    def _current_cpu() -> int:
-        """The CPU the calling thread runs on."""
-        return _sched_getcpu()
-
-    @kernel
-    def _monotonic_ns() -> int:
-        """CLOCK_MONOTONIC in ns, from compiled code (libc ``clock_gettime``, vDSO)."""
-        return _clock_gettime_ns()
-
-    @kernel
-    def _sleep_until_ns(deadline_ns: int) -> None:
-        """Sleep until CLOCK_MONOTONIC reaches ``deadline_ns`` (absolute; EINTR retried)."""
-        while _clock_nanosleep_abs(deadline_ns // NS_PER_S, deadline_ns % NS_PER_S) == EINTR:
-            pass
-
-    CLOCK_SOURCE = "clock_gettime / clock_nanosleep(CLOCK_MONOTONIC), compiled"
-
+# (cdpr.libc: clock_gettime, clock_nanosleep, getrusage and sched_getcpu from kernels)
 
 # --------------------------------------------------------------------------- kernels
 
@@ -281,21 +153,21 @@ def spin_window(width_ns: int, threshold_ns: int, t0_ns: int, edges: np.ndarray,
     context switches: another task ran) and on which CPU it is, then reads the clock
     again, so those two calls never count as a gap: a gap without a switch is time the
     CPU was taken below the scheduler (interrupts, the hypervisor, SMIs)."""
-    switches = _involuntary_switches()
-    start = _monotonic_ns()
+    switches = involuntary_switches()
+    start = monotonic_ns()
     end = start + width_ns
     prev = start
     reads = 1
     while prev < end:
-        now = _monotonic_ns()
+        now = monotonic_ns()
         reads += 1
         gap = now - prev
         if gap > threshold_ns:
-            after = _involuntary_switches()
+            after = involuntary_switches()
             _account_gap(gap, prev - t0_ns, after - switches if after >= 0 else -1,
-                         _current_cpu(), edges, hist, events, top, stats)
+                         current_cpu(), edges, hist, events, top, stats)
             switches = after
-            now = _monotonic_ns()
+            now = monotonic_ns()
         prev = now
     stats[READS] += reads
     stats[MEASURED] += prev - start
@@ -323,12 +195,12 @@ def cyclic_run(periods: int, period_ns: int, t0_ns: int, latency: np.ndarray,
     ``latency[k]`` = wake time - deadline (ns), ``wake_at[k]`` = deadline - ``t0_ns``.
     Returns (wakes recorded, deadlines skipped by late wakes); the two add up to
     ``periods``."""
-    deadline = _monotonic_ns() + period_ns
+    deadline = monotonic_ns() + period_ns
     wakes = 0
     skipped = 0
     while wakes + skipped < periods:
-        _sleep_until_ns(deadline)
-        now = _monotonic_ns()
+        sleep_until_ns(deadline)
+        now = monotonic_ns()
         latency[wakes] = now - deadline
         wake_at[wakes] = deadline - t0_ns
         wakes += 1
@@ -463,11 +335,11 @@ def run_spin(duration_s: float, threshold_us: float, period_us: float, width_s: 
     spin_window(0, rec.threshold_ns, 0, rec.edges, rec.hist, rec.events, rec.top,
                 rec.stats.copy())  # compile / load from the cache before measuring
     counters = Counters()
-    t0 = _monotonic_ns()
+    t0 = monotonic_ns()
     k = 0
     while k * window_s < duration_s:
         start = t0 + int(k * window_s * NS_PER_S)
-        _sleep_until_ns(start)
+        sleep_until_ns(start)
         width = min(width_s, duration_s - k * window_s)
         spin_window(int(width * NS_PER_S), rec.threshold_ns, t0, rec.edges, rec.hist,
                     rec.events, rec.top, rec.stats)
@@ -513,7 +385,7 @@ def run_cyclic(duration_s: float, period_us: float, compute_us: float,
     wake_at.fill(0)
     cyclic_run(1, period_ns, 0, latency[:1].copy(), wake_at[:1].copy())  # compile / load
     counters = Counters()
-    t0 = _monotonic_ns()
+    t0 = monotonic_ns()
     wakes, skipped = cyclic_run(periods, period_ns, t0, latency, wake_at)
     out = {"mode": "cyclic", "t0_monotonic_s": t0 / NS_PER_S, "duration_s": duration_s,
            "period_us": period_us,
