@@ -261,6 +261,13 @@ class Gate:
         self._result = None
         self._solved: tuple[FloatArray, float, float] | None = None
 
+    @property
+    def rows(self) -> FloatArray:
+        """W's (11, m) result block (a view): lengths (row 0), A (rows 1-6), arms (rows
+        7-9), tensions (row 10) of the state the gate checked last; what :meth:`solved`
+        copies."""
+        return self._block
+
     def solved(self, elapsed: float) -> tuple[FloatArray, float, float]:
         """Finish a :func:`gate` call with status 1 made by a caller's kernel on ``W`` (its
         wall time, s); returns the checked state's ``(rows, residual, elapsed)``: ``rows``

@@ -230,6 +230,18 @@ class SetpointGenerator:
         return _new_setpoint(float(target.t), out[0], out[1], tensions, out[2], True,
                              self.method)
 
+    @property
+    def constants(self) -> FloatArray:
+        """:func:`setpoint_kernel`'s constants (4, m), for a caller's kernel."""
+        return self._constants
+
+    def setpoint_from_rows(self, t: float, rows: FloatArray) -> CableSetpoint:
+        """The feasible setpoint at ``t`` (s) whose rows (4, m) are lengths, velocities,
+        tensions and motor angles (the rig message's order; views of ``rows``, which must
+        not change afterwards)."""
+        return _new_setpoint(float(t), rows[0], rows[1], rows[2], rows[3], True,
+                             self.method)
+
     def _setpoint(self, t: float, velocity: FloatArray, angular_velocity: FloatArray,
                   geo: CableGeometry, sol: TensionSolution) -> CableSetpoint:
         """One :func:`setpoint_kernel` call and the :class:`CableSetpoint` of its rows

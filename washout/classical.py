@@ -468,14 +468,40 @@ class ClassicalWashout:
             return self._builder.hold(self._last, self._t)
         if not self._started:
             self._start(state, dt)
+        m_deriv, m_lin = self.step_matrices(dt)
+        out = np.empty(TARGET_SIZE)
+        flags = classical_step(m_deriv, m_lin, self._state, state.specific_force,
+                               state.angular_velocity, dt, out)
+        return self.finish(dt, out, flags)
+
+    def steps_in_kernel(self, dt: float) -> bool:
+        """Whether a step of ``dt`` (s) is one :func:`classical_step` on :attr:`state`
+        and :meth:`finish`, as the compiled tick (:mod:`bridge.fastpath`) runs it: a
+        started washout with a level home and ``dt >= MIN_DT`` (else :meth:`step`)."""
+        return dt >= MIN_DT and self._started and self._level
+
+    @property
+    def state(self) -> FloatArray:
+        """The kernel's state array (parameters, tilt tracker, filter buffers)."""
+        return self._state
+
+    @property
+    def t(self) -> float:
+        """The washout's clock, s: the time of its last target (:meth:`finish` adds dt)."""
+        return self._t
+
+    def step_matrices(self, dt: float) -> tuple[FloatArray, FloatArray]:
+        """The two filters' step matrices for ``dt`` (s), from their LRU caches (the same
+        pair again while dt keeps its :data:`~washout.filters.DT_RESOLUTION` key)."""
         key = round(dt / DT_RESOLUTION)
         if key != self._key:  # a new dt: the filters' LRU caches (else the same matrices)
             self._matrices = (self._deriv.step_matrix(dt), self._lin.step_matrix(dt))
             self._key = key
-        m_deriv, m_lin = self._matrices
-        out = np.empty(TARGET_SIZE)
-        flags = classical_step(m_deriv, m_lin, self._state, state.specific_force,
-                               state.angular_velocity, dt, out)
+        return self._matrices
+
+    def finish(self, dt: float, out: FloatArray, flags: int) -> PlatformTarget:
+        """The target of a step of ``dt`` whose kernel wrote ``out`` with ``flags`` (its
+        fields are views of ``out``); the washout's clock advances by dt."""
         self._t = t = self._t + dt
         if self._level:
             target = new_target(t, out[_P], out[_RPY], out[_Q], out[_V], out[_W], out[_A],

@@ -578,6 +578,19 @@ def _tick(P: FloatArray, S: FloatArray, G: FloatArray, W: FloatArray, out: Float
     return flags | (status + 2) << 16
 
 
+def substeps(dt: object) -> tuple[float, int, float, int]:
+    """The limiter's step for a ``dt`` (s) since the previous call: ``(dt_f, n_sub, h,
+    flags)``, dt clamped into ``[DT_MIN, DT_MAX]`` (non-finite: :data:`DT_NOMINAL`; flags
+    then ``_DT``), cut into ``n_sub`` substeps of ``h`` s of at most :data:`DT_SUB`."""
+    flags = 0
+    dt_f = dt if type(dt) is float else _as_float(dt)
+    if not DT_MIN <= dt_f <= DT_MAX:  # NaN too
+        dt_f = min(max(dt_f, DT_MIN), DT_MAX) if math.isfinite(dt_f) else DT_NOMINAL
+        flags = _DT
+    n_sub = 1 if dt_f <= DT_SUB else max(1, math.ceil(dt_f / DT_SUB - 1e-9))
+    return dt_f, n_sub, dt_f / n_sub, flags
+
+
 # --------------------------------------------------------------------------- the limiter
 
 
@@ -778,14 +791,7 @@ class SafetyLimiter:
             Inside the box, within the motion limits, wrench-feasible; ``limited`` holds
             the input's names plus every limit that acted this tick.
         """
-        flags = 0
-        dt_f = dt if type(dt) is float else _as_float(dt)
-        if not DT_MIN <= dt_f <= DT_MAX:  # NaN too
-            dt_f = min(max(dt_f, DT_MIN), DT_MAX) if math.isfinite(dt_f) else DT_NOMINAL
-            flags = _DT
-        n_sub = 1 if dt_f <= DT_SUB else max(1, math.ceil(dt_f / DT_SUB - 1e-9))
-        h = dt_f / n_sub
-
+        dt_f, n_sub, h, flags = substeps(dt)
         try:
             p, r, v, w = target.position, target.rpy, target.velocity, target.angular_velocity
             a, al = target.acceleration, target.angular_acceleration
@@ -799,7 +805,6 @@ class SafetyLimiter:
                 and p.shape == r.shape == v.shape == w.shape == a.shape == al.shape == _SHAPE3):
             p, r, v, w, a, al = (_vec3(x) for x in (p, r, v, w, a, al))
         P, S, gate_, out = self._P, self._S, self._gate, self._out
-        self.gate_checks += 1
         if gate_.fast:
             t0 = perf_counter()
             try:
@@ -809,22 +814,9 @@ class SafetyLimiter:
                 p, r, v, w, a, al = (_vec3(x) for x in (p, r, v, w, a, al))
                 t0 = perf_counter()
                 code = _tick(P, S, gate_.G, gate_.W, out, p, r, v, w, a, al, n_sub, h)
-            elapsed = (perf_counter() - t0) * self._gate_share
-            flags |= code & 0xFFFF
-            status = (code >> 16) - 2
-            if status == 1:  # the common path: feasible, committed
-                if flags & _SAME:
-                    solved = self._solved = gate_.solved(elapsed)
-                    self.last_rows = solved[0]
-                    self._last_gate = _FROM_ROWS  # built from the rows when asked for
-                else:
-                    gate_.solved(elapsed)
-                    self._last_gate = self.last_rows = None
-            else:
-                flags |= self._rare(gate_.status_result(status, elapsed), n_sub, h)
-                self.last_rows = None
-                self._last_gate = gate_.result() if flags & _SAME and gate_.checked else None
+            flags = self.after_tick(code, perf_counter() - t0, flags, n_sub, h)
         else:
+            self.gate_checks += 1
             try:
                 flags |= _advance(P, S, p, r, v, w, a, al, n_sub, h)
             except TypeError:  # arrays the kernel was not built for (read-only, strided)
@@ -834,15 +826,60 @@ class SafetyLimiter:
             flags |= self._rare(gate_.check(self._views[_CAND]), n_sub, h)
             self.last_rows = None
             self._last_gate = gate_.result() if flags & _SAME and gate_.checked else None
+        return self.emit(getattr(target, "t", None), getattr(target, "limited", ()), dt_f,
+                         flags)
+
+    @property
+    def tick_arrays(self) -> tuple[FloatArray, ...] | None:
+        """``(P, S, G, W, out)`` of :func:`_tick`, the limiter's common tick, and the
+        gate's result rows (:attr:`cdpr.gate.Gate.rows`), for a caller that runs it in
+        its own kernel (:mod:`bridge.fastpath`) and then calls :meth:`after_tick` and
+        :meth:`emit` as :meth:`apply` does; None when the gate is not the compiled one
+        (:meth:`apply` then checks in Python)."""
+        gate_ = self._gate
+        if not gate_.fast:
+            return None
+        return self._P, self._S, gate_.G, gate_.W, self._out, gate_.rows
+
+    def after_tick(self, code: int, elapsed: float, flags: int, n_sub: int,
+                   h: float) -> int:
+        """Finish a :func:`_tick` that returned ``code`` after ``elapsed`` s of wall time:
+        the solved rows of the feasible common path (:attr:`last_rows`), else the rare
+        paths (brake, back off, fall back) in Python. Returns the tick's flags."""
+        self.gate_checks += 1
+        gate_ = self._gate
+        elapsed *= self._gate_share
+        flags |= code & 0xFFFF
+        status = (code >> 16) - 2
+        if status == 1:  # the common path: feasible, committed
+            if flags & _SAME:
+                solved = self._solved = gate_.solved(elapsed)
+                self.last_rows = solved[0]
+                self._last_gate = _FROM_ROWS  # built from the rows when asked for
+            else:
+                gate_.solved(elapsed)
+                self._last_gate = self.last_rows = None
+        else:
+            flags |= self._rare(gate_.status_result(status, elapsed), n_sub, h)
+            self.last_rows = None
+            self._last_gate = gate_.result() if flags & _SAME and gate_.checked else None
+        return flags
+
+    def next_t(self, t: object, dt_f: float) -> float:
+        """The time of the target :meth:`emit` makes of an input at time ``t`` (s; the
+        limiter's clock plus ``dt_f`` when it is not finite)."""
+        if type(t) is not float:
+            t = float(t) if _is_finite_scalar(t) else math.nan  # type: ignore[arg-type]
+        return t if math.isfinite(t) else self._t + dt_f  # type: ignore[arg-type]
+
+    def emit(self, t: object, incoming: object, dt_f: float, flags: int) -> PlatformTarget:
+        """The target of the tick just committed (the output vector): at :meth:`next_t`,
+        named by the input's names ``incoming`` and every limit of ``flags``."""
         if flags & _CLAMP:
             self.hard_clamps += 1
+        gate_, out = self._gate, self._out
         self.kinematics_s, self.tensions_s = gate_.kinematics_s, gate_.tensions_s
-
-        t = getattr(target, "t", None)
-        if type(t) is not float:
-            t = float(t) if _is_finite_scalar(t) else math.nan
-        self._t = t if math.isfinite(t) else self._t + dt_f
-        incoming = getattr(target, "limited", ())
+        self._t = self.next_t(t, dt_f)
         names = flags & 255
         if not names and type(incoming) is tuple and _known_names(incoming):
             ordered = incoming  # the cueing's own names, as they are
@@ -858,7 +895,7 @@ class SafetyLimiter:
                 ordered = incoming + tuple(n for n in _FLAG_NAMES[names] if n not in incoming)
         else:
             try:
-                ordered_l = [str(n) for n in incoming]
+                ordered_l = [str(n) for n in incoming]  # type: ignore[attr-defined]
             except TypeError:
                 ordered_l = []
             ordered_l += [n for n in _FLAG_NAMES[names] if n not in ordered_l]

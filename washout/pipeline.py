@@ -137,9 +137,8 @@ class Washout:
         its rates scaled alike.
         """
         c0 = perf_counter()
-        dt = DT_NOMINAL if self._t is None or not math.isfinite(t) else t - self._t
-        if math.isfinite(t):
-            self._t = t
+        dt = self.dt_to(t)
+        self.clock_to(t)
         clean, acted = self.sanitizer.clean(state, t)
         c1 = perf_counter()
         cue = self.cueing.step(clean, max(dt, 0.0))
@@ -148,14 +147,36 @@ class Washout:
         c2 = perf_counter()
         limiter = self.limiter
         k0, q0 = limiter.kinematics_s, limiter.tensions_s
-        target = limiter.apply(cue, dt)
-        if acted:
-            tg = target  # dataclasses.replace costs ~10 us a call; the constructor ~1 us
-            target = PlatformTarget(tg.t, tg.position, tg.rpy, tg.quaternion, tg.velocity,
-                                    tg.angular_velocity, tg.acceleration,
-                                    tg.angular_acceleration,
-                                    tuple(dict.fromkeys(tg.limited + acted)))
+        target = with_acted(limiter.apply(cue, dt), acted)
         c3 = perf_counter()
         kin, ten = limiter.kinematics_s - k0, limiter.tensions_s - q0
         self.last_stage_s = (c1 - c0, c2 - c1, c3 - c2 - kin - ten, kin, ten)
         return target
+
+    def dt_to(self, t: float) -> float:
+        """The step (s) from the last :meth:`step` to monotonic time ``t``:
+        :data:`DT_NOMINAL` for the first step or a non-finite ``t``."""
+        return DT_NOMINAL if self._t is None or not math.isfinite(t) else t - self._t
+
+    def clock_to(self, t: float) -> None:
+        """Move the washout's clock to ``t`` (s; a non-finite ``t`` leaves it), as
+        :meth:`step` does (the compiled tick, :mod:`bridge.fastpath`, steps the stages
+        itself)."""
+        if math.isfinite(t):
+            self._t = t
+
+    @property
+    def home(self) -> FloatArray:
+        """The neutral pose (6: position m, rpy rad) the soft start blends with."""
+        return self._home
+
+
+def with_acted(target: PlatformTarget, acted: tuple[str, ...]) -> PlatformTarget:
+    """``target`` with the sanitizer's names ``acted`` added to its ``limited`` (itself
+    when there are none)."""
+    if not acted:
+        return target
+    tg = target  # dataclasses.replace costs ~10 us a call; the constructor ~1 us
+    return PlatformTarget(tg.t, tg.position, tg.rpy, tg.quaternion, tg.velocity,
+                          tg.angular_velocity, tg.acceleration, tg.angular_acceleration,
+                          tuple(dict.fromkeys(tg.limited + acted)))

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -275,7 +276,8 @@ class InputSanitizer:
         self._w = 1.0  # blend weight, 0 = neutral, 1 = live (before the smoothstep)
         self._acted_new = 0  # the kernel's "acted" bits of the last new sample
         # the last output, returned again while neither the sample nor the blend changes
-        self._emitted: tuple[VehicleState, tuple[str, ...], float] | None = None
+        self._emitted: tuple[VehicleState, tuple[str, ...], float, FloatArray] | None = None
+        self._t_now = 0.0  # the clock of the last plan()
 
     # ------------------------------------------------------------------ main
 
@@ -296,7 +298,28 @@ class InputSanitizer:
         (VehicleState, names)
             A finite state and the names of the stages that acted ("nan", "clamp",
             "spike", "stale"). A repeated sample reports the names of its first pass.
+
+        Notes
+        -----
+        Three steps, which the compiled tick (:mod:`bridge.fastpath`) takes apart:
+        :meth:`plan` (the tick's bookkeeping), the kernel on a new 15-vector
+        (:meth:`run`), :meth:`finish` (the output state).
         """
+        step = self.plan(state, t_now)
+        if step is None:
+            emitted = self._emitted  # the same sample and blend: the same output
+            return emitted[0], emitted[1]  # type: ignore[index]
+        out = np.empty(_OUT_SIZE)
+        self.run(step, out)
+        return self.finish(step, out)
+
+    def plan(self, state: VehicleState | None, t_now: float) -> SanitizeStep | None:
+        """The tick's bookkeeping (the clock, whether the sample is new, the stale blend
+        weight): None when the last output stands (the same sample and blend), else the
+        kernel's inputs ``(is_new, s, stale, present, sf, w, rpy, vel, pos, direct)``:
+        the sample's five vectors as they are (None fields as NaN stand-ins, ``present``
+        says which are there; ``direct``: :func:`direct_vectors` of them), or only
+        stand-ins when the sample is not new."""
         if type(t_now) is not float:
             t_now = float(t_now) if _finite(t_now) else (self._t_prev or 0.0)
         elif t_now - t_now != 0.0:  # inf or nan
@@ -329,59 +352,70 @@ class InputSanitizer:
         s = 1.0 if self._w >= 1.0 else smoothstep(self._w)  # live: no call
         if s < 1.0:
             stale = True
+        self._t_now = t_now
 
         emitted = self._emitted
-        if not is_new and emitted is not None and emitted[2] == s:
-            acted = _ACTED[self._acted_new | (_STALE if stale else 0)]
-            if emitted[1] == acted:
-                return emitted[0], acted  # the same sample and blend: the same output
-        out = np.empty(_OUT_SIZE)
-        mem = self._mem
-        if is_new:
-            assert state is not None
-            sf, w = state.specific_force, state.angular_velocity
-            rpy, vel, pos = state.rpy, state.velocity, state.position
-            present = 0
-            if rpy is None:
-                rpy = _NO_VALUE
-            else:
-                present = _HAS_RPY
-            if vel is None:
-                vel = _NO_VALUE
-            else:
-                present |= _HAS_VEL
-            if pos is None:
-                pos = _NO_VALUE
-            else:
-                present |= _HAS_POS
-            nd = np.ndarray
-            try:
-                # the common case, five float64 (3,) arrays as they are: the shapes here,
-                # the rest (dtype, C order, writeable) by the kernel's dispatch (TypeError)
-                if not (type(sf) is nd and type(w) is nd and type(rpy) is nd
-                        and type(vel) is nd and type(pos) is nd
-                        and sf.shape == w.shape == rpy.shape == vel.shape == pos.shape
-                        == _SHAPE3):
-                    raise TypeError
-                acted_new = _sanitize_kernel(mem, self._params, sf, w, rpy, vel, pos,
-                                             present, True, s, out)
-            except TypeError:  # anything else: as float64 (3,) copies, NaN when unreadable
-                acted_new = _sanitize_kernel(
-                    mem, self._params, _as3(sf), _as3(w), _as3(rpy) if present & _HAS_RPY
-                    else _NO_VALUE, _as3(vel) if present & _HAS_VEL else _NO_VALUE,
-                    _as3(pos) if present & _HAS_POS else _NO_VALUE, present, True, s, out)
-            self._acted_new = acted_new
+        if not is_new:
+            if emitted is not None and emitted[2] == s:
+                acted = _ACTED[self._acted_new | (_STALE if stale else 0)]
+                if emitted[1] == acted:
+                    return None
+            return (False, s, stale, 0, _NO_VALUE, _NO_VALUE, _NO_VALUE, _NO_VALUE,
+                    _NO_VALUE, True)
+        assert state is not None
+        rpy, vel, pos = state.rpy, state.velocity, state.position
+        present = 0
+        if rpy is None:
+            rpy = _NO_VALUE
         else:
-            _sanitize_kernel(mem, self._params, _NO_VALUE, _NO_VALUE, _NO_VALUE, _NO_VALUE,
-                             _NO_VALUE, 0, False, s, out)
-        acted = _ACTED[self._acted_new | (_STALE if stale else 0)]
+            present = _HAS_RPY
+        if vel is None:
+            vel = _NO_VALUE
+        else:
+            present |= _HAS_VEL
+        if pos is None:
+            pos = _NO_VALUE
+        else:
+            present |= _HAS_POS
+        sf, w = state.specific_force, state.angular_velocity
+        return (True, s, stale, present, sf, w, rpy, vel, pos,
+                direct_vectors(sf, w, rpy, vel, pos))
+
+    def run(self, step: SanitizeStep, out: FloatArray) -> None:
+        """The kernel of a :meth:`plan` step, writing ``out`` (15): the five vectors go
+        as they are when they are float64 (3,) arrays (the kernel's dispatch checks the
+        rest: C order, writeable), else as float64 (3,) copies (NaN when unreadable)."""
+        is_new, s, _, present, sf, w, rpy, vel, pos, direct = step
+        mem = self._mem
+        if not is_new:
+            _sanitize_kernel(mem, self._params, sf, w, rpy, vel, pos, 0, False, s, out)
+            return
+        try:
+            if not direct:
+                raise TypeError
+            acted_new = _sanitize_kernel(mem, self._params, sf, w, rpy, vel, pos, present,
+                                         True, s, out)
+        except TypeError:  # anything else: as float64 (3,) copies, NaN when unreadable
+            acted_new = _sanitize_kernel(
+                mem, self._params, _as3(sf), _as3(w), _as3(rpy) if present & _HAS_RPY
+                else _NO_VALUE, _as3(vel) if present & _HAS_VEL else _NO_VALUE,
+                _as3(pos) if present & _HAS_POS else _NO_VALUE, present, True, s, out)
+        self._acted_new = acted_new
+
+    def finish(self, step: SanitizeStep, out: FloatArray) -> tuple[VehicleState,
+                                                                   tuple[str, ...]]:
+        """The output state of a step whose kernel wrote ``out`` (its vectors are views
+        of ``out``, which nothing may write afterwards) and the names that acted."""
+        acted = _ACTED[self._acted_new | (_STALE if step[2] else 0)]
         last = self._last
+        t_now = self._t_now
         if last is None:
             out_state = VehicleState(t_recv=t_now, specific_force=out[0:3],
                                      angular_velocity=out[3:6], source="sanitizer",
                                      extra={})
             return out_state, acted
         t_recv = last.t_recv
+        mem = self._mem
         # VehicleState(t_recv, specific_force, angular_velocity, source, t_game, seq, rpy,
         # velocity, position, extra) with its slots filled directly (~1 us, not ~4)
         out_state = _new_state(
@@ -393,8 +427,36 @@ class InputSanitizer:
             out[9:12] if mem[_VEL + 3] != 0.0 else None,
             out[12:15] if mem[_POS + 3] != 0.0 else None,
             dict(last.extra))
-        self._emitted = (out_state, acted, s)
+        self._emitted = (out_state, acted, step[1], out)
         return out_state, acted
+
+    def held(self) -> tuple[FloatArray, tuple[str, ...]]:
+        """The 15-vector and the names of the last output, which :meth:`plan` returning
+        None says stand (only then: before a first output there is none)."""
+        emitted = self._emitted
+        assert emitted is not None
+        return emitted[3], emitted[1]
+
+    def took(self, step: SanitizeStep, acted_new: int) -> None:
+        """A step's kernel ran in the caller's kernel and returned ``acted_new`` (the
+        compiled tick, :mod:`bridge.fastpath`): keep it as :meth:`run` does."""
+        if step[0]:
+            self._acted_new = acted_new
+
+
+SanitizeStep = tuple[bool, float, bool, int, Any, Any, Any, Any, Any, bool]
+"""What :meth:`InputSanitizer.plan` hands to the kernel: (is_new, s, stale, present, the
+five vectors, whether they go to the kernel as they are)."""
+
+
+def direct_vectors(sf: object, w: object, rpy: object, vel: object, pos: object) -> bool:
+    """Whether the five vectors can go to the kernel as they are: all numpy (3,) arrays
+    (dtype, C order and writeable are left to the kernel's dispatch, which raises
+    TypeError for any other kind)."""
+    nd = np.ndarray
+    return (type(sf) is nd and type(w) is nd and type(rpy) is nd and type(vel) is nd
+            and type(pos) is nd and sf.shape == w.shape == rpy.shape  # type: ignore[union-attr]
+            == vel.shape == pos.shape == _SHAPE3)  # type: ignore[union-attr]
 
 
 _STALE = 8

@@ -100,16 +100,22 @@ def pack_setpoint_into(buf: bytearray, block: FloatArray, sp: CableSetpoint, seq
                        valid: bool, input_seq: int, t_recv: float, t_sent: float) -> None:
     """Encode a setpoint (version 2) into ``buf`` (its size for ``len(sp.lengths)``
     cables), whose float64 block after the header is the array ``block`` (4 m, a view of
-    ``buf``): the header by one ``struct.pack_into``, the four arrays by one
+    ``buf``): the header by :func:`pack_header_into`, the four arrays by one
     ``np.concatenate`` into the block (no per-value boxing; ~2 us)."""
     m = block.size // 4
     if not (len(sp.lengths) == len(sp.velocities) == len(sp.tensions)
             == len(sp.motor_angles) == m):
         raise RigProtocolError(f"setpoint arrays must all have {m} entries")
-    _SETPOINT_HEADER.pack_into(buf, 0, SETPOINT_MAGIC, VERSION, m, seq & 0xFFFFFFFF, sp.t,
-                               int(sp.feasible), int(valid), input_seq & 0xFFFFFFFF,
-                               t_recv, t_sent)
+    pack_header_into(buf, m, seq, sp.t, sp.feasible, valid, input_seq, t_recv, t_sent)
     np.concatenate((sp.lengths, sp.velocities, sp.tensions, sp.motor_angles), out=block)
+
+
+def pack_header_into(buf: bytearray, m: int, seq: int, t: float, feasible: bool,
+                     valid: bool, input_seq: int, t_recv: float, t_sent: float) -> None:
+    """The version-2 setpoint header (one ``struct.pack_into``) at the start of ``buf``."""
+    _SETPOINT_HEADER.pack_into(buf, 0, SETPOINT_MAGIC, VERSION, m, seq & 0xFFFFFFFF, t,
+                               int(feasible), int(valid), input_seq & 0xFFFFFFFF, t_recv,
+                               t_sent)
 
 
 def unpack_setpoint_stamped(data: bytes) -> tuple[int, CableSetpoint, InputStamp]:
@@ -253,13 +259,29 @@ class ZmqPubRig:
     def send(self, setpoint: CableSetpoint) -> None:
         """Publish one setpoint without blocking (a full queue drops it, counted). The
         message is packed into one reused buffer; ZeroMQ copies it (small messages)."""
-        m = len(setpoint.lengths)
+        block = self.message_block(len(setpoint.lengths))
+        pack_setpoint_into(self._buf, block.reshape(-1), setpoint, self._seq,
+                           *self._input)
+        self._publish()
+
+    def message_block(self, m: int) -> FloatArray:
+        """The (4, m) float64 rows of the next message (lengths, velocities, tensions,
+        motor angles: a view of the reused buffer), for a caller that writes them itself
+        and then calls :meth:`send_message` (the loop's compiled tick)."""
         if len(self._buf) != _SETPOINT_HEADER.size + 32 * m:
             self._buf = bytearray(_SETPOINT_HEADER.size + 32 * m)
             self._block = np.frombuffer(self._buf, "<f8", 4 * m, _SETPOINT_HEADER.size)
-        valid, in_seq, t_recv, t_sent = self._input
-        pack_setpoint_into(self._buf, self._block, setpoint, self._seq, valid, in_seq,
-                           t_recv, t_sent)
+        return self._block.reshape(4, m)
+
+    def send_message(self, t: float, feasible: bool) -> None:
+        """Publish the message whose rows :meth:`message_block` holds, stamped ``t`` (s)
+        and ``feasible`` with the noted input (:meth:`send`, without the rows' copy)."""
+        pack_header_into(self._buf, self._block.size // 4, self._seq, t, feasible,
+                         *self._input)
+        self._publish()
+
+    def _publish(self) -> None:
+        """Send the packed buffer without blocking; count it sent or dropped."""
         try:
             self._pub.send(self._buf, zmq.NOBLOCK)
             self.sent += 1
