@@ -353,6 +353,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lock-memory", action="store_true", help="lock the process's memory in "
                    "RAM (mlockall): no tick waits for a page fault (needs root or "
                    "CAP_IPC_LOCK)")
+    p.add_argument("--object-path", action="store_true", help="run every tick through the "
+                   "stage objects, without the compiled tick (bridge/fastpath.py): the same "
+                   "output, slower; to compare")
     p.add_argument("--quiet", action="store_true", help="no status line")
 
     p = add("send", cmd_send, "the stand-in game: stream a capture or a synthetic drive")

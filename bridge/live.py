@@ -170,6 +170,8 @@ def run_live(robot: Robot, args: Any) -> int:
     loop = build_loop(robot, args.listen, args.format, args.rig, args.profile, args.algorithm,
                       args.rate, args.method, args.feedback, args.allow_remote,
                       args.allow_source, drive=getattr(args, "drive", None))
+    if getattr(args, "object_path", False):
+        loop.use_compiled_tick(False)
     if getattr(args, "wake_on_input", False):  # H4: tick as soon as a packet arrives
         loop.enable_wake_on_input(getattr(args, "wake_min_spacing", 0.25))
     recorder = None

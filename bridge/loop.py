@@ -16,6 +16,13 @@ Once per tick (default 1 kHz, on the monotonic clock, independent of the game's 
    tick's time, so that steps 1-4 (packet -> setpoint, what the end-to-end latency
    measures) do nothing else.
 
+Steps 2-3 run as one compiled call where the pipeline allows it (the default classical
+cueing on a robot with the compiled gate: :class:`bridge.fastpath.CompiledTick`); with a
+rig that lends its message rows (``message_block`` / ``send_message``: the ``zmq+pub://``
+rig) the message is sent before the tick's PlatformTarget and CableSetpoint are built,
+and those are built from the same arrays in step 5 (the same values as the object path;
+``use_compiled_tick(False)`` / ``cablesim live --object-path`` runs the objects alone).
+
 Scheduling sleeps until ``spin_s`` before the deadline, then spins. A tick that starts
 late is counted in ``late_s``; one that ends after the next tick was due is a deadline
 miss, and the schedule skips ahead instead of bursting to catch up. The garbage
@@ -71,6 +78,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from bridge.decoders.base import DecodeError, Decoder
+from bridge.fastpath import CompiledTick
 from bridge.rigs.base import RigDriver, RigState
 from bridge.supervisor import Event, Supervisor
 from cdpr.setpoint import CableSetpoint, SetpointGenerator
@@ -86,7 +94,9 @@ MISSED_KEPT = 20
 WASHOUT_PARTS = ("sanitize", "cueing", "limiter", "kinematics", "tensions")
 DETAIL_STAGES = ("decode", *WASHOUT_PARTS, "washout", "setpoint", "publish", "record")
 """The summary's stages: ``washout`` is the whole washout (supervisor gain included),
-``setpoint`` the cdpr stage, ``publish`` the rig driver's send and feedback."""
+``setpoint`` the cdpr stage, ``publish`` the rig driver's send and feedback, ``record``
+the recorder's part (and, on the compiled tick with a rig that lends its message rows,
+the building of the tick's objects after the send)."""
 HOLD_POLICY = "hold"
 WINDOW_TICKS = 120_000
 """Ticks kept for percentiles: the last two minutes at 1 kHz (sessions run for hours)."""
@@ -201,6 +211,8 @@ class LoopStats:
     washout_parts: bool = False
     input_ticks: int = 0
     wake_on_input: bool = False
+    # ticks of the compiled tick (bridge.fastpath): message first, objects after the send
+    compiled_ticks: int = 0
     # the last MISSED_KEPT deadline misses: when, how late, and where the time went
     missed: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=MISSED_KEPT))
 
@@ -236,6 +248,7 @@ class LoopStats:
             "jitter_us": self.stages.percentiles_us("jitter"),
             "wake_on_input": self.wake_on_input,
             "input_ticks": self.input_ticks,
+            "compiled_ticks": self.compiled_ticks,
             "limits": dict(self.limits),
             "events": [{"t": e.t, "from": e.previous, "to": e.mode, "reason": e.reason}
                        for e in events],
@@ -340,6 +353,8 @@ class RealTimeLoop:
         cut the game -> bridge time by 16-20 us but the end-to-end p50 by only 6-15 us,
         and left fewer packets matched (more superseded) and more deadline misses; so
         it stays off unless a rig PC has a core to give.
+    compiled_tick : bool
+        Use the compiled tick where it applies (default; :meth:`use_compiled_tick`).
     """
 
     def __init__(self, listener: PacketSource, decoder: Decoder, washout: Washout,
@@ -347,7 +362,8 @@ class RealTimeLoop:
                  recorder: Recorder | None = None, rate_hz: float = 1000.0,
                  spin_s: float = 2e-4, clock: Callable[[], float] = time.monotonic, *,
                  wake_on_input: bool = False, wake_min_spacing: float = 0.25,
-                 dt_quantum_s: float | None = None, busy_poll_s: float = 0.0) -> None:
+                 dt_quantum_s: float | None = None, busy_poll_s: float = 0.0,
+                 compiled_tick: bool = True) -> None:
         if not (math.isfinite(busy_poll_s) and 0.0 <= busy_poll_s <= 1.0):
             raise ValueError(f"busy_poll_s must be within 0-1 s, got {busy_poll_s}")
         self.busy_poll_s = float(busy_poll_s)
@@ -379,6 +395,11 @@ class RealTimeLoop:
         self._waiter: Callable[[float], bool] | None = None
         if wake_on_input:
             self.enable_wake_on_input(wake_min_spacing, dt_quantum_s)
+        self.compiled: CompiledTick | None = None
+        self._message: np.ndarray | None = None
+        self._send_message: Callable[[float, bool], None] | None = None
+        if compiled_tick:
+            self.use_compiled_tick()
         self._note_input = getattr(rig, "note_input", None)
         self._noted: VehicleState | None = None
         self._parts = hasattr(washout, "last_stage_s")
@@ -469,18 +490,36 @@ class RealTimeLoop:
         gain = supervisor.update(t, state)
         if supervisor.take_reset():
             self.washout.cueing.reset()
-        target = self.washout.step(state, t if t_washout is None else t_washout, gain)
-        c2 = clock()
-        setpoint = self.setpoints.compute_gated(target, self.washout.limiter)
-        c3 = clock()
-        if self._rig_takes_target:
-            self.rig.send(setpoint, target)  # type: ignore[call-arg]
-        else:
-            self.rig.send(setpoint)
+        t_w = t if t_washout is None else t_washout
+        compiled = self.compiled
+        answer = None if compiled is None else compiled.step(state, t_w, gain, self._message)
+        built = True  # the tick's objects exist before the send
+        if answer is None:  # the object path
+            target = self.washout.step(state, t_w, gain)
+            c2 = clock()
+            setpoint = self.setpoints.compute_gated(target, self.washout.limiter)
+            c3 = clock()
+            self._send(setpoint, target)
+        elif answer is True:  # the message rows hold the setpoint
+            c3 = clock()
+            self.stats.compiled_ticks += 1
+            c2 = c3 - compiled.setpoint_s  # type: ignore[union-attr]
+            if self._send_message is not None:  # the rig's own rows: send, then build
+                self._send_message(compiled.t_target(), True)  # type: ignore[union-attr]
+                built = False
+            else:
+                target, setpoint = compiled.finish()  # type: ignore[union-attr]
+                self._send(setpoint, target)
+        else:  # a rare limiter path, finished in Python
+            target, setpoint = answer
+            c2 = c3 = clock()
+            self._send(setpoint, target)
         feedback = self.rig.feedback()
         if feedback is not None:
             self.rig_state = feedback
         c4 = clock()
+        if not built:
+            target, setpoint = compiled.finish()  # type: ignore[union-attr]
         record = self.recorder.record
         if packet is not None:
             record("/game/raw", t, packet)
@@ -503,6 +542,31 @@ class RealTimeLoop:
         self._account(target, setpoint, timing)
         self.target, self.setpoint = target, setpoint
         return timing
+
+    def _send(self, setpoint: CableSetpoint, target: PlatformTarget) -> None:
+        """The rig's ``send`` of a setpoint (with its target for a rig that takes it)."""
+        if self._rig_takes_target:
+            self.rig.send(setpoint, target)  # type: ignore[call-arg]
+        else:
+            self.rig.send(setpoint)
+
+    def use_compiled_tick(self, on: bool = True) -> bool:
+        """Run the ticks with the compiled tick (:mod:`bridge.fastpath`, the default where
+        the pipeline allows it) or, ``on=False``, with the stages' objects alone (to
+        compare). Returns whether the compiled tick is in use."""
+        self.compiled = CompiledTick.of(self.washout, self.setpoints) if on else None
+        self._message = None
+        self._send_message = None
+        if self.compiled is not None:
+            block = getattr(self.rig, "message_block", None)
+            send = getattr(self.rig, "send_message", None)
+            if block is not None and send is not None:
+                rows = block(self.compiled.message.shape[1])
+                flags = rows.flags
+                if (rows.dtype == np.float64 and rows.shape == self.compiled.message.shape
+                        and flags.c_contiguous and flags.writeable and flags.aligned):
+                    self._message, self._send_message = rows, send  # the kernel's kind
+        return self.compiled is not None
 
     def _account(self, target: PlatformTarget, setpoint: CableSetpoint,
                  timing: LoopTiming) -> None:

@@ -89,6 +89,8 @@ def test_short_bench_run_gives_well_formed_json_with_consistent_counts(tmp_path:
             s = d["stages_us"][stage]
             assert 0.0 <= s["p50"] <= s["p99"] <= s["max"], (stage, s)
         assert d["jitter_us"]["max"] >= d["jitter_us"]["p50"]
+        # the bridge ran the compiled tick (message before objects) on most ticks
+        assert d["compiled_ticks"] >= 0.5 * sc["ticks"], d["compiled_ticks"]
     wake = [s for s in result["scenarios"] if s["mode"] == "wake"]
     assert all(s["detail"]["input_ticks"] > 0 for s in wake), wake
     floor = result["floor_us"]

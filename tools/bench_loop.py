@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from bridge.fastpath import CompiledTick
 from bridge.synthetic import synthetic_drive
 from cdpr.robot import DEFAULT_ROBOT, load
 from cdpr.setpoint import SetpointGenerator
@@ -87,8 +88,12 @@ def _tick_times(n: int, rate_hz: float, jitter: bool, seed: int = 7) -> np.ndarr
 
 def run(robot_name: str = DEFAULT_ROBOT, ticks: int = 10_000, source: str = "synthetic",
         rate_hz: float = 1000.0, jitter: bool = False, algorithm: str = "classical",
-        input_rate_hz: float = 60.0) -> dict[str, Any]:
-    """Run the ticks; returns {"times": {stage: ndarray s}, "trace": {field: ndarray}}."""
+        input_rate_hz: float = 60.0, compiled: bool = True) -> dict[str, Any]:
+    """Run the ticks; returns {"times": {stage: ndarray s}, "trace": {field: ndarray}}.
+
+    ``compiled``: the loop's compiled tick (:class:`bridge.fastpath.CompiledTick`) where
+    it applies, as the loop runs it; then ``message`` is the time to the rig message and
+    ``objects`` the tick's objects built after it. Else the object path only."""
     robot = load(robot_name)
     times_t = _tick_times(ticks, rate_hz, jitter)
     game, needs_decode = _game(source, float(times_t[-1]) + 1.0, input_rate_hz)
@@ -99,8 +104,10 @@ def run(robot_name: str = DEFAULT_ROBOT, ticks: int = 10_000, source: str = "syn
         decoder = F1Decoder()
     washout = Washout(robot, algorithm=algorithm)
     setpoints = SetpointGenerator(robot)
+    fast = CompiledTick.of(washout, setpoints) if compiled else None
     names = tuple(getattr(Washout, "STAGE_NAMES", ()))
-    stage = {k: np.empty(ticks) for k in ("decode", "washout", "cdpr", "total", *names)}
+    stage = {k: np.zeros(ticks) for k in ("decode", "washout", "cdpr", "message", "objects",
+                                          "total", *names)}
     trace: dict[str, Any] = {f: np.empty((ticks, 4 if f == "quaternion" else 3))
                              for f in TARGET_FIELDS}
     m = robot.n_cables
@@ -123,12 +130,23 @@ def run(robot_name: str = DEFAULT_ROBOT, ticks: int = 10_000, source: str = "syn
                 state = payload
             nxt += 1
         c1 = clock()
-        target = washout.step(state, t, gain)
-        c2 = clock()
-        sp = setpoints.compute_gated(target, washout.limiter)
-        c3 = clock()
+        answer = None if fast is None else fast.step(state, t, gain)
+        if answer is None:  # the object path
+            target = washout.step(state, t, gain)
+            c2 = clock()
+            sp = setpoints.compute_gated(target, washout.limiter)
+            c3 = c4 = clock()
+        elif answer is True:  # the message rows hold the setpoint; then the objects
+            c3 = clock()
+            c2 = c3 - fast.setpoint_s  # type: ignore[union-attr]
+            target, sp = fast.finish()  # type: ignore[union-attr]
+            c4 = clock()
+        else:  # a rare limiter path: finished before the message
+            target, sp = answer
+            c2 = c3 = c4 = clock()
         stage["decode"][k], stage["washout"][k] = c1 - c0, c2 - c1
-        stage["cdpr"][k], stage["total"][k] = c3 - c2, c3 - c0
+        stage["cdpr"][k], stage["total"][k] = c3 - c2, c4 - c0
+        stage["message"][k], stage["objects"][k] = c3 - c0, c4 - c3
         parts = getattr(washout, "last_stage_s", None)
         if parts is not None:
             for name, value in zip(names, parts, strict=True):
@@ -185,13 +203,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--save", help="write the output trace to this .npz")
     parser.add_argument("--compare", help="compare the output trace with this .npz")
     parser.add_argument("--tol", type=float, default=1e-9)
+    parser.add_argument("--object-path", action="store_true",
+                        help="without the loop's compiled tick (bridge.fastpath)")
     args = parser.parse_args(argv)
     result = run(args.robot, args.ticks, args.source, args.rate, args.jitter, args.algorithm,
-                 args.input_rate)
+                 args.input_rate, compiled=not args.object_path)
     print(f"{args.ticks} ticks, {args.source}"
           f"{f' at {args.input_rate:g} Hz' if args.source == 'synthetic' else ''}"
           f"{' jitter' if args.jitter else ''}, "
-          f"{args.algorithm}, {args.robot}")
+          f"{args.algorithm}, {args.robot}"
+          f"{', object path' if args.object_path else ''}")
     print(table(result["times"]))
     if args.save:
         np.savez_compressed(args.save, **result["trace"])

@@ -330,6 +330,7 @@ def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrm
             "send_errors": int(s["errors"]),
             "decoded": int(summary.get("decoded", 0)),
             "input_ticks": int(summary.get("input_ticks", 0)),
+            "compiled_ticks": int(summary.get("compiled_ticks", 0)),
             "compute_us": summary.get("compute_us"),
             "jitter_us": summary.get("jitter_us"),
             "stages_us": summary.get("stages_us"),

@@ -1,0 +1,297 @@
+"""The compiled tick: sanitizer -> cueing -> soft-start blend -> safety limiter -> setpoint
+in one kernel call, so that the rig's message is written before any object of the tick.
+
+:meth:`washout.pipeline.Washout.step` and
+:meth:`cdpr.setpoint.SetpointGenerator.compute_gated` run five compiled kernels, with
+Python between them that checks each stage's inputs and builds its output object
+(VehicleState, PlatformTarget twice, CableSetpoint). In the 1 kHz loop that Python was
+~2/3 of the tick's compute (~36 of 58 us per tick in ``tools.bench_loop``, ~2x that live)
+and all of it lay between the game's packet and the rig's message.
+
+:class:`CompiledTick` runs the same tick as: each stage's bookkeeping in Python
+(:meth:`~washout.sanitize.InputSanitizer.plan`, the cueing's step matrices, the limiter's
+:func:`~washout.limiter.substeps`), then :func:`tick_kernel`, which calls the stages'
+own kernels in order (:func:`~washout.sanitize._sanitize_kernel`,
+:func:`~washout.classical.classical_step`, :func:`~washout.pipeline.blend_kernel`,
+:func:`~washout.limiter._tick`, :func:`~cdpr.setpoint.setpoint_kernel`) on their own
+state arrays and writes the message rows (lengths, velocities, tensions, motor angles).
+The loop sends the message; then :meth:`CompiledTick.finish` builds the tick's objects
+from the same arrays with each stage's own finishing method, for the recorder and the
+loop's accounting. The objects are the ones the object path makes, value for value
+(``tools.bench_loop --compare`` against traces of the object path: 0.0 difference).
+
+A tick the kernel does not cover takes the object path: the cueing not yet started (the
+first tick, after a reset), a step under ``MIN_DT``, and every non-default stage (the
+``pose`` cueing, a non-level home, a robot whose gate is not the compiled one):
+:meth:`CompiledTick.step` returns None for it before changing any state. When the
+limiter's candidate is not feasible as it stands (the rare brake / back-off paths), the
+kernel stops after the limiter's tick and Python finishes that tick as
+:meth:`~washout.limiter.SafetyLimiter.apply` does; :meth:`CompiledTick.step` then
+returns the finished (target, setpoint).
+
+Stage times come from the kernel's own clock reads (:func:`cdpr.libc.monotonic_ns`,
+CLOCK_MONOTONIC, the clock of ``time.perf_counter``).
+"""
+
+from __future__ import annotations
+
+import math
+from time import perf_counter
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cdpr.jit import kernel
+from cdpr.libc import monotonic_ns
+from cdpr.setpoint import CableSetpoint, SetpointGenerator, setpoint_kernel
+from washout.classical import ClassicalWashout, classical_step
+from washout.cueing import TARGET_SIZE
+from washout.limiter import _SAME, _tick, substeps
+from washout.messages import PlatformTarget, VehicleState
+from washout.pipeline import Washout, blend_kernel, with_acted
+from washout.sanitize import _OUT_SIZE, _sanitize_kernel
+
+FloatArray = NDArray[np.float64]
+
+SENT = 1 << 32
+"""Bit of :func:`tick_kernel`'s answer: the message rows hold the tick's setpoint."""
+N_STAMPS = 5
+"""Clock reads of one :func:`tick_kernel` call: start, after the sanitizer, after the
+cueing and blend, after the limiter, after the setpoint (ns)."""
+
+
+@kernel
+def tick_kernel(san_mem: FloatArray, san_params: FloatArray, sf: FloatArray,
+                w: FloatArray, rpy: FloatArray, vel: FloatArray, pos: FloatArray,
+                present: int, run_sanitizer: bool, is_new: bool, s: float,
+                san_out: FloatArray, m_deriv: FloatArray, m_lin: FloatArray,
+                cue_state: FloatArray, dt: float, cue_out: FloatArray, gain: float,
+                home: FloatArray, blend_out: FloatArray, P: FloatArray, S: FloatArray,
+                G: FloatArray, W: FloatArray, lim_out: FloatArray, n_sub: int, h: float,
+                rows: FloatArray, constants: FloatArray, message: FloatArray,
+                stamps: NDArray[np.int64]) -> int:
+    """One tick of the washout and the setpoint, the stages' kernels in order.
+
+    1. ``run_sanitizer``: :func:`~washout.sanitize._sanitize_kernel` of the plan's inputs
+       into ``san_out`` (15); else ``san_out`` already holds the sanitized sample.
+    2. :func:`~washout.classical.classical_step` of its specific force and angular
+       velocity (``san_out[0:6]``) by ``dt`` into ``cue_out`` (TARGET_SIZE).
+    3. ``gain < 1``: :func:`~washout.pipeline.blend_kernel` of the cue with ``home`` by
+       ``max(gain, 0)`` into ``blend_out`` (22), the limiter's input instead of the cue.
+    4. :func:`~washout.limiter._tick` (track, gate, commit) into ``lim_out`` (22).
+    5. When the gate found the committed state feasible and it is the state it checked
+       (status 1, ``_SAME``): :func:`~cdpr.setpoint.setpoint_kernel` of the gate's
+       ``rows`` (11, m) and the target's twist into ``message`` (4, m): compensated
+       lengths l0 (m), rates (m/s), tensions (N), motor angles (rad), the rig message's
+       rows.
+
+    ``stamps`` (5, int64) gets CLOCK_MONOTONIC (ns) at the start and after steps 1, 3, 4
+    and 5. Returns the limiter's code (bits 0-19: flags and gate status + 2), the
+    cueing's limit bits << 20, the sanitizer's acted bits << 28, and :data:`SENT` when
+    step 5 ran.
+    """
+    stamps[0] = monotonic_ns()
+    acted = 0
+    if run_sanitizer:
+        acted = _sanitize_kernel(san_mem, san_params, sf, w, rpy, vel, pos, present, is_new,
+                                 s, san_out)
+    stamps[1] = monotonic_ns()
+    cue_bits = classical_step(m_deriv, m_lin, cue_state, san_out[0:3], san_out[3:6], dt,
+                              cue_out)
+    src = cue_out
+    if gain < 1.0:
+        blend_kernel(cue_out[0:3], cue_out[3:6], cue_out[10:13], cue_out[13:16],
+                     cue_out[16:19], cue_out[19:22], home, 0.0 if gain < 0.0 else gain,
+                     blend_out)
+        src = blend_out
+    stamps[2] = monotonic_ns()
+    code = _tick(P, S, G, W, lim_out, src[0:3], src[3:6], src[10:13], src[13:16],
+                 src[16:19], src[19:22], n_sub, h)
+    stamps[3] = monotonic_ns()
+    answer = code | cue_bits << 20 | acted << 28
+    if (code >> 16) - 2 == 1 and code & _SAME:
+        setpoint_kernel(rows[1:7], rows[0], rows[10], lim_out[10:13], lim_out[13:16],
+                        constants, message)
+        m = message.shape[1]
+        for i in range(m):  # rows l0, l_dot, q -> l0, l_dot, tensions, q
+            message[3, i] = message[2, i]
+            message[2, i] = rows[10, i]
+        answer |= SENT
+    stamps[4] = monotonic_ns()
+    return answer
+
+
+class CompiledTick:
+    """:meth:`Washout.step` and :meth:`SetpointGenerator.compute_gated` of a tick as one
+    :func:`tick_kernel` call (module notes).
+
+    Build it with :meth:`of`, which says None for a pipeline it does not cover. Per tick:
+    :meth:`step`; when it returns True the message rows hold the setpoint (send them),
+    then :meth:`finish` gives the tick's (target, setpoint).
+
+    Attributes
+    ----------
+    setpoint_s : float
+        Seconds of the last kernel call's setpoint part (step 5).
+    """
+
+    def __init__(self, washout: Washout, setpoints: SetpointGenerator) -> None:
+        cueing, arrays = washout.cueing, washout.limiter.tick_arrays
+        if not isinstance(cueing, ClassicalWashout) or arrays is None:
+            raise ValueError("the compiled tick needs the classical cueing and the "
+                             "limiter's compiled gate")
+        self.washout, self.setpoints = washout, setpoints
+        self._cueing: ClassicalWashout = cueing
+        self._arrays = arrays
+        m = arrays[5].shape[1]
+        if setpoints.robot.n_cables != m:
+            raise ValueError(f"the setpoints are for {setpoints.robot.n_cables} cables, "
+                             f"the limiter's gate for {m}")
+        self._message = np.zeros((4, m))
+        self._stamps = np.zeros(N_STAMPS, dtype=np.int64)
+        self._blend_out = np.empty(22)
+        self._pending: tuple[Any, ...] | None = None
+        self._dt, self._substeps = math.nan, substeps(math.nan)
+        self.setpoint_s = 0.0
+        self._warm_up()
+
+    @classmethod
+    def of(cls, washout: Washout, setpoints: SetpointGenerator) -> CompiledTick | None:
+        """The compiled tick of this pipeline, or None where it does not apply."""
+        try:
+            return cls(washout, setpoints)
+        except (ValueError, AttributeError):
+            return None
+
+    def _warm_up(self) -> None:
+        """Compile (or load) the kernel now, on copies of every state: no tick pays."""
+        san, cueing = self.washout.sanitizer, self._cueing
+        x = np.zeros(3)
+        P, S, G, W, out, _ = (a.copy() for a in self._arrays)
+        m_deriv, m_lin = cueing.step_matrices(1e-3)
+        tick_kernel(san._mem.copy(), san._params, x, x, x, x, x, 0, True, False, 1.0,
+                    np.zeros(_OUT_SIZE), m_deriv, m_lin, cueing.state.copy(), 1e-3,
+                    np.empty(TARGET_SIZE), 0.5, self.washout.home, np.empty(22), P, S, G,
+                    W, out, 1, 1e-3, W[:11 * self._message.shape[1]].reshape(11, -1),
+                    self.setpoints.constants, np.empty_like(self._message),
+                    np.zeros(N_STAMPS, dtype=np.int64))
+        if getattr(tick_kernel, "signatures", None):
+            # a tick never compiles: other array kinds (float32, read-only, strided
+            # samples) raise TypeError, and step() runs the sanitizer the Python way
+            tick_kernel.disable_compile()
+
+    @property
+    def message(self) -> FloatArray:
+        """The compiled tick's own message rows (4, m), for a rig without a message
+        block of its own."""
+        return self._message
+
+    def step(self, state: VehicleState | None, t: float, gain: float,
+             message: FloatArray | None = None
+             ) -> bool | tuple[PlatformTarget, CableSetpoint] | None:
+        """:meth:`Washout.step` (``state``, ``t``, ``gain``) and the setpoint of its
+        target, as one kernel call writing ``message`` (4, m; default :attr:`message`).
+
+        Returns True when ``message`` holds the tick's setpoint (the common path: send
+        it, then call :meth:`finish`); the finished (target, setpoint) when the limiter
+        took a rare path; None, having changed nothing, for a tick the kernel does not
+        cover (take the object path)."""
+        if self._pending is not None:  # a tick left unfinished (its send raised)
+            self._finish_washout()  # its stages' bookkeeping, so that this one follows it
+        washout, cueing = self.washout, self._cueing
+        dt = washout.dt_to(t)
+        dt_cue = max(dt, 0.0)
+        if not cueing.steps_in_kernel(dt_cue):
+            return None
+        c0 = perf_counter()
+        washout.clock_to(t)
+        san = washout.sanitizer
+        step = san.plan(state, t)
+        if step is None:
+            san_out, _ = san.held()
+            run_sanitizer = False
+            step_args: tuple[Any, ...] = (False, 1.0, None, 0)
+            vectors: tuple[Any, ...] = (san_out,) * 5
+        else:
+            san_out = np.empty(_OUT_SIZE)
+            run_sanitizer = step[9]
+            if run_sanitizer:
+                vectors = step[4:9]
+            else:  # lists, other shapes: the sanitizer's own copies
+                san.run(step, san_out)
+                vectors = (san_out,) * 5
+            step_args = step
+        if dt != self._dt:  # the same dt (the loop's grid): the same limiter steps
+            self._dt, self._substeps = dt, substeps(dt)
+        dt_f, n_sub, h, flags = self._substeps
+        m_deriv, m_lin = cueing.step_matrices(dt_cue)
+        cue_out = np.empty(TARGET_SIZE)
+        P, S, G, W, lim_out, rows = self._arrays
+        if message is None:
+            message = self._message
+        if type(gain) is not float:
+            gain = float(gain)
+        stamps = self._stamps
+        c1 = perf_counter()
+        try:
+            code = tick_kernel(san._mem, san._params, *vectors, step_args[3], run_sanitizer,
+                               step_args[0], step_args[1], san_out, m_deriv, m_lin,
+                               cueing.state, dt_cue, cue_out, gain, washout.home,
+                               self._blend_out, P, S, G, W, lim_out, n_sub, h, rows,
+                               self.setpoints.constants, message, stamps)
+        except TypeError:  # sample arrays the kernel was not built for: the Python way
+            assert step is not None and run_sanitizer
+            san.run(step, san_out)
+            run_sanitizer = False
+            code = tick_kernel(san._mem, san._params, *(san_out,) * 5, 0, False, False,
+                               1.0, san_out, m_deriv, m_lin, cueing.state, dt_cue, cue_out,
+                               gain, washout.home, self._blend_out, P, S, G, W, lim_out,
+                               n_sub, h, rows, self.setpoints.constants, message, stamps)
+        if run_sanitizer and step is not None:
+            san.took(step, code >> 28 & 15)
+        s0, s1, s2, s3, s4 = stamps.tolist()  # ints: np.int64 * float costs ~2.6 us
+        self.setpoint_s = (s4 - s3) * 1e-9
+        self._pending = (step, san_out, dt_cue, cue_out, code >> 20 & 31, code & 0xFFFFF,
+                         (s3 - s2) * 1e-9, flags, n_sub, h, dt_f, message,
+                         (c1 - c0) + (s1 - s0) * 1e-9, (s2 - s1) * 1e-9)
+        if code & SENT:
+            return True
+        target = self._finish_washout()
+        return target, self.setpoints.compute_gated(target, washout.limiter)
+
+    def t_target(self) -> float:
+        """The time of the pending tick's target (the message's stamp), s."""
+        pending = self._pending
+        assert pending is not None
+        return self.washout.limiter.next_t(self._cueing.t + pending[2], pending[10])
+
+    def finish(self) -> tuple[PlatformTarget, CableSetpoint]:
+        """The (target, setpoint) of the tick :meth:`step` answered True for, built from
+        its arrays by each stage's own finishing method; the setpoint's arrays are a copy
+        of the message rows."""
+        message = self._pending[11]  # type: ignore[index]
+        target = self._finish_washout()
+        rows = message.copy()
+        return target, self.setpoints.setpoint_from_rows(target.t, rows)
+
+    def _finish_washout(self) -> PlatformTarget:
+        """The pending tick's sanitizer output, cue and limited target (their finishing
+        methods, as :meth:`Washout.step` runs them), and its stage times."""
+        (step, san_out, dt_cue, cue_out, cue_bits, code, tick_s, flags, n_sub, h, dt_f,
+         _, sanitize_s, cueing_s) = self._pending  # type: ignore[misc]
+        self._pending = None
+        washout = self.washout
+        san = washout.sanitizer
+        acted = san.held()[1] if step is None else san.finish(step, san_out)[1]
+        cue = self._cueing.finish(dt_cue, cue_out, cue_bits)
+        limiter = washout.limiter
+        k0, q0 = limiter.kinematics_s, limiter.tensions_s
+        c0 = perf_counter()
+        flags = limiter.after_tick(code, tick_s, flags, n_sub, h)
+        target = with_acted(limiter.emit(cue.t, cue.limited, dt_f, flags), acted)
+        kin, ten = limiter.kinematics_s - k0, limiter.tensions_s - q0
+        rare_s = perf_counter() - c0 if code >> 16 != 3 else 0.0
+        washout.last_stage_s = (sanitize_s, cueing_s, tick_s + rare_s - kin - ten, kin,
+                                ten)
+        return target
