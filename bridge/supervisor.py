@@ -238,17 +238,21 @@ class Supervisor:
         pos = prev_pos = vel = rpy = prev_rpy = _NO_VECTOR
         if state.position is not None and prev.position is not None:
             present |= _HAS_POSITION
-            pos, prev_pos = _vector(state.position), _vector(prev.position)
+            pos, prev_pos = state.position, prev.position
             if state.velocity is not None:
                 present |= _HAS_VELOCITY
-                vel = _vector(state.velocity)
+                vel = state.velocity
         if state.rpy is not None and prev.rpy is not None:
             present |= _HAS_RPY
-            rpy, prev_rpy = _vector(state.rpy), _vector(prev.rpy)
+            rpy, prev_rpy = state.rpy, prev.rpy
         if not present:
             return False
-        return bool(_jumped(self._params, pos, prev_pos, vel, rpy, prev_rpy, present,
-                            state.t_recv - prev.t_recv))
+        dt = state.t_recv - prev.t_recv
+        try:  # the vectors as they are (the decoders' float64 arrays)
+            return bool(_jumped(self._params, pos, prev_pos, vel, rpy, prev_rpy, present, dt))
+        except TypeError:  # kinds the kernel was not built for: float64 copies
+            return bool(_jumped(self._params, _vector(pos), _vector(prev_pos), _vector(vel),
+                                _vector(rpy), _vector(prev_rpy), present, float(dt)))
 
     def __post_init__(self) -> None:
         cfg = self.config
@@ -258,6 +262,8 @@ class Supervisor:
                                  cfg.teleport_angle_rad])
         x = np.zeros(3)  # compile (or load) the kernel now, not in a tick
         _jumped(self._params, x, x, x, x, x, _HAS_POSITION | _HAS_VELOCITY | _HAS_RPY, 0.0)
+        if getattr(_jumped, "signatures", None):
+            _jumped.disable_compile()  # a tick never compiles: other kinds TypeError
 
 
 _HAS_POSITION, _HAS_VELOCITY, _HAS_RPY = 1, 2, 4

@@ -254,10 +254,12 @@ def rig_url_for(transport: str, workdir: Path, name: str) -> str:
 def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrms8",
                  progress: Callable[[str], None] | None = None,
                  wake_min_spacing: float = 0.25, rt_priority: int | None = None,
-                 rig_transport: str = DEFAULT_RIG_TRANSPORT) -> dict[str, Any]:
+                 rig_transport: str = DEFAULT_RIG_TRANSPORT,
+                 object_path: bool = False) -> dict[str, Any]:
     """One scenario: start rig probe, bridge and sender; return its result row.
     ``rt_priority`` runs the bridge and the rig probe (the rig side; not the game) under
-    SCHED_FIFO at that priority; ``rig_transport`` is the rig hop's (:func:`rig_url_for`)."""
+    SCHED_FIFO at that priority; ``rig_transport`` is the rig hop's (:func:`rig_url_for`);
+    ``object_path`` runs the bridge without its compiled tick (``live --object-path``)."""
     say = progress or (lambda text: None)
     in_port = free_udp_port() if sc.transport == "udp" else free_tcp_port()
     rig_url = rig_url_for(rig_transport, workdir, sc.name)
@@ -270,6 +272,8 @@ def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrm
            "--rig", rig_url, "--json", "--quiet"]
     if sc.mode == "wake":
         cmd += ["--wake-on-input", "--wake-min-spacing", f"{wake_min_spacing:g}"]
+    if object_path:
+        cmd.append("--object-path")
     if sc.record:
         cmd += ["--record", str(workdir / f"{sc.name}.mcap")]
     rig = live = sender = None
@@ -509,7 +513,8 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
               plot: Path | None = None, floor: bool = True, baseline: bool = True,
               progress: Callable[[str], None] | None = None,
               wake_min_spacing: float = 0.25, rt_priority: int | None = None,
-              rig_transport: str = DEFAULT_RIG_TRANSPORT) -> dict[str, Any]:
+              rig_transport: str = DEFAULT_RIG_TRANSPORT,
+              object_path: bool = False) -> dict[str, Any]:
     """The whole benchmark; returns the JSON-ready result (module docstring)."""
     if not (0.5 <= duration <= 600.0):
         raise ValueError(f"--duration must be within 0.5-600 s per scenario, got {duration}")
@@ -531,7 +536,8 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
                 continue
             rows.append(run_scenario(sc, duration, Path(tmp), robot,
                                      lambda text, i=i: say(f"[{i}/{len(plan)}] {text}"),
-                                     wake_min_spacing, rt_priority, rig_transport))
+                                     wake_min_spacing, rt_priority, rig_transport,
+                                     object_path))
         if floor:
             say("floor: bare UDP echo on loopback")
             result["floor_us"] = measure_floor(1000 if duration < 5.0 else 3000)
@@ -565,6 +571,7 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
         "wake_min_spacing_periods": wake_min_spacing,
         "bridge_scheduling": "other" if rt_priority is None else f"SCHED_FIFO {rt_priority}",
         "rig_transport": rig_transport,
+        "bridge_tick": "object path" if object_path else "compiled",
         "load_average_1min": {"start": load_start, "end": os.getloadavg()[0]},
         "cpus": os.cpu_count(),
         "clock": "time.monotonic (CLOCK_MONOTONIC, shared by all processes of a Linux host)",
@@ -609,6 +616,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rig-transport", choices=RIG_TRANSPORTS, default=DEFAULT_RIG_TRANSPORT,
                         help="the rig hop's ZeroMQ endpoint: ipc (a Unix-domain socket, the "
                         "faster on one machine; default) or tcp (loopback TCP)")
+    parser.add_argument("--object-path", action="store_true",
+                        help="run the bridge without its compiled tick (live --object-path), "
+                        "to compare")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -628,7 +638,8 @@ def run_from_args(args: argparse.Namespace) -> int:
                            Path(args.plot) if args.plot else None, not args.no_floor,
                            not args.no_baseline, progress, args.wake_min_spacing,
                            args.rt_priority, getattr(args, "rig_transport",
-                                                     DEFAULT_RIG_TRANSPORT))
+                                                     DEFAULT_RIG_TRANSPORT),
+                           getattr(args, "object_path", False))
     except (BenchError, subprocess.TimeoutExpired) as exc:
         if progress is not None:
             sys.stderr.write("\n")
