@@ -62,14 +62,14 @@ cueing and blend, after the limiter, after the setpoint (ns)."""
 
 
 @kernel
-def tick_kernel(san_mem: FloatArray, san_params: FloatArray, sf: FloatArray,
-                w: FloatArray, rpy: FloatArray, vel: FloatArray, pos: FloatArray,
-                present: int, run_sanitizer: bool, is_new: bool, s: float,
-                san_out: FloatArray, m_deriv: FloatArray, m_lin: FloatArray,
-                cue_state: FloatArray, dt: float, cue_out: FloatArray, gain: float,
-                home: FloatArray, blend_out: FloatArray, P: FloatArray, S: FloatArray,
-                G: FloatArray, W: FloatArray, lim_out: FloatArray, n_sub: int, h: float,
-                rows: FloatArray, constants: FloatArray, message: FloatArray,
+def tick_kernel(san_mem: FloatArray, sf: FloatArray, w: FloatArray, rpy: FloatArray,
+                vel: FloatArray, pos: FloatArray, present: int, run_sanitizer: bool,
+                is_new: bool, s: float, san_out: FloatArray, m_deriv: FloatArray,
+                m_lin: FloatArray, dt: float, cue_out: FloatArray, gain: float, n_sub: int,
+                h: float, message: FloatArray, san_params: FloatArray,
+                cue_state: FloatArray, home: FloatArray, blend_out: FloatArray,
+                P: FloatArray, S: FloatArray, G: FloatArray, W: FloatArray,
+                lim_out: FloatArray, rows: FloatArray, constants: FloatArray,
                 stamps: NDArray[np.int64]) -> int:
     """One tick of the washout and the setpoint, the stages' kernels in order.
 
@@ -87,9 +87,10 @@ def tick_kernel(san_mem: FloatArray, san_params: FloatArray, sf: FloatArray,
        rows.
 
     ``stamps`` (5, int64) gets CLOCK_MONOTONIC (ns) at the start and after steps 1, 3, 4
-    and 5. Returns the limiter's code (bits 0-19: flags and gate status + 2), the
-    cueing's limit bits << 20, the sanitizer's acted bits << 28, and :data:`SENT` when
-    step 5 ran.
+    and 5. The arguments from ``san_params`` on are the same arrays every tick
+    (:class:`CompiledTick` passes them as one tuple). Returns the limiter's code (bits
+    0-19: flags and gate status + 2), the cueing's limit bits << 20, the sanitizer's
+    acted bits << 28, and :data:`SENT` when step 5 ran.
     """
     stamps[0] = monotonic_ns()
     acted = 0
@@ -143,14 +144,15 @@ class CompiledTick:
                              "limiter's compiled gate")
         self.washout, self.setpoints = washout, setpoints
         self._cueing: ClassicalWashout = cueing
-        self._arrays = arrays
         m = arrays[5].shape[1]
         if setpoints.robot.n_cables != m:
             raise ValueError(f"the setpoints are for {setpoints.robot.n_cables} cables, "
                              f"the limiter's gate for {m}")
         self._message = np.zeros((4, m))
         self._stamps = np.zeros(N_STAMPS, dtype=np.int64)
-        self._blend_out = np.empty(22)
+        # tick_kernel's arguments that are the same arrays every tick (its last ones)
+        self._static = (washout.sanitizer._params, cueing.state, washout.home,
+                        np.empty(22), *arrays, setpoints.constants, self._stamps)
         self._pending: tuple[Any, ...] | None = None
         self._dt, self._substeps = math.nan, substeps(math.nan)
         self.setpoint_s = 0.0
@@ -168,14 +170,13 @@ class CompiledTick:
         """Compile (or load) the kernel now, on copies of every state: no tick pays."""
         san, cueing = self.washout.sanitizer, self._cueing
         x = np.zeros(3)
-        P, S, G, W, out, _ = (a.copy() for a in self._arrays)
+        params, state, home, blend, P, S, G, W, out, rows, constants, stamps = (
+            a.copy() for a in self._static)
         m_deriv, m_lin = cueing.step_matrices(1e-3)
-        tick_kernel(san._mem.copy(), san._params, x, x, x, x, x, 0, True, False, 1.0,
-                    np.zeros(_OUT_SIZE), m_deriv, m_lin, cueing.state.copy(), 1e-3,
-                    np.empty(TARGET_SIZE), 0.5, self.washout.home, np.empty(22), P, S, G,
-                    W, out, 1, 1e-3, W[:11 * self._message.shape[1]].reshape(11, -1),
-                    self.setpoints.constants, np.empty_like(self._message),
-                    np.zeros(N_STAMPS, dtype=np.int64))
+        tick_kernel(san._mem.copy(), x, x, x, x, x, 0, True, False, 1.0, np.zeros(_OUT_SIZE),
+                    m_deriv, m_lin, 1e-3, np.empty(TARGET_SIZE), 0.5, 1, 1e-3,
+                    np.empty_like(self._message), params, state, home, blend, P, S, G, W,
+                    out, rows, constants, stamps)
         if getattr(tick_kernel, "signatures", None):
             # a tick never compiles: other array kinds (float32, read-only, strided
             # samples) raise TypeError, and step() runs the sanitizer the Python way
@@ -227,34 +228,26 @@ class CompiledTick:
         dt_f, n_sub, h, flags = self._substeps
         m_deriv, m_lin = cueing.step_matrices(dt_cue)
         cue_out = np.empty(TARGET_SIZE)
-        P, S, G, W, lim_out, rows = self._arrays
         if message is None:
             message = self._message
         if type(gain) is not float:
             gain = float(gain)
-        stamps = self._stamps
         c1 = perf_counter()
         try:
-            code = tick_kernel(san._mem, san._params, *vectors, step_args[3], run_sanitizer,
-                               step_args[0], step_args[1], san_out, m_deriv, m_lin,
-                               cueing.state, dt_cue, cue_out, gain, washout.home,
-                               self._blend_out, P, S, G, W, lim_out, n_sub, h, rows,
-                               self.setpoints.constants, message, stamps)
+            code = tick_kernel(san._mem, *vectors, step_args[3], run_sanitizer, step_args[0],
+                               step_args[1], san_out, m_deriv, m_lin, dt_cue, cue_out, gain,
+                               n_sub, h, message, *self._static)
         except TypeError:  # sample arrays the kernel was not built for: the Python way
             assert step is not None and run_sanitizer
             san.run(step, san_out)
             run_sanitizer = False
-            code = tick_kernel(san._mem, san._params, *(san_out,) * 5, 0, False, False,
-                               1.0, san_out, m_deriv, m_lin, cueing.state, dt_cue, cue_out,
-                               gain, washout.home, self._blend_out, P, S, G, W, lim_out,
-                               n_sub, h, rows, self.setpoints.constants, message, stamps)
+            code = tick_kernel(san._mem, *(san_out,) * 5, 0, False, False, 1.0, san_out,
+                               m_deriv, m_lin, dt_cue, cue_out, gain, n_sub, h, message,
+                               *self._static)
         if run_sanitizer and step is not None:
             san.took(step, code >> 28 & 15)
-        s0, s1, s2, s3, s4 = stamps.tolist()  # ints: np.int64 * float costs ~2.6 us
-        self.setpoint_s = (s4 - s3) * 1e-9
-        self._pending = (step, san_out, dt_cue, cue_out, code >> 20 & 31, code & 0xFFFFF,
-                         (s3 - s2) * 1e-9, flags, n_sub, h, dt_f, message,
-                         (c1 - c0) + (s1 - s0) * 1e-9, (s2 - s1) * 1e-9)
+        self._pending = (step, san_out, dt_cue, cue_out, code, flags, n_sub, h, dt_f,
+                         message, c1 - c0)
         if code & SENT:
             return True
         target = self._finish_washout()
@@ -264,13 +257,13 @@ class CompiledTick:
         """The time of the pending tick's target (the message's stamp), s."""
         pending = self._pending
         assert pending is not None
-        return self.washout.limiter.next_t(self._cueing.t + pending[2], pending[10])
+        return self.washout.limiter.next_t(self._cueing.t + pending[2], pending[8])
 
     def finish(self) -> tuple[PlatformTarget, CableSetpoint]:
         """The (target, setpoint) of the tick :meth:`step` answered True for, built from
         its arrays by each stage's own finishing method; the setpoint's arrays are a copy
         of the message rows."""
-        message = self._pending[11]  # type: ignore[index]
+        message = self._pending[9]  # type: ignore[index]
         target = self._finish_washout()
         rows = message.copy()
         return target, self.setpoints.setpoint_from_rows(target.t, rows)
@@ -278,20 +271,23 @@ class CompiledTick:
     def _finish_washout(self) -> PlatformTarget:
         """The pending tick's sanitizer output, cue and limited target (their finishing
         methods, as :meth:`Washout.step` runs them), and its stage times."""
-        (step, san_out, dt_cue, cue_out, cue_bits, code, tick_s, flags, n_sub, h, dt_f,
-         _, sanitize_s, cueing_s) = self._pending  # type: ignore[misc]
+        (step, san_out, dt_cue, cue_out, code, flags, n_sub, h, dt_f, _,
+         plan_s) = self._pending  # type: ignore[misc]
+        s0, s1, s2, s3, s4 = self._stamps.tolist()  # ints: np.int64 * float costs ~2.6 us
+        self.setpoint_s = (s4 - s3) * 1e-9
+        tick_s = (s3 - s2) * 1e-9
         self._pending = None
         washout = self.washout
         san = washout.sanitizer
         acted = san.held()[1] if step is None else san.finish(step, san_out)[1]
-        cue = self._cueing.finish(dt_cue, cue_out, cue_bits)
+        cue = self._cueing.finish(dt_cue, cue_out, code >> 20 & 31)
         limiter = washout.limiter
         k0, q0 = limiter.kinematics_s, limiter.tensions_s
         c0 = perf_counter()
-        flags = limiter.after_tick(code, tick_s, flags, n_sub, h)
+        flags = limiter.after_tick(code & 0xFFFFF, tick_s, flags, n_sub, h)
         target = with_acted(limiter.emit(cue.t, cue.limited, dt_f, flags), acted)
         kin, ten = limiter.kinematics_s - k0, limiter.tensions_s - q0
-        rare_s = perf_counter() - c0 if code >> 16 != 3 else 0.0
-        washout.last_stage_s = (sanitize_s, cueing_s, tick_s + rare_s - kin - ten, kin,
-                                ten)
+        rare_s = perf_counter() - c0 if code >> 16 & 15 != 3 else 0.0
+        washout.last_stage_s = (plan_s + (s1 - s0) * 1e-9, (s2 - s1) * 1e-9,
+                                tick_s + rare_s - kin - ten, kin, ten)
         return target

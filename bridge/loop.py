@@ -501,9 +501,7 @@ class RealTimeLoop:
             c3 = clock()
             self._send(setpoint, target)
         elif answer is True:  # the message rows hold the setpoint
-            c3 = clock()
-            self.stats.compiled_ticks += 1
-            c2 = c3 - compiled.setpoint_s  # type: ignore[union-attr]
+            c2 = c3 = clock()  # c2: set from the kernel's setpoint time after the send
             if self._send_message is not None:  # the rig's own rows: send, then build
                 self._send_message(compiled.t_target(), True)  # type: ignore[union-attr]
                 built = False
@@ -520,6 +518,9 @@ class RealTimeLoop:
         c4 = clock()
         if not built:
             target, setpoint = compiled.finish()  # type: ignore[union-attr]
+        if answer is True:
+            self.stats.compiled_ticks += 1
+            c2 = c3 - compiled.setpoint_s  # type: ignore[union-attr]
         record = self.recorder.record
         if packet is not None:
             record("/game/raw", t, packet)

@@ -138,9 +138,9 @@ def run(robot_name: str = DEFAULT_ROBOT, ticks: int = 10_000, source: str = "syn
             c3 = c4 = clock()
         elif answer is True:  # the message rows hold the setpoint; then the objects
             c3 = clock()
-            c2 = c3 - fast.setpoint_s  # type: ignore[union-attr]
             target, sp = fast.finish()  # type: ignore[union-attr]
             c4 = clock()
+            c2 = c3 - fast.setpoint_s  # type: ignore[union-attr]
         else:  # a rare limiter path: finished before the message
             target, sp = answer
             c2 = c3 = c4 = clock()
