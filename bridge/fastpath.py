@@ -22,7 +22,8 @@ loop's accounting. The objects are the ones the object path makes, value for val
 
 A tick the kernel does not cover takes the object path: the cueing not yet started (the
 first tick, after a reset), a step under ``MIN_DT``, and every non-default stage (the
-``pose`` cueing, a non-level home, a robot whose gate is not the compiled one):
+``pose`` cueing, a non-level home, a robot whose gate is not the compiled one, a setpoint
+tension method other than the gate's QP):
 :meth:`CompiledTick.step` returns None for it before changing any state. When the
 limiter's candidate is not feasible as it stands (the rare brake / back-off paths), the
 kernel stops after the limiter's tick and Python finishes that tick as
@@ -142,6 +143,9 @@ class CompiledTick:
         if not isinstance(cueing, ClassicalWashout) or arrays is None:
             raise ValueError("the compiled tick needs the classical cueing and the "
                              "limiter's compiled gate")
+        if not setpoints.reuses(washout.limiter):
+            raise ValueError(f"the setpoints' tension method {setpoints.method!r} is not "
+                             "the gate's: its tensions are solved in Python")
         self.washout, self.setpoints = washout, setpoints
         self._cueing: ClassicalWashout = cueing
         m = arrays[5].shape[1]

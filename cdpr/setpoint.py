@@ -103,6 +103,8 @@ class SolvedGate(Protocol):
     @property
     def last_gate(self) -> tuple[CableGeometry, TensionSolution] | None: ...
 
+    # and, where it has one, ``feasibility_method``: the tension method of its solutions
+
 
 @dataclass(frozen=True, slots=True)
 class CableSetpoint:
@@ -210,11 +212,18 @@ class SetpointGenerator:
         """The setpoint of the target ``gate`` (the safety limiter) emitted last, reusing
         its IK and tensions: :meth:`compute_rows` of its ``last_rows`` (the common path),
         else :meth:`compute_target` of its ``last_gate`` (which may be None: solved here).
-        """
+        A gate whose tension method is not this generator's (``--method lp``, say) lends
+        nothing: its tensions are another problem's, so the target is solved here."""
+        if not self.reuses(gate):
+            return self.compute_target(target)
         rows = gate.last_rows
         if rows is not None:
             return self.compute_rows(target, rows)
         return self.compute_target(target, gate.last_gate)
+
+    def reuses(self, gate: SolvedGate) -> bool:
+        """Whether the gate's tensions are this generator's: the same method."""
+        return getattr(gate, "feasibility_method", self.method) == self.method
 
     def compute_rows(self, target: PlatformState, rows: FloatArray) -> CableSetpoint:
         """:meth:`compute_target` of a target whose IK and tensions are the feasibility

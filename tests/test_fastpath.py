@@ -212,6 +212,7 @@ def test_stage_times_of_the_compiled_tick_are_measured() -> None:
 def test_pipelines_it_does_not_cover_have_none() -> None:
     assert CompiledTick.of(Washout(ROBOT, algorithm="pose"), SetpointGenerator(ROBOT)) \
         is None
+    assert CompiledTick.of(Washout(ROBOT), SetpointGenerator(ROBOT, "lp")) is None
 
 
 @pytest.mark.parametrize("compiled", [True, False])

@@ -5,12 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bridge.synthetic import synthetic_drive
 from cdpr.cable import compensated_lengths, lengths_from_motor_angles, motor_angles_from_lengths
 from cdpr.dynamics import required_wrench
 from cdpr.kinematics import cable_velocities, inverse_kinematics, inverse_kinematics_rotation
+from cdpr.robot import Robot
 from cdpr.rotation import matrix_from_rpy
 from cdpr.setpoint import SetpointGenerator
 from cdpr.tension import distribute
+from washout.pipeline import Washout
 
 
 def test_setpoint_matches_the_reference_functions(vrms8) -> None:
@@ -163,3 +166,25 @@ def test_setpoints_are_never_rewritten_and_the_first_tick_does_not_compile(vrms8
         assert np.array_equal(sp.velocities, velocities)
         assert np.array_equal(sp.motor_angles, angles)
     assert (len(setpoint_kernel.signatures), len(solve_kernel.signatures)) == before
+
+
+@pytest.mark.parametrize("method", ["lp", "closed-form"])
+def test_a_setpoint_method_other_than_the_gates_solves_its_own_tensions(
+        method: str, vrms8: Robot) -> None:
+    """``--method lp``: the setpoints' tensions are the LP's, not the limiter gate's QP
+    reused under the LP's name (they differ by hundreds of newtons on this drive)."""
+    washout = Washout(vrms8)
+    gated, own = SetpointGenerator(vrms8, method), SetpointGenerator(vrms8, method)
+    qp = SetpointGenerator(vrms8)
+    worst = 0.0
+    for k, state in enumerate(list(synthetic_drive(0.4, 1000.0))[:300]):
+        target = washout.step(state, (k + 1) * 1e-3)
+        sp = gated.compute_gated(target, washout.limiter)
+        assert sp.method == method
+        assert np.array_equal(sp.tensions, own.compute_target(target).tensions)
+        assert np.all(sp.tensions >= vrms8.tension_min - 1e-6)
+        assert np.all(sp.tensions <= vrms8.tension_max + 1e-6)
+        reused = qp.compute_gated(target, washout.limiter).tensions
+        worst = max(worst, float(np.abs(sp.tensions - reused).max()))
+    if method == "lp":
+        assert worst > 50.0  # the LP's tensions really are another answer

@@ -660,6 +660,7 @@ class SafetyLimiter:
             raise ValueError("bandwidth must be > 0 and brake_fraction in (0, 1]")
         ws = robot.workspace
         self.robot = robot
+        self.feasibility_method = feasibility_method
         self.lower = np.array(ws.lower, dtype=float)
         self.upper = np.array(ws.upper, dtype=float)
         self.margin = soft_margin * (self.upper - self.lower)
