@@ -217,6 +217,33 @@ def test_udp_max_packets_bounds_one_poll(sender: socket.socket) -> None:
         UdpListener(max_packets=0)
 
 
+def test_udp_wait_then_poll_reads_what_wait_saw(sender: socket.socket) -> None:
+    """wait() times out without input and returns True on it; the poll after it reads
+    without a readiness check first and still drains to the newest (latest_only), and a
+    poll that finds nothing after a True wait returns [] without blocking."""
+    with UdpListener(latest_only=True) as lst:
+        t0 = time.monotonic()
+        assert lst.wait(0.02) is False
+        assert time.monotonic() - t0 >= 0.015
+        for i in range(3):
+            sender.sendto(b"s%d" % i, lst.address)
+        end = time.monotonic() + DEADLINE
+        while not lst.wait(0.05) and time.monotonic() < end:
+            pass
+        time.sleep(0.05)  # all three queued
+        packets = lst.poll()
+        assert [p.data for p in packets] == [b"s2"]
+        assert lst.stats.superseded == 2 and lst.stats.accepted == 3
+        assert lst.wait(0.0) is False and lst.poll() == []
+        sender.sendto(b"x", lst.address)
+        assert lst.wait(DEADLINE)
+        assert [p.data for p in lst.poll()] == [b"x"]
+        assert lst.poll() == []
+        _stats_add_up(lst.stats)
+    with pytest.raises(RuntimeError, match="closed"):
+        lst.wait(0.0)
+
+
 def test_udp_empty_poll_returns_at_once() -> None:
     with UdpListener() as lst:
         assert os.get_blocking(lst.fileno()) is False
