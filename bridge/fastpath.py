@@ -63,15 +63,14 @@ cueing and blend, after the limiter, after the setpoint (ns)."""
 
 
 @kernel
-def tick_kernel(san_mem: FloatArray, sf: FloatArray, w: FloatArray, rpy: FloatArray,
-                vel: FloatArray, pos: FloatArray, present: int, run_sanitizer: bool,
-                is_new: bool, s: float, san_out: FloatArray, m_deriv: FloatArray,
-                m_lin: FloatArray, dt: float, cue_out: FloatArray, gain: float, n_sub: int,
-                h: float, message: FloatArray, san_params: FloatArray,
-                cue_state: FloatArray, home: FloatArray, blend_out: FloatArray,
-                P: FloatArray, S: FloatArray, G: FloatArray, W: FloatArray,
-                lim_out: FloatArray, rows: FloatArray, constants: FloatArray,
-                stamps: NDArray[np.int64]) -> int:
+def tick_kernel(sf: FloatArray, w: FloatArray, rpy: FloatArray, vel: FloatArray,
+                pos: FloatArray, present: int, run_sanitizer: bool, is_new: bool, s: float,
+                san_out: FloatArray, m_deriv: FloatArray, m_lin: FloatArray, dt: float,
+                cue_out: FloatArray, gain: float, n_sub: int, h: float, message: FloatArray,
+                san_mem: FloatArray, san_params: FloatArray, cue_state: FloatArray,
+                home: FloatArray, blend_out: FloatArray, P: FloatArray, S: FloatArray,
+                G: FloatArray, W: FloatArray, lim_out: FloatArray, rows: FloatArray,
+                constants: FloatArray, stamps: NDArray[np.int64]) -> int:
     """One tick of the washout and the setpoint, the stages' kernels in order.
 
     1. ``run_sanitizer``: :func:`~washout.sanitize._sanitize_kernel` of the plan's inputs
@@ -88,7 +87,7 @@ def tick_kernel(san_mem: FloatArray, sf: FloatArray, w: FloatArray, rpy: FloatAr
        rows.
 
     ``stamps`` (5, int64) gets CLOCK_MONOTONIC (ns) at the start and after steps 1, 3, 4
-    and 5. The arguments from ``san_params`` on are the same arrays every tick
+    and 5. The arguments from ``san_mem`` on are the same arrays every tick
     (:class:`CompiledTick` passes them as one tuple). Returns the limiter's code (bits
     0-19: flags and gate status + 2), the cueing's limit bits << 20, the sanitizer's
     acted bits << 28, and :data:`SENT` when step 5 ran.
@@ -155,7 +154,7 @@ class CompiledTick:
         self._message = np.zeros((4, m))
         self._stamps = np.zeros(N_STAMPS, dtype=np.int64)
         # tick_kernel's arguments that are the same arrays every tick (its last ones)
-        self._static = (washout.sanitizer._params, cueing.state, washout.home,
+        self._static = (*washout.sanitizer.kernel_arrays, cueing.state, washout.home,
                         np.empty(22), *arrays, setpoints.constants, self._stamps)
         self._pending: tuple[Any, ...] | None = None
         self._dt, self._substeps = math.nan, substeps(math.nan)
@@ -172,15 +171,13 @@ class CompiledTick:
 
     def _warm_up(self) -> None:
         """Compile (or load) the kernel now, on copies of every state: no tick pays."""
-        san, cueing = self.washout.sanitizer, self._cueing
+        cueing = self._cueing
         x = np.zeros(3)
-        params, state, home, blend, P, S, G, W, out, rows, constants, stamps = (
-            a.copy() for a in self._static)
+        copies = tuple(a.copy() for a in self._static)
         m_deriv, m_lin = cueing.step_matrices(1e-3)
-        tick_kernel(san._mem.copy(), x, x, x, x, x, 0, True, False, 1.0, np.zeros(_OUT_SIZE),
-                    m_deriv, m_lin, 1e-3, np.empty(TARGET_SIZE), 0.5, 1, 1e-3,
-                    np.empty_like(self._message), params, state, home, blend, P, S, G, W,
-                    out, rows, constants, stamps)
+        tick_kernel(x, x, x, x, x, 0, True, False, 1.0, np.zeros(_OUT_SIZE), m_deriv, m_lin,
+                    1e-3, np.empty(TARGET_SIZE), 0.5, 1, 1e-3, np.empty_like(self._message),
+                    *copies)
         if getattr(tick_kernel, "signatures", None):
             # a tick never compiles: other array kinds (float32, read-only, strided
             # samples) raise TypeError, and step() runs the sanitizer the Python way
@@ -238,15 +235,16 @@ class CompiledTick:
             gain = float(gain)
         c1 = perf_counter()
         try:
-            code = tick_kernel(san._mem, *vectors, step_args[3], run_sanitizer, step_args[0],
+            code = tick_kernel(*vectors, step_args[3], run_sanitizer, step_args[0],
                                step_args[1], san_out, m_deriv, m_lin, dt_cue, cue_out, gain,
                                n_sub, h, message, *self._static)
         except TypeError:  # sample arrays the kernel was not built for: the Python way
-            assert step is not None and run_sanitizer
+            if step is None or not run_sanitizer:
+                raise  # not the sample's: a caller's message rows of another kind
             san.run(step, san_out)
             run_sanitizer = False
-            code = tick_kernel(san._mem, *(san_out,) * 5, 0, False, False, 1.0, san_out,
-                               m_deriv, m_lin, dt_cue, cue_out, gain, n_sub, h, message,
+            code = tick_kernel(*(san_out,) * 5, 0, False, False, 1.0, san_out, m_deriv,
+                               m_lin, dt_cue, cue_out, gain, n_sub, h, message,
                                *self._static)
         if run_sanitizer and step is not None:
             san.took(step, code >> 28 & 15)

@@ -264,11 +264,15 @@ class InputSanitizer:
             _sanitize_kernel.disable_compile()
 
     def reset(self) -> None:
-        """Forget everything: the next sample starts from the neutral state."""
-        mem = np.zeros(_STATE_SIZE)
+        """Forget everything: the next sample starts from the neutral state (the state
+        array is cleared in place: :attr:`kernel_arrays` stay the same arrays)."""
+        mem: FloatArray | None = getattr(self, "_mem", None)
+        if mem is None:
+            mem = self._mem = np.zeros(_STATE_SIZE)
+        else:
+            mem[:] = 0.0
         for base in (_GATE, _GOOD, _OUT):
             mem[base:base + 3] = AT_REST_SPECIFIC_FORCE
-        self._mem = mem
         self._last: VehicleState | None = None
         self._last_key: tuple[float, int | None] | None = None
         self._t_last_new = -math.inf
@@ -429,6 +433,13 @@ class InputSanitizer:
             dict(last.extra))
         self._emitted = (out_state, acted, step[1], out)
         return out_state, acted
+
+    @property
+    def kernel_arrays(self) -> tuple[FloatArray, FloatArray]:
+        """The kernel's state and parameter arrays (the same two arrays for the
+        sanitizer's life), for a caller that runs the kernel in its own
+        (:mod:`bridge.fastpath`)."""
+        return self._mem, self._params
 
     def held(self) -> tuple[FloatArray, tuple[str, ...]]:
         """The 15-vector and the names of the last output, which :meth:`plan` returning
