@@ -165,8 +165,8 @@ class SetpointGenerator:
         gate_rows = np.zeros((11, robot.n_cables))
         gate_rows[0], gate_rows[10] = self.home_lengths, sp.tensions
         gate_rows.setflags(write=False)
-        setpoint_kernel(gate_rows[1:7], gate_rows[0], gate_rows[10], zero, zero, C,
-                        np.empty(self._shape))
+        setpoint_kernel(gate_rows[1:1 + len(rows)], gate_rows[0], gate_rows[10], zero, zero,
+                        C, np.empty(self._shape))  # A has the robot's wrench rows
 
     def reset(self) -> None:
         """Forget the previous tensions (the QP continuity term)."""
