@@ -1,9 +1,11 @@
 """Per-tick cost of the real-time loop's compute path, and golden traces of its outputs.
 
 Drives the pipeline in-process as :meth:`bridge.loop.RealTimeLoop.tick` does: a game held
-at the loop rate (the latest VehicleState whose ``t_recv`` is due) -> ``Washout.step(state,
-t, gain)`` -> ``SetpointGenerator.compute_target(target, washout.limiter.last_gate)``, for
-N ticks on a robot (default vrms8). Sources: ``synthetic`` (:func:`bridge.synthetic.
+at the loop rate (the latest VehicleState whose ``t_recv`` is due) -> the compiled tick
+(:class:`bridge.fastpath.CompiledTick`: the rig message, then the tick's objects) where it
+applies, else ``Washout.step(state, t, gain)`` -> ``SetpointGenerator.compute_gated(target,
+washout.limiter)`` (``--object-path``: always these), for N ticks on a robot (default
+vrms8). Sources: ``synthetic`` (:func:`bridge.synthetic.
 synthetic_drive`, 60 Hz), ``dirt`` (the shared DiRT Rally 2.0 capture, decoded by
 :mod:`bridge.decoders.dirt`), ``f1`` (the shared F1 24 capture, decoded per packet by
 :class:`bridge.decoders.f1.F1Decoder` inside the timed tick, as the loop does). The gain
@@ -11,10 +13,11 @@ ramps 0 -> 1 over the first second (the supervisor's soft start), then stays 1.
 ``--jitter`` makes the ticks come at irregular times (dt uniform in [0.25, 1] ms, seeded).
 
 Prints the median and p99 (us) of each stage: ``decode`` (f1 only), ``washout`` and its
-parts ``Washout.STAGE_NAMES`` (when the pipeline reports ``last_stage_s``), ``cdpr``, and
-the ``total``. ``--save FILE.npz`` writes the trace (target poses, rates, ``limited``,
-setpoint lengths, rates, tensions, motor angles, feasible); ``--compare FILE.npz`` prints
-the largest absolute difference per field against such a trace (m, rad, N) and whether the
+parts ``Washout.STAGE_NAMES`` (when the pipeline reports ``last_stage_s``), ``cdpr``,
+``message`` (to the rig message), ``objects`` (built after it) and the ``total``.
+``--save FILE.npz`` writes the trace (target poses, rates, ``limited``, setpoint lengths,
+rates, tensions, motor angles, feasible); ``--compare FILE.npz`` prints the largest
+absolute difference per field against such a trace (m, rad, N) and whether the
 ``limited`` names agree, and exits 1 when any field differs by more than ``--tol``.
 Timings are measured, never asserted: the machines are shared, read ratios within one run.
 
