@@ -463,7 +463,11 @@ def _parts(H: FloatArray, V: FloatArray, L0: FloatArray, w: FloatArray,
         # subnormal) V and V_B cost no digits.
         Hs = np.where(Hn > 0, Hn, 1.0)
         a, b = Vn / Hs, VBn / Hs
-        ratio = (a / (1.0 + np.hypot(1.0, a)) + b / (1.0 + np.hypot(1.0, b))) / (a + b)
+        # a + b = 0 with V, V_B of one sign: both underflowed to 0 once scaled (V ~ 1e-323
+        # N), where a b = 0 makes the ratio's value irrelevant (g = 1), not 0/0 = NaN
+        total = a + b
+        ratio = (a / (1.0 + np.hypot(1.0, a)) + b / (1.0 + np.hypot(1.0, b))) / np.where(
+            total != 0.0, total, 1.0)
         g_small = 1.0 / (1.0 + a * b * ratio)
         g_same = np.where((np.abs(Vn) <= Hn) & (np.abs(VBn) <= Hn), g_small, g_big)
         # V >= 0 >= V_B: g = (a sqrt(1+b^2) - b sqrt(1+a^2)) / (a - b) = mean / H, mean a

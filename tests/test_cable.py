@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
@@ -256,6 +256,7 @@ def test_midspan_sag_parabolic_steel_cable() -> None:
     st.floats(0.0, 5.0),
     st.floats(1e4, 1e8),
 )
+@example(2.0, 5e-324, 1.0, 0.0, 1e4)  # a subnormal V on a weightless cable (was NaN)
 def test_jacobian_matches_central_differences(H: float, V: float, L0: float, w: float,
                                               EA: float) -> None:
     jac = catenary_jacobian(H, V, L0, w, EA, with_length=True)
