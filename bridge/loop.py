@@ -487,7 +487,7 @@ class RealTimeLoop:
             self._note_input(state.seq, state.t_recv, state.t_game)
             self._noted = state
         supervisor = self.supervisor
-        gain = supervisor.update(t, state)
+        gain = supervisor.begin(t, state)  # settle() after the send
         if supervisor.take_reset():
             self.washout.cueing.reset()
         t_w = t if t_washout is None else t_washout
@@ -518,6 +518,7 @@ class RealTimeLoop:
         c4 = clock()
         if not built:
             target, setpoint = compiled.finish()  # type: ignore[union-attr]
+        supervisor.settle()
         if answer is True:
             self.stats.compiled_ticks += 1
             c2 = c3 - compiled.setpoint_s  # type: ignore[union-attr]

@@ -146,6 +146,7 @@ class Supervisor:
 
     def estop(self, t: float, reason: str = "e-stop") -> None:
         """Emergency stop (SIGINT, a control message): park, then STOPPED."""
+        self.settle()
         if self.mode in (Mode.PARKING, Mode.STOPPED):
             return
         self._go(t, Mode.PARKING, reason, self._ramp.value(t), 0.0, self.config.park_s)
@@ -163,6 +164,24 @@ class Supervisor:
     def update(self, t: float, state: VehicleState | None) -> float:
         """Advance to time ``t`` with the latest decoded state (None before any);
         returns the gain in [0, 1] the cue may have this tick."""
+        gain = self.begin(t, state)
+        self.settle()
+        return gain
+
+    def begin(self, t: float, state: VehicleState | None) -> float:
+        """:meth:`update`'s gain for the tick at ``t``, leaving the rest of the update
+        of a new packet in RUNNING or STARTING to :meth:`settle` (the loop calls it after
+        the tick's send: the teleport test is off the path from packet to setpoint).
+
+        What is left cannot change this tick's gain or cueing reset: every transition
+        from there starts its ramp at the current gain (a ramp of positive duration is
+        at its start value at its own start time, exactly: ``start + (end - start) *
+        0.0``), and the one transition that resets the cueing (a teleport's fade done)
+        starts from TELEPORT, not from these modes. With a ramp duration for which that
+        does not hold (zero, or too short to be later than ``t``), ``begin`` does it all.
+        Call :meth:`settle` before reading :attr:`mode` or :attr:`events` again."""
+        if self._unsettled is not None:
+            self.settle()  # a tick left unsettled (its send raised): keep the order
         cfg = self.config
         ramp = self._ramp
         gain = ramp.value(t)
@@ -197,6 +216,25 @@ class Supervisor:
                 self._go(t, _SIGNAL_LOST, reason, gain, 0.0, cfg.park_s)
             return self._gain(t, ramp, gain)
 
+        if new and (mode is _RUNNING or mode is _STARTING) and t + self._shortest_ramp > t:
+            self._unsettled = (t, state, ramp, gain, paused, mode)
+            return gain  # what _rest returns for these (begin's docstring)
+        return self._rest(t, state, ramp, gain, paused, new, mode)
+
+    def settle(self) -> None:
+        """The rest of the update :meth:`begin` left, if any (its transitions and events,
+        at that tick's time)."""
+        left = self._unsettled
+        if left is not None:
+            self._unsettled = None
+            t, state, ramp, gain, paused, mode = left
+            self._rest(t, state, ramp, gain, paused, True, mode)
+
+    def _rest(self, t: float, state: VehicleState | None, ramp: _Ramp, gain: float,
+              paused: bool, new: bool, mode: Mode) -> float:
+        """:meth:`update` from the teleport test of a new packet on (the state alive,
+        not parking), returning the tick's gain."""
+        cfg = self.config
         if new and (mode is _RUNNING or mode is _STARTING) and self._teleported(state):
             self._go(t, _TELEPORT, "position or orientation jumped", gain, 0.0,
                      cfg.teleport_fade_s)
@@ -256,6 +294,12 @@ class Supervisor:
 
     def __post_init__(self) -> None:
         cfg = self.config
+        self._unsettled: tuple[float, VehicleState | None, _Ramp, float, bool, Mode] | None \
+            = None
+        # the shortest ramp a transition of a new packet in RUNNING/STARTING can start
+        # (NaN compares False: begin() then does it all)
+        ramps = (cfg.teleport_fade_s, cfg.pause_fade_s, cfg.soft_start_s)
+        self._shortest_ramp = min(ramps) if all(d > 0.0 for d in ramps) else math.nan
         self._seen_state: VehicleState | None = None
         self._seen_key: tuple[float, int | None] | None = None
         self._params = np.array([cfg.teleport_distance_m, cfg.teleport_speed_margin,

@@ -206,3 +206,66 @@ def test_held_state_ticks_keep_the_gain_and_the_timeout() -> None:
     sup.update(4.0 + 0.5 + DT, last)
     assert sup.mode is Mode.SIGNAL_LOST  # 0.5 s after the last valid packet's t_recv
     assert [e.mode for e in sup.events][-1] == "signal-lost"
+
+
+_ACTIONS = st.sampled_from(["live", "gap", "pause", "jump", "spin", "estop"])
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.tuples(_ACTIONS, st.floats(0.01, 1.5)), min_size=1, max_size=10),
+       st.sampled_from([SupervisorConfig(),
+                        SupervisorConfig(soft_start_s=0.05, pause_fade_s=0.02,
+                                         teleport_fade_s=0.03, park_s=0.05),
+                        SupervisorConfig(teleport_fade_s=0.0, pause_fade_s=0.0)]))
+def test_begin_then_settle_is_update(script, cfg: SupervisorConfig) -> None:
+    """The loop's split (begin before the send, take_reset, settle after it) gives every
+    tick the gain, cueing reset, mode and events of one update(): over soft starts,
+    pauses, position and orientation jumps, signal losses and e-stops, with the default
+    ramps, very short ones, and zero-length fades (which begin() does not defer)."""
+    whole, split = Supervisor(cfg), Supervisor(cfg)
+    t, seq, x, yaw = 0.0, 0, 0.0, 0.0
+    state = None
+    deferred = 0
+    for action, seconds in script:
+        if action == "estop":
+            whole.estop(t)
+            split.estop(t)
+        for _ in range(int(seconds / DT)):
+            t += DT
+            if action != "gap" and int(t * 60) != int((t - DT) * 60):
+                seq += 1
+                x += 20.0 / 60
+                x += 1000.0 if action == "jump" else 0.0
+                yaw += 2.0 if action == "spin" else 0.0
+                state = VehicleState(
+                    t_recv=t, seq=seq, specific_force=np.array([0.0, 0.0, 9.81]),
+                    angular_velocity=np.zeros(3), position=np.array([x, 0.0, 0.0]),
+                    velocity=np.array([20.0, 0.0, 0.0]), rpy=np.array([0.0, 0.0, yaw]),
+                    extra={"paused": action == "pause"})
+            gain = whole.update(t, state)
+            reset = whole.take_reset()
+            split_gain = split.begin(t, state)
+            deferred += split._unsettled is not None
+            split_reset = split.take_reset()
+            split.settle()
+            assert split_gain == gain and split_reset == reset, (t, action)
+            assert split.mode is whole.mode
+    assert split.events == whole.events
+    if cfg.teleport_fade_s == 0.0:
+        assert deferred == 0  # a zero-length fade: begin() does it all
+
+
+def test_settle_is_kept_in_order_when_a_tick_is_left_unsettled() -> None:
+    """A tick whose settle() never ran (its send raised) is settled by the next begin()
+    or estop() first: a jump seen then still fades out, at the jump's own tick time."""
+    sup = Supervisor()
+    drive(sup, 0.0, 4.0)
+    assert sup.mode is Mode.RUNNING
+    sup.begin(4.0, packet(4.0, 10_000, position=(5000.0, 0.0, 0.0)))
+    assert sup.mode is Mode.RUNNING  # the jump's test is left to settle()
+    sup.begin(4.001, packet(4.001, 10_001, position=(5000.3, 0.0, 0.0)))
+    assert sup.mode is Mode.TELEPORT and sup.events[-1].t == 4.0
+    sup.settle()
+    sup.begin(4.002, packet(4.002, 10_002, position=(9000.0, 0.0, 0.0)))
+    sup.estop(4.003)
+    assert [e.mode for e in sup.events][-2:] == ["teleport", "parking"]
