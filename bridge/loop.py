@@ -371,6 +371,9 @@ class RealTimeLoop:
             raise ValueError(f"--rate must be within 1-20000 Hz, got {rate_hz}")
         self.listener = listener
         self.decoder = decoder
+        # a decoder's arrays for the next packet, made after each tick's send (optional)
+        self._prepare_input: Callable[[], None] | None = getattr(decoder, "prepare_next",
+                                                                  None)
         self.washout = washout
         self.setpoints = setpoints
         self.rig = rig
@@ -519,6 +522,8 @@ class RealTimeLoop:
         if not built:
             target, setpoint = compiled.finish()  # type: ignore[union-attr]
         supervisor.settle()
+        if self._prepare_input is not None:
+            self._prepare_input()
         if answer is True:
             self.stats.compiled_ticks += 1
             c2 = c3 - compiled.setpoint_s  # type: ignore[union-attr]

@@ -522,8 +522,11 @@ def test_native_derived_rates_equal_the_scipy_decoder(steps) -> None:
     """A packet stream with any mix of blocks, late packets, restarts, stalled or long
     timestamp steps: every state equals what the scipy/numpy derivation gave (omega and
     specific force within 1e-9, the same ``extra["derived"]``, the same None for a late
-    packet), from the float32 values on the wire."""
+    packet), from the float32 values on the wire. A decoder given prepare_next() after
+    every packet, as the loop does after each send, decodes the very same states, each
+    into arrays of its own."""
     dec, prev, last_seq, seq, stamp = native.NativeDecoder(), None, None, 100, 10.0
+    prepared, earlier = native.NativeDecoder(), []
     for flags, seq_step, dt, rpy, vel in steps:
         seq, stamp = seq + seq_step, stamp + dt
         pkt = native.encode_native(
@@ -536,6 +539,18 @@ def test_native_derived_rates_equal_the_scipy_decoder(steps) -> None:
         sent = {"R": native.matrix_from_quaternion(q), "v": values[7:10],
                 "omega": values[10:13], "force": values[13:16]}
         s = dec.decode(pkt, 0.0)
+        p = prepared.decode(pkt, 0.0)
+        prepared.prepare_next()
+        assert (p is None) == (s is None)
+        if p is not None:
+            for name in VehicleState.__dataclass_fields__:
+                got, want = getattr(p, name), getattr(s, name)
+                if isinstance(want, np.ndarray):
+                    assert np.array_equal(got, want) and got.dtype == want.dtype, name
+                    assert not any(np.shares_memory(got, e) for e in earlier), name
+                else:
+                    assert got == want, name
+            earlier += [a for a in (p.position, p.velocity, p.rpy) if a is not None]
         if last_seq is not None:
             behind = (last_seq - seq) & 0xFFFFFFFF
             if behind < 64:

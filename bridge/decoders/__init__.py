@@ -172,6 +172,14 @@ class AutoDecoder:
         for decoder in self._decoders.values():
             decoder.reset()
 
+    def prepare_next(self) -> None:
+        """The last protocol's decoder makes its next packet's arrays, where it can
+        (see :meth:`bridge.decoders.native.NativeDecoder.prepare_next`)."""
+        decoder = self._decoders.get(self.protocol) if self.protocol is not None else None
+        prepare = getattr(decoder, "prepare_next", None)
+        if prepare is not None:
+            prepare()
+
     def decoder_for(self, name: str) -> Decoder:
         """The per-protocol decoder instance (created on first use)."""
         if name not in self._decoders:

@@ -16,6 +16,10 @@ Outcomes of :meth:`Decoder.decode`:
 * :class:`DecodeError`: a malformed packet (wrong size, bad magic, non-finite values
   where the protocol forbids them...); the caller counts and drops it, the loop goes on.
 
+A decoder may also have ``prepare_next()``: the loop calls it after each tick's send, to
+make the arrays of the next packet's state there instead of in the decode (the native
+decoder's output block: ~3-4 us less between a packet and its setpoint).
+
 A paused game or a menu is reported as a state with ``extra["paused"] = True`` where the
 protocol says so (Forza IsRaceOn = 0), so the supervisor can wash out to neutral.
 """

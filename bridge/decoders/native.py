@@ -289,6 +289,15 @@ def _derive_kernel(prev: FloatArray, out: FloatArray, dt: float, mode: int) -> b
                 finite = False
     return finite
 
+def _new_block() -> tuple[FloatArray, tuple[FloatArray, ...]]:
+    """A zeroed output block (:data:`_ROWS`) and its rows 0-4 (position, velocity,
+    angular velocity, specific force, rpy) as views. Allocated in Python, not in the
+    kernel: numpy's own float64 dtype object, which the later stages' type checks compare
+    by identity."""
+    out = np.zeros(_SHAPE)
+    return out, (out[0], out[1], out[2], out[3], out[4])
+
+
 _new_state = slot_filler(VehicleState)
 """``VehicleState(*fields)`` through its slots (~1.5 us a packet instead of ~3.7)."""
 
@@ -310,6 +319,9 @@ class NativeDecoder:
         # array ~10 us slower
         self._words = np.zeros(_WORDS, dtype=_F4)
         self._bytes = memoryview(self._words).cast("B")
+        # the next packet's output block and its rows, made by prepare_next() where the loop
+        # has time (after a tick's send): before the send they cost ~3-4 us a packet
+        self._spare: tuple[FloatArray, tuple[FloatArray, ...]] | None = None
         block = np.zeros((_ROWS, 3))  # compile now (identity quaternion, norm 1)
         block[9, :2] = 1.0
         _decode_kernel(self._words, FLAGS_ALL, block)
@@ -318,6 +330,13 @@ class NativeDecoder:
     def reset(self) -> None:
         """Forget the previous sample."""
         self._prev = None
+
+    def prepare_next(self) -> None:
+        """Make the next packet's output block now (the loop calls this after a tick's
+        send, off the path from packet to setpoint). Each packet still gets a block of its
+        own: the states' vectors are views of it."""
+        if self._spare is None:
+            self._spare = _new_block()
 
     def matches(self, datagram: bytes) -> bool:
         """True for an 84-byte datagram starting with ``CSIM``."""
@@ -350,9 +369,8 @@ class NativeDecoder:
             self._bytes[:] = datagram
         except (TypeError, ValueError):  # a buffer of another format or layout
             self._bytes[:] = bytes(datagram)
-        # allocated here, not in the kernel: numpy's own float64 dtype object, which the
-        # later stages' type checks compare by identity
-        out = np.zeros(_SHAPE)
+        spare, self._spare = self._spare, None
+        out, rows = _new_block() if spare is None else spare
         status = _decode_kernel(self._words, flags, out)
         if status < 0:
             raise DecodeError(f"native block 0x{-status:02x} has non-finite values")
@@ -368,15 +386,14 @@ class NativeDecoder:
             if status > 0:
                 raise DecodeError(f"native orientation is not a unit quaternion "
                                   f"(norm {out[9, 1]:.3g})")
-            rpy = out[4]
-        velocity = out[1] if flags & FLAG_VELOCITY else None
+            rpy = rows[4]
+        velocity = rows[1] if flags & FLAG_VELOCITY else None
+        omega, specific_force = rows[2], rows[3]  # the blocks as sent, or derived into
         if flags & _BOTH_RATES == _BOTH_RATES:
-            omega = out[2]  # finite: checked above
-            specific_force = out[3]
-            derived = None
+            derived = None  # finite: checked above
         else:
             derived = {}
-            omega, specific_force = self._derived(flags, out, stamp, derived)
+            self._derive(flags, out, stamp, derived)
         self._prev = (seq, stamp, out, flags)
         if velocity is not None:
             extra: dict[str, object] = {"flags": flags, "paused": bool(flags & FLAG_PAUSED),
@@ -386,14 +403,14 @@ class NativeDecoder:
         if derived:
             extra["derived"] = derived
         return _new_state(float(t_recv), specific_force, omega, SOURCE, stamp, seq, rpy,
-                          velocity, out[0] if flags & FLAG_POSITION else None, extra)
+                          velocity, rows[0] if flags & FLAG_POSITION else None, extra)
 
-    def _derived(self, flags: int, out: FloatArray, stamp: float, derived: dict[str, str],
-                 ) -> tuple[FloatArray, FloatArray]:
+    def _derive(self, flags: int, out: FloatArray, stamp: float, derived: dict[str, str],
+                ) -> None:
         """Angular velocity and specific force when the packet lacks one of them (module
         docstring), from the previous sample when usable (a step 0 < dt <= 1 s), by
         :func:`_derive_kernel` into rows 2 and 3 of ``out`` (the kernel's output block,
-        :data:`_ROWS`), which it returns; names what was derived in ``derived``."""
+        :data:`_ROWS`); names what was derived in ``derived``."""
         prev = self._prev
         dt = stamp - prev[1] if prev is not None else 0.0
         usable = prev is not None and 0.0 < dt <= _MAX_DERIVATIVE_DT
@@ -418,4 +435,3 @@ class NativeDecoder:
         if not _derive_kernel(out if prev is None else prev[2], out, dt if usable else 1.0,
                               mode):
             raise DecodeError("native datagram decodes to non-finite values")
-        return out[2], out[3]
