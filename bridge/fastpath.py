@@ -157,6 +157,9 @@ class CompiledTick:
         self._static = (*washout.sanitizer.kernel_arrays, cueing.state, washout.home,
                         np.empty(22), *arrays, setpoints.constants, self._stamps)
         self._pending: tuple[Any, ...] | None = None
+        # the next tick's output arrays (its objects' fields are views of them, so each
+        # tick has its own), made after the send: an allocation before it cost ~1-2 us
+        self._spare_san, self._spare_cue = np.empty(_OUT_SIZE), np.empty(TARGET_SIZE)
         self._dt, self._substeps = math.nan, substeps(math.nan)
         self.setpoint_s = 0.0
         self._warm_up()
@@ -216,7 +219,7 @@ class CompiledTick:
             step_args: tuple[Any, ...] = (False, 1.0, None, 0)
             vectors: tuple[Any, ...] = (san_out,) * 5
         else:
-            san_out = np.empty(_OUT_SIZE)
+            san_out = self._spare_san
             run_sanitizer = step[9]
             if run_sanitizer:
                 vectors = step[4:9]
@@ -228,7 +231,7 @@ class CompiledTick:
             self._dt, self._substeps = dt, substeps(dt)
         dt_f, n_sub, h, flags = self._substeps
         m_deriv, m_lin = cueing.step_matrices(dt_cue)
-        cue_out = np.empty(TARGET_SIZE)
+        cue_out = self._spare_cue
         if message is None:
             message = self._message
         if type(gain) is not float:
@@ -279,6 +282,9 @@ class CompiledTick:
         self.setpoint_s = (s4 - s3) * 1e-9
         tick_s = (s3 - s2) * 1e-9
         self._pending = None
+        if san_out is self._spare_san:  # taken: the next tick's own
+            self._spare_san = np.empty(_OUT_SIZE)
+        self._spare_cue = np.empty(TARGET_SIZE)
         washout = self.washout
         san = washout.sanitizer
         acted = san.held()[1] if step is None else san.finish(step, san_out)[1]

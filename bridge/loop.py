@@ -23,6 +23,14 @@ rig) the message is sent before the tick's PlatformTarget and CableSetpoint are 
 and those are built from the same arrays in step 5 (the same values as the object path;
 ``use_compiled_tick(False)`` / ``cablesim live --object-path`` runs the objects alone).
 
+Two more parts of a tick wait until after the send, on either path: the rest of the
+supervisor's update of a new packet (:meth:`~bridge.supervisor.Supervisor.begin` gives the
+tick's gain before it, :meth:`~bridge.supervisor.Supervisor.settle` runs the teleport test
+and the transitions after it; they cannot change that tick's gain or cueing reset), and
+the decoder's arrays for the next packet (its optional ``prepare_next()``). In
+``tools/latency_bench``'s 1 kHz UDP scenario under SCHED_FIFO they took the packet ->
+send part of a tick from ~107 to ~93 us (median, the tick start to the send).
+
 Scheduling sleeps until ``spin_s`` before the deadline, then spins. A tick that starts
 late is counted in ``late_s``; one that ends after the next tick was due is a deadline
 miss, and the schedule skips ahead instead of bursting to catch up. The garbage

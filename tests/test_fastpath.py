@@ -105,17 +105,26 @@ def assert_same_state(pair: Pair) -> None:
 def test_a_drive_gives_the_object_paths_targets_and_setpoints_tick_for_tick() -> None:
     """3 s of the synthetic drive at 1 kHz input, jittered ticks, the soft start's gain
     ramp: every field of every tick identical; the first tick takes the object path
-    (the cueing starts there), nearly all others the compiled one."""
+    (the cueing starts there), nearly all others the compiled one. Each tick's target
+    and cue have arrays of their own: the next ticks leave the last 50 targets' and
+    cues' values alone (the compiled tick makes the next tick's arrays after the send)."""
     pair = Pair()
     rng = np.random.default_rng(3)
     drive = list(synthetic_drive(3.2, 1000.0))
     t, k = 0.0, 0
+    kept: list[tuple[PlatformTarget, list[np.ndarray]]] = []
     while t < 3.0:
         t += float(rng.uniform(0.25e-3, 1.0e-3))
         while k + 1 < len(drive) and drive[k + 1].t_recv <= t:
             k += 1
         expected, got = pair.tick(drive[k], t, min(1.0, t / 1.0))
         assert_identical(expected, got, f"t={t:.4f}")
+        cue = pair.washout.cueing._last
+        kept = kept[-98:] + [(x, [getattr(x, f).copy() for f in TARGET_FIELDS])
+                             for x in (got[0], cue) if x is not None]
+        for target, values in kept:
+            assert all(np.array_equal(getattr(target, f), v, equal_nan=True)
+                       for f, v in zip(TARGET_FIELDS, values, strict=True)), f"t={t:.4f}"
     assert_same_state(pair)
     total = sum(pair.answers.values())
     assert pair.answers["object"] == 1
