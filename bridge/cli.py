@@ -343,6 +343,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wake-min-spacing", type=float, default=0.25, metavar="PERIODS",
                    help="with --wake-on-input: least time between tick starts, in loop "
                    "periods (default 0.25: a flood ticks at most 4x --rate)")
+    p.add_argument("--wake-guard", type=float, metavar="PERIODS",
+                   help="with --wake-on-input: how much later than one period the first "
+                   "timer tick after a packet's tick comes, so that input at the loop's "
+                   "own rate does not race it (default bridge.loop.WAKE_GUARD, 0.1)")
     p.add_argument("--allow-remote", action="store_true",
                    help="allow listening on a non-loopback address")
     p.add_argument("--allow-source", action="append",

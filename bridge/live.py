@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from bridge.decoders import make_decoder
-from bridge.loop import HOLD_POLICY, LoopStatus, RealTimeLoop, Recorder
+from bridge.loop import HOLD_POLICY, WAKE_GUARD, LoopStatus, RealTimeLoop, Recorder
 from bridge.realtime import lock_memory, set_fifo_priority
 from bridge.rigs import open_rig
 from bridge.supervisor import Supervisor
@@ -173,7 +173,9 @@ def run_live(robot: Robot, args: Any) -> int:
     if getattr(args, "object_path", False):
         loop.use_compiled_tick(False)
     if getattr(args, "wake_on_input", False):  # H4: tick as soon as a packet arrives
-        loop.enable_wake_on_input(getattr(args, "wake_min_spacing", 0.25))
+        loop.enable_wake_on_input(getattr(args, "wake_min_spacing", 0.25),
+                                  guard=WAKE_GUARD if getattr(args, "wake_guard", None)
+                                  is None else args.wake_guard)
     recorder = None
     control = None
     try:

@@ -43,14 +43,14 @@ packet wait on average half a period (500 us at 1 kHz) before a tick uses it. Wi
 option the loop waits on the listener (``select`` on the UDP socket, or on the ZeroMQ
 socket's ``ZMQ_FD`` with ``ZMQ_EVENTS``; microsecond timeouts) instead of sleeping, and
 a packet starts a tick at once; the schedule then restarts from that tick (the next
-timer tick is one period later). Two input-started ticks are never closer than
-``wake_min_spacing`` periods (default 0.25; a timer tick does not delay the next
-packet), so a flood raises the tick rate to at most 4x and the rest is superseded,
-never queued. The loop sleeps out the spacing (it does not spin: a flood that spun
-there took a whole core, and under SCHED_FIFO the kernel's RT throttling then stopped the
-loop for 50 ms). Measured with ``cablesim bench --rt-priority 20``: 0.25 gives a 1 kHz
-game p50 ~200 us end to end and a 10 kHz flood p50 ~230 us with no deadline miss; 0.9
-keeps a flood at ~1 kHz but makes the second packet of a burst wait.
+timer tick is one period and a guard, :data:`WAKE_GUARD`, later). Two input-started
+ticks are never closer than ``wake_min_spacing`` periods (default 0.25; a timer tick
+does not delay the next packet), so a flood raises the tick rate to at most 4x and the
+rest is superseded, never queued. The loop sleeps out the spacing (it does not spin: a
+flood that spun there took a whole core, and under SCHED_FIFO the kernel's RT throttling
+then stopped the loop for 50 ms). Measured with ``cablesim bench --rt-priority 20``:
+0.25 gives a 1 kHz game p50 ~200 us end to end and a 10 kHz flood p50 ~230 us with no
+deadline miss; 0.9 keeps a flood at ~1 kHz but makes the second packet of a burst wait.
 
 The washout's filters are discretised per dt and cached per dt rounded to 1 us
 (``washout.filters``, 256 entries, ~200-350 us per new dt). Handing the washout the
@@ -97,6 +97,14 @@ STAGES = ("decode", "washout", "cdpr", "rig", "record")
 SKIP_AHEAD_PREPARED = 8
 """The washout's filter matrices are built up front for steps of 1 to this many periods
 (the dt after a stall of up to 7 periods)."""
+WAKE_GUARD = 0.1
+"""Wake mode: the first timer tick after an input tick comes this many periods later
+than one period. Input at the loop's own rate (a 1 kHz game) arrives about when that
+timer tick is due; with no guard the two raced, and a packet that came just after the
+timer tick's poll waited for the whole tick: with a game sending every 1000 +- 10 us,
+24 % of the packets took ~140 us longer (``cablesim bench``, 1 kHz UDP, SCHED_FIFO; a
+sender steady to +-1 us lost ~5 % of its packets to timer ticks, then used at once).
+The cost: at most 1.1 periods between setpoints when the input stops."""
 MISSED_KEPT = 20
 """The summary's ``missed_ticks`` keeps the last this many deadline misses."""
 WASHOUT_PARTS = ("sanitize", "cueing", "limiter", "kinematics", "tensions")
@@ -402,6 +410,7 @@ class RealTimeLoop:
         self.stats = LoopStats()
         self.wake_on_input = False
         self.wake_min_spacing = 0.0
+        self.wake_guard = 0.0
         self.dt_quantum_s = 0.0
         self._waiter: Callable[[float], bool] | None = None
         if wake_on_input:
@@ -427,12 +436,18 @@ class RealTimeLoop:
         self._home_list = np.asarray(self._home, dtype=float).tolist()
 
     def enable_wake_on_input(self, min_spacing: float = 0.25,
-                             dt_quantum_s: float | None = None) -> None:
+                             dt_quantum_s: float | None = None,
+                             guard: float = WAKE_GUARD) -> None:
         """Switch :meth:`run` to waking on input (the constructor's ``wake_on_input``;
-        arguments as ``wake_min_spacing`` and ``dt_quantum_s``). Raises ValueError for a
-        listener that cannot be waited on or out-of-range arguments."""
+        arguments as ``wake_min_spacing`` and ``dt_quantum_s``; ``guard``: periods the
+        first timer tick after an input tick waits beyond one period, :data:`WAKE_GUARD`).
+        Raises ValueError for a listener that cannot be waited on or out-of-range
+        arguments."""
         if not (math.isfinite(min_spacing) and 0.0 <= min_spacing <= 1.0):
             raise ValueError(f"wake_min_spacing must be within 0-1 periods, got {min_spacing}")
+        if not (math.isfinite(guard) and 0.0 <= guard <= 1.0):
+            raise ValueError(f"the wake guard (--wake-guard) must be within 0-1 periods, "
+                             f"got {guard}")
         if dt_quantum_s is None:
             dt_quantum_s = max(round(self.period / 20, 6), 1e-6)
         if not (math.isfinite(dt_quantum_s) and 0.0 <= dt_quantum_s <= 0.5 * self.period):
@@ -445,6 +460,7 @@ class RealTimeLoop:
         self._waiter = waiter
         self.wake_on_input = self.stats.wake_on_input = True
         self.wake_min_spacing = min_spacing * self.period
+        self.wake_guard = guard * self.period
         self.dt_quantum_s = dt_quantum_s
         prepare = getattr(self.washout, "prepare", None)
         if prepare is not None and dt_quantum_s > 0.0:
@@ -677,6 +693,7 @@ class RealTimeLoop:
         window: list[float] = []
         limits: Counter[str] = Counter()
         wait, spin_s, spacing = self._waiter, self.spin_s, self.wake_min_spacing
+        after_input = period + self.wake_guard  # the first timer tick after an input tick
         quantum = self.dt_quantum_s
         try:
             while True:
@@ -702,7 +719,7 @@ class RealTimeLoop:
                     del window[:500]
                 if self.target is not None:
                     limits.update(self.target.limited)
-                next_t = now + period if woke else next_t + period
+                next_t = now + after_input if woke else next_t + period
                 after = clock()
                 if after > next_t:  # skip ahead rather than burst
                     next_t += math.ceil((after - next_t) / period) * period

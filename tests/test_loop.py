@@ -386,3 +386,88 @@ def test_steps_after_a_stall_find_their_filter_matrices_built(vrms8: Robot, wake
         assert [len(f._cache) for f in filters] == sizes
     finally:
         loop.listener.close()
+
+
+class Timeline:
+    """Simulated time for the scheduling rule alone: a clock that moves ``step`` s per
+    read (the tick's work), a ``sleep`` and a listener whose datagrams arrive at given
+    times (``wait`` blocks until the next one or the timeout). On real sockets the race
+    below depends on the machine's timing; here it is the same on every run."""
+
+    def __init__(self, arrivals: list[float], datagrams: list[bytes], step: float) -> None:
+        self.now, self.step = 0.0, step
+        self.pending = list(zip(arrivals, datagrams, strict=True))
+
+    def clock(self) -> float:
+        self.now += self.step
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += max(seconds, 0.0)
+
+    def wait(self, timeout: float) -> bool:
+        if self.pending and self.pending[0][0] <= self.now:
+            return True
+        end = self.now + max(timeout, 0.0)
+        if self.pending and self.pending[0][0] <= end:
+            self.now = self.pending[0][0]
+            return True
+        self.now = end
+        return False
+
+    def poll(self) -> list[Any]:
+        from bridge.listeners import Packet
+
+        come = [p for p in self.pending if p[0] <= self.now]
+        del self.pending[:len(come)]
+        return [Packet(come[-1][1], self.now, "game:1")] if come else []
+
+
+class Reads:
+    """A recorder that keeps when each decoded packet was read (its state's t_recv)."""
+
+    def __init__(self) -> None:
+        self.read: dict[int, float] = {}
+        self.ticks: list[float] = []
+
+    def record(self, topic: str, t: float, obj: Any) -> None:
+        if topic == "/vehicle/state":
+            self.read[obj.seq] = obj.t_recv
+        elif topic == "/washout/target":
+            self.ticks.append(t)
+
+
+@pytest.mark.parametrize("guard", [0.0, 0.1])
+def test_wake_guard_keeps_timer_ticks_from_racing_input_at_the_loop_rate(
+        vrms8: Robot, guard: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A game sending at the loop's own rate, 1000 +- 30 us apart: without the guard the
+    first timer tick after a packet's tick is due just when the next packet comes, and
+    a packet arriving after that tick's poll waits for the whole tick; with the default
+    guard (0.1 period) every packet after the first is read as it comes. Once the game
+    stops, the timer ticks keep the rig fed: no gap over 1.1 periods."""
+    rng = np.random.default_rng(5)
+    states = synthetic_drive(0.6, 1000.0)
+    arrivals = [0.01 + k * 1e-3 + float(rng.uniform(-30e-6, 30e-6))
+                for k in range(len(states))]
+    datagrams = [encode_native(s, seq=k + 1, timestamp=a)
+                 for k, (s, a) in enumerate(zip(states, arrivals, strict=True))]
+    timeline = Timeline(arrivals, datagrams, step=8e-6)  # ~70 us per tick
+    loop = build_loop(vrms8, "udp://127.0.0.1:0", "native", "none")
+    loop.listener.close()
+    loop.listener, loop.clock = timeline, timeline.clock  # type: ignore[assignment]
+    monkeypatch.setattr(time, "sleep", timeline.sleep)
+    loop.enable_wake_on_input(guard=guard)
+    rec = Reads()
+    loop.recorder = rec
+    loop.run(duration=0.7)
+    s = loop.stats.summary([])
+    assert s["decoded"] == len(rec.read) == len(states), s
+    delay = np.array([rec.read[k + 1] - a for k, a in enumerate(arrivals)])[1:]
+    assert delay.min() >= 0.0
+    if guard == 0.0:  # the race: packets that waited for a timer tick (~60 us here)
+        waited = delay[delay > 5 * timeline.step]
+        assert waited.size >= 0.05 * delay.size and waited.min() >= 40e-6, waited
+    else:
+        assert delay.max() <= 3 * timeline.step, delay.max()
+        ticks = np.array(rec.ticks)
+        assert np.diff(ticks[ticks > arrivals[-1]]).max() <= 1.1e-3 + 20 * timeline.step

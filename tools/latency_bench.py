@@ -251,15 +251,24 @@ def rig_url_for(transport: str, workdir: Path, name: str) -> str:
                      f"got {transport!r}")
 
 
+def _live_wake_guard() -> float:
+    """``cablesim live``'s default ``--wake-guard`` (periods)."""
+    from bridge.loop import WAKE_GUARD
+
+    return WAKE_GUARD
+
+
 def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrms8",
                  progress: Callable[[str], None] | None = None,
                  wake_min_spacing: float = 0.25, rt_priority: int | None = None,
                  rig_transport: str = DEFAULT_RIG_TRANSPORT,
-                 object_path: bool = False) -> dict[str, Any]:
+                 object_path: bool = False, wake_guard: float | None = None
+                 ) -> dict[str, Any]:
     """One scenario: start rig probe, bridge and sender; return its result row.
     ``rt_priority`` runs the bridge and the rig probe (the rig side; not the game) under
     SCHED_FIFO at that priority; ``rig_transport`` is the rig hop's (:func:`rig_url_for`);
-    ``object_path`` runs the bridge without its compiled tick (``live --object-path``)."""
+    ``object_path`` runs the bridge without its compiled tick (``live --object-path``);
+    ``wake_guard`` is the wake mode's ``live --wake-guard`` (None: its default)."""
     say = progress or (lambda text: None)
     in_port = free_udp_port() if sc.transport == "udp" else free_tcp_port()
     rig_url = rig_url_for(rig_transport, workdir, sc.name)
@@ -272,6 +281,8 @@ def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrm
            "--rig", rig_url, "--json", "--quiet"]
     if sc.mode == "wake":
         cmd += ["--wake-on-input", "--wake-min-spacing", f"{wake_min_spacing:g}"]
+        if wake_guard is not None:
+            cmd += ["--wake-guard", f"{wake_guard:g}"]
     if object_path:
         cmd.append("--object-path")
     if sc.record:
@@ -514,7 +525,7 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
               progress: Callable[[str], None] | None = None,
               wake_min_spacing: float = 0.25, rt_priority: int | None = None,
               rig_transport: str = DEFAULT_RIG_TRANSPORT,
-              object_path: bool = False) -> dict[str, Any]:
+              object_path: bool = False, wake_guard: float | None = None) -> dict[str, Any]:
     """The whole benchmark; returns the JSON-ready result (module docstring)."""
     if not (0.5 <= duration <= 600.0):
         raise ValueError(f"--duration must be within 0.5-600 s per scenario, got {duration}")
@@ -537,7 +548,7 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
             rows.append(run_scenario(sc, duration, Path(tmp), robot,
                                      lambda text, i=i: say(f"[{i}/{len(plan)}] {text}"),
                                      wake_min_spacing, rt_priority, rig_transport,
-                                     object_path))
+                                     object_path, wake_guard))
         if floor:
             say("floor: bare UDP echo on loopback")
             result["floor_us"] = measure_floor(1000 if duration < 5.0 else 3000)
@@ -569,6 +580,7 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
     result["config"] = {
         "duration_s": duration, "robot": robot, "modes": list(modes),
         "wake_min_spacing_periods": wake_min_spacing,
+        "wake_guard_periods": wake_guard if wake_guard is not None else _live_wake_guard(),
         "bridge_scheduling": "other" if rt_priority is None else f"SCHED_FIFO {rt_priority}",
         "rig_transport": rig_transport,
         "bridge_tick": "object path" if object_path else "compiled",
@@ -609,6 +621,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-baseline", action="store_true", help="skip the SLSQP baseline")
     parser.add_argument("--wake-min-spacing", type=float, default=0.25, metavar="PERIODS",
                         help="the wake mode's least tick spacing (live --wake-min-spacing)")
+    parser.add_argument("--wake-guard", type=float, metavar="PERIODS",
+                        help="the wake mode's timer-tick guard (live --wake-guard; default: "
+                        "live's)")
     parser.add_argument("--rt-priority", type=int, metavar="1-99",
                         help="run the bridge and the rig probe under chrt -f (SCHED_FIFO), as "
                         "on a rig PC; "
@@ -639,7 +654,8 @@ def run_from_args(args: argparse.Namespace) -> int:
                            not args.no_baseline, progress, args.wake_min_spacing,
                            args.rt_priority, getattr(args, "rig_transport",
                                                      DEFAULT_RIG_TRANSPORT),
-                           getattr(args, "object_path", False))
+                           getattr(args, "object_path", False),
+                           getattr(args, "wake_guard", None))
     except (BenchError, subprocess.TimeoutExpired) as exc:
         if progress is not None:
             sys.stderr.write("\n")
