@@ -28,6 +28,7 @@ same host can be subtracted directly (not across machines).
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import signal
 import socket
@@ -173,6 +174,10 @@ def run_rig(url: str, log: str, max_seconds: float = 600.0) -> int:
     # soon as ZeroMQ hands it over; a poll() before a non-blocking recv measured 10-20 us
     # more per message on this box, the probe's own cost, not the bridge's
     sub.setsockopt(zmq.RCVTIMEO, 50)
+    # no cyclic GC while stamping (the rows are acyclic tuples): a full collection of
+    # this process takes ~25 ms, and one at ~26k rows showed in a 5-minute soak as 25
+    # packets 2-25 ms late at the rig side, with the bridge on time
+    gc.disable()
     while not stop and clock() < end:
         try:
             data = sub.recv()
@@ -192,6 +197,7 @@ def run_rig(url: str, log: str, max_seconds: float = 600.0) -> int:
             sys.stdout.write("first\n")
             sys.stdout.flush()
             first = False
+    gc.enable()
     table = np.array(rows, dtype=np.float64).reshape(-1, 5)
     np.savez(log, setpoint_seq=table[:, 0].astype(np.int64), valid=table[:, 1] > 0,
              input_seq=table[:, 2].astype(np.int64), input_t_recv=table[:, 3],
