@@ -289,6 +289,7 @@ def _derive_kernel(prev: FloatArray, out: FloatArray, dt: float, mode: int) -> b
                 finite = False
     return finite
 
+
 def _new_block() -> tuple[FloatArray, tuple[FloatArray, ...]]:
     """A zeroed output block (:data:`_ROWS`) and its rows 0-4 (position, velocity,
     angular velocity, specific force, rpy) as views. Allocated in Python, not in the
