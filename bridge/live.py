@@ -28,7 +28,7 @@ from typing import Any
 
 from bridge.decoders import make_decoder
 from bridge.loop import HOLD_POLICY, WAKE_GUARD, LoopStatus, RealTimeLoop, Recorder
-from bridge.realtime import lock_memory, set_fifo_priority
+from bridge.realtime import lock_memory, raise_zmq_io_threads, set_fifo_priority
 from bridge.rigs import open_rig
 from bridge.supervisor import Supervisor
 from cdpr.robot import Robot, resolve_robot_path
@@ -167,6 +167,7 @@ def run_live(robot: Robot, args: Any) -> int:
         set_fifo_priority(priority)
     if locked:
         lock_memory()
+    io_priority = raise_zmq_io_threads()  # before the first socket (chrt -f too)
     loop = build_loop(robot, args.listen, args.format, args.rig, args.profile, args.algorithm,
                       args.rate, args.method, args.feedback, args.allow_remote,
                       args.allow_source, drive=getattr(args, "drive", None))
@@ -241,7 +242,8 @@ def run_live(robot: Robot, args: Any) -> int:
     summary["listen"] = args.listen
     summary["rig"] = args.rig
     summary["final_mode"] = loop.supervisor.mode.value
-    summary["realtime"] = {"fifo_priority": priority, "memory_locked": locked}
+    summary["realtime"] = {"fifo_priority": priority, "memory_locked": locked,
+                           "zmq_io_priority": io_priority}
     if hasattr(loop.listener, "stats"):
         summary["listener"] = loop.listener.stats.as_dict()
         summary["superseded"] += summary["listener"]["superseded"]

@@ -11,6 +11,9 @@ What a rig PC does for a 1 kHz control loop (as LinuxCNC or ros2_control advise)
   or will map stays in RAM, so no tick waits for a page fault (swap-in, or the first touch
   of a freshly mapped page). No stdlib call exists for it; it is libc's, through ctypes.
 
+* :func:`raise_zmq_io_threads`: under SCHED_FIFO (``--rt-priority`` or ``chrt -f``),
+  ZeroMQ's I/O threads one priority above the loop (below).
+
 Both need root, CAP_SYS_NICE / CAP_IPC_LOCK, or the matching ``ulimit -r`` / ``ulimit -l``;
 a refusal raises :class:`RealtimeError` naming what is missing. Linux only.
 """
@@ -72,3 +75,42 @@ def lock_memory() -> None:
         errno = ctypes.get_errno()
         raise RealtimeError(f"--lock-memory: mlockall failed ({os.strerror(errno)}); run as "
                             "root, with CAP_IPC_LOCK, or raise 'ulimit -l'")
+
+
+ZMQ_IO_BOOST = 1
+"""SCHED_FIFO priorities ZeroMQ's I/O threads run above the loop (:func:`raise_zmq_io_threads`)."""
+
+
+def raise_zmq_io_threads(boost: int = ZMQ_IO_BOOST) -> int | None:
+    """Make the I/O threads of ``zmq.Context.instance()`` run under SCHED_FIFO ``boost``
+    priorities above this thread, when it runs under SCHED_FIFO (``set_fifo_priority``
+    or ``chrt -f``); returns their priority, or None (normal scheduling, already at 99,
+    or not permitted: they inherit the process's). Call it before the context's first
+    socket: its I/O thread starts with it and reads the options then.
+
+    Why: the rig's send hands the message to the I/O thread. At the loop's own priority
+    an I/O thread woken on the loop's CPU waits until the loop has built the tick's
+    objects (~50 us) before it writes the message to the rig. One priority above, it runs
+    at once. ``cablesim bench --rt-priority 20`` (1 kHz UDP, wake mode, 8 pairs): p50
+    140-148 us in 8 of 8 runs against 142-159 us (6 of 16 runs over 150) without.
+
+    libzmq aborts the process when an I/O thread cannot take the priority it was given,
+    so the priority is tried on this thread first, then put back.
+    """
+    if not hasattr(os, "sched_getscheduler") or os.sched_getscheduler(0) != os.SCHED_FIFO:
+        return None
+    own = os.sched_getparam(0).sched_priority
+    io = min(own + boost, PRIORITY_RANGE[1])
+    if io <= own:
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(io))
+    except OSError:
+        return None
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(own))
+    import zmq
+
+    ctx = zmq.Context.instance()
+    ctx.set(zmq.THREAD_SCHED_POLICY, os.SCHED_FIFO)
+    ctx.set(zmq.THREAD_PRIORITY, io)
+    return io

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import subprocess
@@ -10,7 +11,7 @@ import sys
 
 import pytest
 
-from bridge.realtime import RealtimeError, lock_memory, set_fifo_priority
+from bridge.realtime import RealtimeError, lock_memory, raise_zmq_io_threads, set_fifo_priority
 
 ROOT = os.geteuid() == 0 if hasattr(os, "geteuid") else False
 
@@ -57,7 +58,8 @@ def test_live_reports_its_realtime_settings() -> None:
         capture_output=True, text=True, timeout=120, env={**os.environ, "PYTHONPATH": os.getcwd()})
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert summary["realtime"] == {"fifo_priority": 5, "memory_locked": True}
+    assert summary["realtime"] == {"fifo_priority": 5, "memory_locked": True,
+                                   "zmq_io_priority": 6}
     assert summary["ticks"] >= 200
 
 
@@ -66,3 +68,36 @@ def test_refusal_is_an_oserror_with_the_reason() -> None:
     if not ROOT:
         with pytest.raises(RealtimeError, match="root"):
             lock_memory()
+
+
+def test_zmq_io_threads_run_one_priority_above_a_fifo_loop() -> None:
+    """Under SCHED_FIFO 7 the context's I/O thread, started by the first socket, runs
+    under SCHED_FIFO 8 (read back from /proc); at 99 there is nothing above, and under
+    normal scheduling nothing changes (None)."""
+    assert raise_zmq_io_threads() is None  # this test process: normal scheduling
+    if not ROOT:
+        pytest.skip("needs SCHED_FIFO (CI runs as root)")
+    child = _in_child(
+        "import os, zmq\n"
+        "from bridge.realtime import raise_zmq_io_threads, set_fifo_priority\n"
+        "set_fifo_priority(7)\n"
+        "io = raise_zmq_io_threads()\n"
+        "sock = zmq.Context.instance().socket(zmq.PUB)\n"
+        "sock.bind('tcp://127.0.0.1:*')\n"
+        "seen = []\n"
+        "for tid in os.listdir('/proc/self/task'):\n"
+        "    name = open(f'/proc/self/task/{tid}/comm').read().strip()\n"
+        "    fields = open(f'/proc/self/task/{tid}/stat').read().rsplit(')', 1)[1].split()\n"
+        "    seen.append((name, int(fields[37]), int(fields[38])))\n"  # rt_priority, policy
+        "print(io, os.sched_getparam(0).sched_priority, seen)\n"
+        "sock.close(0)\n"
+        "set_fifo_priority(99)\n"
+        "print(raise_zmq_io_threads())\n")
+    assert child.returncode == 0, child.stderr
+    first, second = child.stdout.strip().splitlines()
+    io, own, seen = first.split(" ", 2)
+    assert (io, own) == ("8", "7")  # the loop's own priority is put back
+    threads = ast.literal_eval(seen)
+    io_threads = [t for t in threads if t[0].startswith("ZMQbg/IO")]
+    assert io_threads and all(t[1:] == (8, 1) for t in io_threads), threads  # SCHED_FIFO 8
+    assert second == "None"
