@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -107,29 +109,47 @@ def test_estop_parks_then_stops() -> None:
     assert sup.events[-2].reason == "SIGINT"
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from(["live", "gap", "pause", "jump", "estop"]),
-                          st.floats(0.01, 1.5)), min_size=1, max_size=8))
-def test_gain_stays_in_unit_interval_and_continuous(script) -> None:
-    sup = Supervisor()
-    t, seq, x, prev = 0.0, 0, 0.0, 0.0
+def script_ticks(script: list[tuple[str, float]]
+                 ) -> Iterator[tuple[str, float, VehicleState | None]]:
+    """("estop", t, None) and ("tick", t, state) of a script of (action, seconds) at
+    1 kHz: 60 Hz packets driving at 20 m/s, none in a "gap", flagged paused in a
+    "pause", 1 km apart in a "jump", the heading turned 2 rad a packet in a "spin"; an
+    "estop" asks for the e-stop at its start."""
+    t, seq, x, yaw = 0.0, 0, 0.0, 0.0
     state = None
     for action, seconds in script:
         if action == "estop":
-            sup.estop(t)
+            yield "estop", t, None
         for _ in range(int(seconds / DT)):
             t += DT
             if action != "gap" and int(t * 60) != int((t - DT) * 60):
                 seq += 1
                 x += 20.0 / 60
-                if action == "jump":
-                    x += 1000.0
-                state = packet(t, seq, position=(x, 0.0, 0.0), paused=(action == "pause"))
-            g = sup.update(t, state)
-            assert 0.0 <= g <= 1.0
-            # the steepest ramp is the teleport fade (1 s): slope <= 1.875 per second
-            assert abs(g - prev) <= 1.875 * DT / 1.0 + 1e-9
-            prev = g
+                x += 1000.0 if action == "jump" else 0.0
+                yaw += 2.0 if action == "spin" else 0.0
+                state = VehicleState(
+                    t_recv=t, seq=seq, specific_force=np.array([0.0, 0.0, 9.81]),
+                    angular_velocity=np.zeros(3), position=np.array([x, 0.0, 0.0]),
+                    velocity=np.array([20.0, 0.0, 0.0]), rpy=np.array([0.0, 0.0, yaw]),
+                    extra={"paused": action == "pause"})
+            yield "tick", t, state
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["live", "gap", "pause", "jump", "estop"]),
+                          st.floats(0.01, 1.5)), min_size=1, max_size=8))
+def test_gain_stays_in_unit_interval_and_continuous(script) -> None:
+    sup = Supervisor()
+    prev = 0.0
+    for kind, t, state in script_ticks(script):
+        if kind == "estop":
+            sup.estop(t)
+            continue
+        g = sup.update(t, state)
+        assert 0.0 <= g <= 1.0
+        # the steepest ramp is the teleport fade (1 s): slope <= 1.875 per second
+        assert abs(g - prev) <= 1.875 * DT / 1.0 + 1e-9
+        prev = g
     assert all(e.previous != e.mode or e.reason for e in sup.events)
 
 
@@ -223,33 +243,20 @@ def test_begin_then_settle_is_update(script, cfg: SupervisorConfig) -> None:
     pauses, position and orientation jumps, signal losses and e-stops, with the default
     ramps, very short ones, and zero-length fades (which begin() does not defer)."""
     whole, split = Supervisor(cfg), Supervisor(cfg)
-    t, seq, x, yaw = 0.0, 0, 0.0, 0.0
-    state = None
     deferred = 0
-    for action, seconds in script:
-        if action == "estop":
+    for kind, t, state in script_ticks(script):
+        if kind == "estop":
             whole.estop(t)
             split.estop(t)
-        for _ in range(int(seconds / DT)):
-            t += DT
-            if action != "gap" and int(t * 60) != int((t - DT) * 60):
-                seq += 1
-                x += 20.0 / 60
-                x += 1000.0 if action == "jump" else 0.0
-                yaw += 2.0 if action == "spin" else 0.0
-                state = VehicleState(
-                    t_recv=t, seq=seq, specific_force=np.array([0.0, 0.0, 9.81]),
-                    angular_velocity=np.zeros(3), position=np.array([x, 0.0, 0.0]),
-                    velocity=np.array([20.0, 0.0, 0.0]), rpy=np.array([0.0, 0.0, yaw]),
-                    extra={"paused": action == "pause"})
-            gain = whole.update(t, state)
-            reset = whole.take_reset()
-            split_gain = split.begin(t, state)
-            deferred += split._unsettled is not None
-            split_reset = split.take_reset()
-            split.settle()
-            assert split_gain == gain and split_reset == reset, (t, action)
-            assert split.mode is whole.mode
+            continue
+        gain = whole.update(t, state)
+        reset = whole.take_reset()
+        split_gain = split.begin(t, state)
+        deferred += split._unsettled is not None
+        split_reset = split.take_reset()
+        split.settle()
+        assert split_gain == gain and split_reset == reset, t
+        assert split.mode is whole.mode
     assert split.events == whole.events
     if cfg.teleport_fade_s == 0.0:
         assert deferred == 0  # a zero-length fade: begin() does it all
