@@ -41,6 +41,8 @@ _CABLE_KEYS = {
     "drum_radius",
     "groove_pitch",
     "gear_ratio",
+    "max_speed",
+    "max_acceleration",
 }
 _TOP_KEYS = {"name", "dof", "gravity", "platform", "tension", "cable_defaults", "cable",
              "workspace", "home", "notes"}
@@ -107,6 +109,10 @@ class Robot:
     notes: str = ""
     size: FloatArray | None = None  # (3,) cabin envelope L x W x H, m, for drawing
     wrench_rows: tuple[int, ...] = field(default=(0, 1, 2, 3, 4, 5))
+    # the rig's per-cable rate limits (the setpoint stream's contract, DESIGN.md): m/s and
+    # m/s^2 of the commanded lengths; inf = not declared (no limit)
+    cable_max_speed: FloatArray = field(default_factory=lambda: np.zeros(0))
+    cable_max_acceleration: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def n_cables(self) -> int:
@@ -119,6 +125,10 @@ class Robot:
         return self.n_cables - self.dof
 
     def __post_init__(self) -> None:
+        m = int(self.anchors.shape[0])
+        for name in ("cable_max_speed", "cable_max_acceleration"):
+            if np.shape(getattr(self, name)) != (m,):  # not given: no limit
+                object.__setattr__(self, name, np.full(m, math.inf))
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, np.ndarray):
@@ -296,6 +306,13 @@ def parse(data: dict[str, Any], source: str = "<robot>") -> Robot:
             v.nonnegative(merged, "groove_pitch", f"{where}.groove_pitch", 0.005))
         cols["gear_ratio"].append(
             v.positive(merged, "gear_ratio", f"{where}.gear_ratio", default=1.0))
+        for rate, unit in (("max_speed", "m/s"), ("max_acceleration", "m/s^2")):
+            key = f"{where}.{rate}" if rate in raw else f"cable_defaults.{rate}"
+            value = v.number(merged, rate, key, default=math.inf, allow_inf=True)
+            if not value > 0.0:
+                v.fail(key, f"must be > 0 {unit} (the rig's cable {rate.replace('_', ' ')})"
+                       f", got {value}")
+            cols[rate].append(value)
 
     anchors = np.array(cols["anchor"])
     attachments = np.array(cols["attachment"])
@@ -378,6 +395,8 @@ def parse(data: dict[str, Any], source: str = "<robot>") -> Robot:
         notes=notes,
         size=size,
         wrench_rows=(0, 1, 2, 3, 4, 5) if dof == 6 else (0, 1, 5),
+        cable_max_speed=np.array(cols["max_speed"]),
+        cable_max_acceleration=np.array(cols["max_acceleration"]),
     )
 
 
