@@ -46,6 +46,8 @@ from numpy.typing import NDArray
 from cdpr.jit import kernel
 from cdpr.libc import monotonic_ns
 from cdpr.setpoint import CableSetpoint, SetpointGenerator, setpoint_kernel
+from cdpr.shaper import NAME as SHAPER_NAME
+from cdpr.shaper import CableShaper, shape_kernel
 from washout.classical import ClassicalWashout, classical_step
 from washout.cueing import TARGET_SIZE
 from washout.limiter import _SAME, _tick, substeps
@@ -57,6 +59,8 @@ FloatArray = NDArray[np.float64]
 
 SENT = 1 << 32
 """Bit of :func:`tick_kernel`'s answer: the message rows hold the tick's setpoint."""
+SHAPED = 1 << 33
+"""Bit of :func:`tick_kernel`'s answer: the cable shaper changed the message rows."""
 N_STAMPS = 5
 """Clock reads of one :func:`tick_kernel` call: start, after the sanitizer, after the
 cueing and blend, after the limiter, after the setpoint (ns)."""
@@ -67,10 +71,11 @@ def tick_kernel(sf: FloatArray, w: FloatArray, rpy: FloatArray, vel: FloatArray,
                 pos: FloatArray, present: int, run_sanitizer: bool, is_new: bool, s: float,
                 san_out: FloatArray, m_deriv: FloatArray, m_lin: FloatArray, dt: float,
                 cue_out: FloatArray, gain: float, n_sub: int, h: float, message: FloatArray,
-                san_mem: FloatArray, san_params: FloatArray, cue_state: FloatArray,
-                home: FloatArray, blend_out: FloatArray, P: FloatArray, S: FloatArray,
-                G: FloatArray, W: FloatArray, lim_out: FloatArray, rows: FloatArray,
-                constants: FloatArray, stamps: NDArray[np.int64]) -> int:
+                shape: bool, h_shape: float, san_mem: FloatArray, san_params: FloatArray,
+                cue_state: FloatArray, home: FloatArray, blend_out: FloatArray, P: FloatArray,
+                S: FloatArray, G: FloatArray, W: FloatArray, lim_out: FloatArray, rows: FloatArray,
+                constants: FloatArray, shaper_state: FloatArray, shaper_params: FloatArray,
+                stamps: NDArray[np.int64]) -> int:
     """One tick of the washout and the setpoint, the stages' kernels in order.
 
     1. ``run_sanitizer``: :func:`~washout.sanitize._sanitize_kernel` of the plan's inputs
@@ -84,13 +89,15 @@ def tick_kernel(sf: FloatArray, w: FloatArray, rpy: FloatArray, vel: FloatArray,
        (status 1, ``_SAME``): :func:`~cdpr.setpoint.setpoint_kernel` of the gate's
        ``rows`` (11, m) and the target's twist into ``message`` (4, m): compensated
        lengths l0 (m), rates (m/s), tensions (N), motor angles (rad), the rig message's
-       rows.
+       rows; then, with ``shape``, :func:`~cdpr.shaper.shape_kernel` of those rows
+       (the final per-cable shaper, step ``h_shape`` s, the last stage before the rig).
 
     ``stamps`` (5, int64) gets CLOCK_MONOTONIC (ns) at the start and after steps 1, 3, 4
     and 5. The arguments from ``san_mem`` on are the same arrays every tick
     (:class:`CompiledTick` passes them as one tuple). Returns the limiter's code (bits
     0-19: flags and gate status + 2), the cueing's limit bits << 20, the sanitizer's
-    acted bits << 28, and :data:`SENT` when step 5 ran.
+    acted bits << 28, :data:`SENT` when step 5 ran and :data:`SHAPED` when the shaper
+    changed the rows.
     """
     stamps[0] = monotonic_ns()
     acted = 0
@@ -119,6 +126,9 @@ def tick_kernel(sf: FloatArray, w: FloatArray, rpy: FloatArray, vel: FloatArray,
             message[3, i] = message[2, i]
             message[2, i] = rows[10, i]
         answer |= SENT
+        if shape and shape_kernel(message[0], message[1], message[3], shaper_state,
+                                  shaper_params, h_shape) > 0:
+            answer |= SHAPED
     stamps[4] = monotonic_ns()
     return answer
 
@@ -137,7 +147,8 @@ class CompiledTick:
         Seconds of the last kernel call's setpoint part (step 5).
     """
 
-    def __init__(self, washout: Washout, setpoints: SetpointGenerator) -> None:
+    def __init__(self, washout: Washout, setpoints: SetpointGenerator,
+                 shaper: CableShaper | None = None) -> None:
         cueing, arrays = washout.cueing, washout.limiter.tick_arrays
         if not isinstance(cueing, ClassicalWashout) or arrays is None:
             raise ValueError("the compiled tick needs the classical cueing and the "
@@ -153,9 +164,16 @@ class CompiledTick:
                              f"the limiter's gate for {m}")
         self._message = np.zeros((4, m))
         self._stamps = np.zeros(N_STAMPS, dtype=np.int64)
+        self.shaper = shaper
+        if shaper is not None and shaper.params.shape[1] != m:
+            raise ValueError(f"the shaper is for {shaper.params.shape[1]} cables, the "
+                             f"limiter's gate for {m}")
+        sh_state, sh_params = (np.zeros(2 * m + 1), np.zeros((4, m))) if shaper is None \
+            else shaper.kernel_arrays
         # tick_kernel's arguments that are the same arrays every tick (its last ones)
         self._static = (*washout.sanitizer.kernel_arrays, cueing.state, washout.home,
-                        np.empty(22), *arrays, setpoints.constants, self._stamps)
+                        np.empty(22), *arrays, setpoints.constants, sh_state, sh_params,
+                        self._stamps)
         self._pending: tuple[Any, ...] | None = None
         # the next tick's output arrays (its objects' fields are views of them, so each
         # tick has its own), made after the send: an allocation before it cost ~1-2 us
@@ -165,10 +183,12 @@ class CompiledTick:
         self._warm_up()
 
     @classmethod
-    def of(cls, washout: Washout, setpoints: SetpointGenerator) -> CompiledTick | None:
-        """The compiled tick of this pipeline, or None where it does not apply."""
+    def of(cls, washout: Washout, setpoints: SetpointGenerator,
+           shaper: CableShaper | None = None) -> CompiledTick | None:
+        """The compiled tick of this pipeline (with the final cable ``shaper``, if any),
+        or None where it does not apply."""
         try:
-            return cls(washout, setpoints)
+            return cls(washout, setpoints, shaper)
         except (ValueError, AttributeError):
             return None
 
@@ -180,7 +200,7 @@ class CompiledTick:
         m_deriv, m_lin = cueing.step_matrices(1e-3)
         tick_kernel(x, x, x, x, x, 0, True, False, 1.0, np.zeros(_OUT_SIZE), m_deriv, m_lin,
                     1e-3, np.empty(TARGET_SIZE), 0.5, 1, 1e-3, np.empty_like(self._message),
-                    *copies)
+                    True, 1e-3, *copies)
         if getattr(tick_kernel, "signatures", None):
             # a tick never compiles: other array kinds (float32, read-only, strided
             # samples) raise TypeError, and step() runs the sanitizer the Python way
@@ -209,6 +229,7 @@ class CompiledTick:
         dt_cue = max(dt, 0.0)
         if not cueing.steps_in_kernel(dt_cue):
             return None
+        washout.last_dt = dt
         c0 = perf_counter()
         washout.clock_to(t)
         san = washout.sanitizer
@@ -236,18 +257,19 @@ class CompiledTick:
             message = self._message
         if type(gain) is not float:
             gain = float(gain)
+        shape = self.shaper is not None
         c1 = perf_counter()
         try:
             code = tick_kernel(*vectors, step_args[3], run_sanitizer, step_args[0],
                                step_args[1], san_out, m_deriv, m_lin, dt_cue, cue_out, gain,
-                               n_sub, h, message, *self._static)
+                               n_sub, h, message, shape, dt_f, *self._static)
         except TypeError:  # sample arrays the kernel was not built for: the Python way
             if step is None or not run_sanitizer:
                 raise  # not the sample's: a caller's message rows of another kind
             san.run(step, san_out)
             run_sanitizer = False
             code = tick_kernel(*(san_out,) * 5, 0, False, False, 1.0, san_out, m_deriv,
-                               m_lin, dt_cue, cue_out, gain, n_sub, h, message,
+                               m_lin, dt_cue, cue_out, gain, n_sub, h, message, shape, dt_f,
                                *self._static)
         if run_sanitizer and step is not None:
             san.took(step, code >> 28 & 15)
@@ -256,7 +278,10 @@ class CompiledTick:
         if code & SENT:
             return True
         target = self._finish_washout()
-        return target, self.setpoints.compute_gated(target, washout.limiter)
+        setpoint = self.setpoints.compute_gated(target, washout.limiter)
+        if self.shaper is not None:
+            target = shape_setpoint(self.shaper, target, setpoint, dt_f)
+        return target, setpoint
 
     def t_target(self) -> float:
         """The time of the pending tick's target (the message's stamp), s."""
@@ -269,7 +294,11 @@ class CompiledTick:
         its arrays by each stage's own finishing method; the setpoint's arrays are a copy
         of the message rows."""
         message = self._pending[9]  # type: ignore[index]
+        shaped = self._pending[4] & SHAPED  # type: ignore[index]
         target = self._finish_washout()
+        if shaped:
+            self.shaper.actions += 1  # type: ignore[union-attr]
+            target = with_acted(target, (SHAPER_NAME,))
         rows = message.copy()
         return target, self.setpoints.setpoint_from_rows(target.t, rows)
 
@@ -299,3 +328,21 @@ class CompiledTick:
         washout.last_stage_s = (plan_s + (s1 - s0) * 1e-9, (s2 - s1) * 1e-9,
                                 tick_s + rare_s - kin - ten, kin, ten)
         return target
+
+
+def shape_setpoint(shaper: CableShaper, target: PlatformTarget, setpoint: CableSetpoint,
+                   h: float) -> PlatformTarget:
+    """The object path's final stage: ``setpoint``'s lengths, velocities and motor angles
+    shaped in place by ``shaper`` (step ``h`` s; :func:`cdpr.shaper.shape_kernel`, as the
+    compiled tick runs it) before anything else sees them; returns ``target``, with
+    ``"cable-rate"`` in its ``limited`` when the shaper acted."""
+    rows = (setpoint.lengths, setpoint.velocities, setpoint.motor_angles)
+    if not all(r.flags.writeable and r.flags.c_contiguous and r.dtype == np.float64
+               for r in rows):
+        rows = tuple(np.array(r, dtype=np.float64) for r in rows)
+        object.__setattr__(setpoint, "lengths", rows[0])
+        object.__setattr__(setpoint, "velocities", rows[1])
+        object.__setattr__(setpoint, "motor_angles", rows[2])
+    if shaper.apply(*rows, h):
+        return with_acted(target, (SHAPER_NAME,))
+    return target

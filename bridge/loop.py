@@ -86,10 +86,12 @@ from typing import Any, Protocol
 import numpy as np
 
 from bridge.decoders.base import DecodeError, Decoder
-from bridge.fastpath import CompiledTick
+from bridge.fastpath import CompiledTick, shape_setpoint
 from bridge.rigs.base import RigDriver, RigState
 from bridge.supervisor import Event, Supervisor
 from cdpr.setpoint import CableSetpoint, SetpointGenerator
+from cdpr.shaper import CableShaper
+from washout.limiter import substeps
 from washout.messages import PlatformTarget, VehicleState
 from washout.pipeline import Washout
 
@@ -405,6 +407,10 @@ class RealTimeLoop:
         self.supervisor = supervisor
         self.recorder = recorder or NullRecorder()
         self.period = 1.0 / rate_hz
+        # the stream's contract (module docstring): one tick is at most one period of
+        # motion, and the last stage before the rig keeps the cables' rate limits
+        washout.max_step = self.period
+        self.shaper = CableShaper(washout.robot, self.period)
         self.spin_s = spin_s
         self.clock = clock
         self.stats = LoopStats()
@@ -522,9 +528,12 @@ class RealTimeLoop:
         answer = None if compiled is None else compiled.step(state, t_w, gain, self._message)
         built = True  # the tick's objects exist before the send
         if answer is None:  # the object path
-            target = self.washout.step(state, t_w, gain)
+            washout = self.washout
+            target = washout.step(state, t_w, gain)
             c2 = clock()
-            setpoint = self.setpoints.compute_gated(target, self.washout.limiter)
+            setpoint = self.setpoints.compute_gated(target, washout.limiter)
+            target = shape_setpoint(self.shaper, target, setpoint,
+                                    substeps(washout.last_dt)[0])
             c3 = clock()
             self._send(setpoint, target)
         elif answer is True:  # the message rows hold the setpoint
@@ -585,7 +594,8 @@ class RealTimeLoop:
         """Run the ticks with the compiled tick (:mod:`bridge.fastpath`, the default where
         the pipeline allows it) or, ``on=False``, with the stages' objects alone (to
         compare). Returns whether the compiled tick is in use."""
-        self.compiled = CompiledTick.of(self.washout, self.setpoints) if on else None
+        self.compiled = CompiledTick.of(self.washout, self.setpoints, self.shaper) if on \
+            else None
         self._message = None
         self._send_message = None
         if self.compiled is not None:

@@ -37,6 +37,7 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     from bridge.fastpath import CompiledTick
     from bridge.synthetic import synthetic_drive
     from cdpr.setpoint import SetpointGenerator
+    from cdpr.shaper import CableShaper
     from washout.pipeline import Washout
 
     for name in ("vrms8", "planar4"):
@@ -47,7 +48,8 @@ def pytest_sessionstart(session: pytest.Session) -> None:
         for i, state in enumerate(synthetic_drive(0.1)):
             target = washout.step(state, 1e-3 * (i + 1), 0.5 if i < 2 else 1.0)
             setpoints.compute_gated(target, washout.limiter)
-        CompiledTick.of(washout, setpoints)  # the loop's compiled tick (where it applies)
+        # the loop's compiled tick (where it applies) with its final cable shaper
+        CompiledTick.of(washout, setpoints, CableShaper(robot, 1e-3))
 
 
 def shared_data(name: str) -> Path:

@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bridge.decoders.native import NativeDecoder, encode_native
-from bridge.fastpath import CompiledTick
+from bridge.fastpath import CompiledTick, shape_setpoint
 from bridge.listeners import open_listener
 from bridge.loop import RealTimeLoop
 from bridge.rigs.zmq_pub import ZmqPubRig, unpack_setpoint_stamped
@@ -27,6 +27,8 @@ from bridge.supervisor import Supervisor
 from bridge.synthetic import synthetic_drive
 from cdpr.robot import ROBOTS_DIR, Robot, load, parse
 from cdpr.setpoint import CableSetpoint, SetpointGenerator
+from cdpr.shaper import CableShaper
+from washout.limiter import substeps
 from washout.messages import PlatformTarget, VehicleState
 from washout.pipeline import Washout
 
@@ -42,7 +44,9 @@ class Pair:
     def __init__(self, robot: Robot = ROBOT) -> None:
         self.obj = (Washout(robot), SetpointGenerator(robot))
         self.washout, self.setpoints = Washout(robot), SetpointGenerator(robot)
-        fast = CompiledTick.of(self.washout, self.setpoints)
+        # the final cable shaper on both paths (the loop's last stage before the rig)
+        self.shapers = (CableShaper(robot, 1e-3), CableShaper(robot, 1e-3))
+        fast = CompiledTick.of(self.washout, self.setpoints, self.shapers[1])
         assert fast is not None
         self.fast = fast
         self.answers: Counter[str] = Counter()
@@ -51,12 +55,17 @@ class Pair:
              ) -> tuple[tuple[PlatformTarget, CableSetpoint], ...]:
         washout, setpoints = self.obj
         target = washout.step(state, t, gain)
-        expected = (target, setpoints.compute_gated(target, washout.limiter))
+        sp = setpoints.compute_gated(target, washout.limiter)
+        target = shape_setpoint(self.shapers[0], target, sp, substeps(washout.last_dt)[0])
+        expected = (target, sp)
         answer = self.fast.step(state, t, gain)
         if answer is None:
             self.answers["object"] += 1
             target = self.washout.step(state, t, gain)
-            got = (target, self.setpoints.compute_gated(target, self.washout.limiter))
+            sp = self.setpoints.compute_gated(target, self.washout.limiter)
+            target = shape_setpoint(self.shapers[1], target, sp,
+                                    substeps(self.washout.last_dt)[0])
+            got = (target, sp)
         elif answer is True:
             self.answers["compiled"] += 1
             stamp, message = self.fast.t_target(), self.fast.message.copy()
@@ -100,6 +109,8 @@ def assert_same_state(pair: Pair) -> None:
     assert np.array_equal(a.sanitizer._mem, b.sanitizer._mem, equal_nan=True)
     assert np.array_equal(a.cueing.state, b.cueing.state, equal_nan=True)
     assert a.cueing.t == b.cueing.t
+    assert np.array_equal(pair.shapers[0].state, pair.shapers[1].state)
+    assert pair.shapers[0].actions == pair.shapers[1].actions
 
 
 def test_a_drive_gives_the_object_paths_targets_and_setpoints_tick_for_tick() -> None:

@@ -98,8 +98,9 @@ def test_fixed_rate_loop_steps_the_washout_on_its_schedule(vrms8: Robot) -> None
     finally:
         loop.listener.close()
     steps = np.diff(rec.t) / loop.period
-    # whole periods (1 after a punctual tick, more after a skip-ahead), to float precision
-    assert np.all(np.abs(steps - np.round(steps)) < 1e-6) and np.all(np.round(steps) >= 1)
+    # one period per tick, to float precision, also after a skip-ahead: setpoint k is for
+    # t0 + k period (DESIGN.md "The setpoint stream")
+    assert np.all(np.abs(steps - 1.0) < 1e-6), steps
     # while the tick times themselves are the measured ones (jittery, not whole periods)
     measured = np.diff(rec.ticks) / loop.period
     assert np.any(np.abs(measured - np.round(measured)) > 1e-6)
@@ -148,8 +149,11 @@ def test_wake_on_input_ticks_on_packets_on_a_dt_grid(vrms8: Robot) -> None:
     q = loop.dt_quantum_s
     steps = np.diff(rec.t) / q
     assert q == 5e-5 and np.all(np.abs(steps - np.round(steps)) < 1e-3), steps
-    # and differs from the measured tick interval by at most one grid step
-    assert np.all(np.abs(np.diff(rec.t) - np.diff(rec.ticks)) <= q + 1e-9)
+    # and is the measured tick interval to one grid step, never more than one period (a
+    # late tick or a stall is one step of the stream, DESIGN.md "The setpoint stream")
+    expected = np.minimum(np.diff(rec.ticks), loop.period)
+    assert np.all(np.abs(np.diff(rec.t) - expected) <= q + 1e-9)
+    assert np.all(np.diff(rec.t) <= loop.period + 1e-9)
     assert set(s["stages_us"]) >= {"decode", "washout", "setpoint", "publish", "record"}
     assert set(s["stages_us"]) <= set(DETAIL_STAGES)
     for v in s["stages_us"].values():

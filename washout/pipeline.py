@@ -102,6 +102,11 @@ class Washout:
         if getattr(blend_kernel, "signatures", None):
             blend_kernel.disable_compile()  # a tick never compiles: other kinds TypeError
         self._t: float | None = None
+        self.last_dt = DT_NOMINAL  # the step of the last step(), s (before the limiter clamps)
+        self.max_step = math.inf
+        """Longest step (s) the cueing and limiter integrate per :meth:`step`: the loop
+        sets its nominal period, so that a late tick or a stall is one step on the
+        setpoint grid, never a bigger one (DESIGN.md "The setpoint stream")."""
         self.last_stage_s: tuple[float, ...] = (0.0,) * len(self.STAGE_NAMES)
 
     def prepare(self, *dts: float) -> None:
@@ -137,7 +142,7 @@ class Washout:
         its rates scaled alike.
         """
         c0 = perf_counter()
-        dt = self.dt_to(t)
+        dt = self.last_dt = self.dt_to(t)
         self.clock_to(t)
         clean, acted = self.sanitizer.clean(state, t)
         c1 = perf_counter()
@@ -154,9 +159,12 @@ class Washout:
         return target
 
     def dt_to(self, t: float) -> float:
-        """The step (s) from the last :meth:`step` to monotonic time ``t``:
-        :data:`DT_NOMINAL` for the first step or a non-finite ``t``."""
-        return DT_NOMINAL if self._t is None or not math.isfinite(t) else t - self._t
+        """The step (s) from the last :meth:`step` to monotonic time ``t``, at most
+        :attr:`max_step`: :data:`DT_NOMINAL` for the first step or a non-finite ``t``."""
+        if self._t is None or not math.isfinite(t):
+            return min(DT_NOMINAL, self.max_step)
+        dt = t - self._t
+        return dt if dt <= self.max_step else self.max_step
 
     def clock_to(self, t: float) -> None:
         """Move the washout's clock to ``t`` (s; a non-finite ``t`` leaves it), as
