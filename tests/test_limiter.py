@@ -223,7 +223,9 @@ def wide_robot() -> Robot:
 
 
 def test_feasibility_gate_backs_off(wide_robot: Robot) -> None:
-    lim = SafetyLimiter(wide_robot)
+    # the box's own motion limits: scaled to the cables over this huge box, the platform
+    # would take longer than the test's 2.5 s to reach the gate's boundary
+    lim = SafetyLimiter(wide_robot, cable_limits=False)
     tgt = target([2.4, 2.4, 2.8, 0.0, 0.0, 0.0])
     names: set[str] = set()
     n_gate = 0

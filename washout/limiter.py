@@ -68,6 +68,7 @@ from cdpr.gate import Gate, gate, motion
 from cdpr.jit import kernel
 from cdpr.kinematics import CableGeometry
 from cdpr.robot import Robot
+from cdpr.shaper import cable_rate_bounds
 from cdpr.tension import TensionSolution
 from washout.cueing import new_target
 from washout.messages import PlatformTarget
@@ -594,6 +595,37 @@ def substeps(dt: object) -> tuple[float, int, float, int]:
 # --------------------------------------------------------------------------- the limiter
 
 
+CABLE_MARGIN = 0.95
+"""The limiter plans to this fraction of the cable rate limits (the bounds of
+:func:`cdpr.shaper.cable_rate_bounds` hold on a grid of the box; the compensated lengths
+also change with the tensions, a few mm/s)."""
+
+
+def cable_rate_scale(robot: Robot, v_max: FloatArray, a_max: FloatArray,
+                     margin: float = CABLE_MARGIN) -> tuple[float, float]:
+    """Factors (velocity, acceleration) in (0, 1] for the per-axis limits ``v_max``,
+    ``a_max`` (6 each) such that no platform motion within the scaled limits asks any
+    cable for more than ``margin`` of its ``max_speed`` / ``max_acceleration``
+    (:func:`cdpr.shaper.cable_rate_bounds`, all six axes at their limits at once: a
+    guarantee, not a typical case).
+
+    Velocity first: ``f_v = min_i margin v_max,i / speed_i`` (the speed bound is linear in
+    the rates). Then acceleration: the bound is ``f_a lin_i + quad_i`` (the accelerations'
+    part is linear, the velocity terms stay), so ``f_a = min_i (margin a_max,i - quad_i) /
+    lin_i``, at least 0.05."""
+    speed_cap, accel_cap = robot.cable_max_speed, robot.cable_max_acceleration
+    if not (np.all(np.isinf(speed_cap)) and np.all(np.isinf(accel_cap))):
+        speed, _ = cable_rate_bounds(robot, v_max, a_max)
+        f_v = float(min(1.0, np.min(margin * speed_cap / np.maximum(speed, 1e-12))))
+        v = v_max * f_v
+        _, quad = cable_rate_bounds(robot, v, np.zeros(6))
+        _, total = cable_rate_bounds(robot, v, a_max)
+        lin = np.maximum(total - quad, 1e-12)
+        f_a = float(min(1.0, max(0.05, np.min((margin * accel_cap - quad) / lin))))
+        return f_v, f_a
+    return 1.0, 1.0
+
+
 def neutral_target(robot: Robot, t: float) -> PlatformTarget:
     """The robot's home pose with zero rates at time ``t`` (s)."""
     return PlatformTarget.from_pose(t, robot.home_pose)
@@ -627,6 +659,11 @@ class SafetyLimiter:
     tension_margin : float
         The gate checks with the tension bounds shrunk by this much, N, so that its
         certificate (a residual within 1e-6 ||w||) holds with exact arithmetic too.
+    cable_limits : bool
+        Plan within the robot's cable rate limits (``max_speed``, ``max_acceleration``):
+        the per-axis velocity and acceleration limits are scaled by
+        :func:`cable_rate_scale` (:attr:`cable_scale`), so that the setpoint stream keeps
+        them without the final shaper (:mod:`cdpr.shaper`) acting.
 
     Attributes
     ----------
@@ -651,7 +688,8 @@ class SafetyLimiter:
     def __init__(self, robot: Robot, *, feasibility_method: str = "qp",
                  bisection_steps: int = 8, soft_margin: float = 0.1,
                  angular_jerk: float | None = None, bandwidth: float = 30.0,
-                 brake_fraction: float = 0.5, tension_margin: float = 1.0) -> None:
+                 brake_fraction: float = 0.5, tension_margin: float = 1.0,
+                 cable_limits: bool = True) -> None:
         if not 0.0 < soft_margin <= 0.5:
             raise ValueError(f"soft_margin must be in (0, 0.5], got {soft_margin}")
         if bisection_steps < 0:
@@ -667,6 +705,11 @@ class SafetyLimiter:
         j_rot = float(ws.max_jerk if angular_jerk is None else angular_jerk)
         self.v_max = np.array([ws.max_velocity] * 6, dtype=float)
         self.a_max = np.array([ws.max_acceleration] * 3 + [ws.max_angular_acceleration] * 3)
+        self.cable_scale = (1.0, 1.0)
+        if cable_limits:  # plan within the rig's cable rates: the final shaper stays idle
+            self.cable_scale = cable_rate_scale(robot, self.v_max, self.a_max)
+            self.v_max = self.v_max * self.cable_scale[0]
+            self.a_max = self.a_max * self.cable_scale[1]
         self.j_max = np.array([ws.max_jerk] * 3 + [j_rot] * 3)
         self.bisection_steps = int(bisection_steps)
         self.bandwidth = float(bandwidth)
