@@ -56,12 +56,22 @@ The washout's filters are discretised per dt and cached per dt rounded to 1 us
 (``washout.filters``, 256 entries, ~200-350 us per new dt). Handing the washout the
 measured tick time makes every jittery dt a new key: on a loaded machine that was a
 cache miss nearly every tick (426 discretisations in 441 ticks), which made ticks later
-still. So :meth:`run` gives the washout the *scheduled* tick time (``start + k period``;
-dt is a whole number of periods, also after a skip-ahead), and in ``wake_on_input`` mode
-the tick time snapped to a grid of ``dt_quantum_s`` (default period / 20, 50 us at 1 kHz;
-error <= 25 us, no drift since absolute times are snapped), which keeps dt to a few
-dozen cached values. Everything else (supervisor, input age, records) uses the measured
-time.
+still. So :meth:`run` gives the washout the *scheduled* tick time (``start + k period``), and
+in ``wake_on_input`` mode the tick time snapped to a grid of ``dt_quantum_s`` (default
+period / 20, 50 us at 1 kHz; error <= 25 us, no drift since absolute times are snapped),
+which keeps dt to a few dozen cached values. Everything else (supervisor, input age,
+records) uses the measured time.
+
+The setpoint stream (DESIGN.md "The setpoint stream (the rig's contract)"): the washout
+integrates at most one period per tick (``Washout.max_step``, set here), so setpoint k is
+for ``t0 + k period`` whatever the wall clock did: a late tick or a skip-ahead after a
+stall is one step, and a stall is a hold (the rig keeps the last setpoint; the next one
+continues from it). Before the rig, the final per-cable shaper (:mod:`cdpr.shaper`,
+inside the compiled tick or on the object path's setpoint) keeps every cable within its
+``max_speed`` and ``max_acceleration`` at that step, parking included; its actions are
+``cable-rate`` in the target's ``limited``. Measured with ``cablesim live --rig pybullet``
+on the shared DiRT stage and a SIGSTOP of 1 s: 32 mm in one tick and 27000 m/s^2 before,
+0.59 mm and 17 m/s^2 after (``tools/stream_check``).
 
 Per-stage times (s) of every tick are kept in bounded ring buffers for the summary:
 :data:`DETAIL_STAGES` (the washout's parts from ``Washout.last_stage_s`` when the
