@@ -214,17 +214,24 @@ class Script:
             self.limited += NAME in obj.limited
 
 
-def states(seed: int, n: int, scale: float) -> list[VehicleState]:
+def states(seed: int, n: int, scale: float, hostile: float = 0.0) -> list[VehicleState]:
     """A random game: specific force and angular velocity steps of up to ``scale``
-    (m/s^2, a tenth of it in rad/s), changing every few packets."""
+    (m/s^2, a tenth of it in rad/s), changing every few packets; a fraction ``hostile``
+    of the packets carries NaN, inf or huge values instead."""
     rng = np.random.default_rng(seed)
     out = []
     sf, w = np.array([0.0, 0.0, 9.81]), np.zeros(3)
+    bad = (math.nan, math.inf, -math.inf, 1e12, -1e12)
     for k in range(n):
         if k % int(rng.integers(1, 20)) == 0:
             sf = np.array([0.0, 0.0, 9.81]) + rng.uniform(-scale, scale, 3)
             w = rng.uniform(-0.1 * scale, 0.1 * scale, 3)
-        out.append(VehicleState(t_recv=0.0, specific_force=sf, angular_velocity=w,
+        f, r = sf, w
+        if rng.uniform() < hostile:
+            f, r = sf.copy(), w.copy()
+            f[int(rng.integers(0, 3))] = bad[int(rng.integers(0, 5))]
+            r[int(rng.integers(0, 3))] = bad[int(rng.integers(0, 5))]
+        out.append(VehicleState(t_recv=0.0, specific_force=f, angular_velocity=r,
                                 source="test", seq=k + 1))
     return out
 
@@ -234,20 +241,22 @@ def states(seed: int, n: int, scale: float) -> list[VehicleState]:
 @given(seed=st.integers(0, 2 ** 31), scale=st.floats(0.0, 60.0),
        stalls=st.lists(st.tuples(st.integers(20, 1500), st.floats(0.0, 2.0)), max_size=3),
        late=st.lists(st.tuples(st.integers(0, 1500), st.floats(0.0, 5e-3)), max_size=30),
-       jitter=st.floats(0.0, 4e-4), rate=st.sampled_from([60.0, 250.0, 1000.0]))
+       jitter=st.floats(0.0, 4e-4), rate=st.sampled_from([60.0, 250.0, 1000.0]),
+       hostile=st.sampled_from([0.0, 0.0, 0.05]))
 @example(seed=1, scale=40.0, stalls=[(700, 0.3), (1100, 1.0)], late=[], jitter=0.0,
-         rate=60.0)
+         rate=60.0, hostile=0.0)
 def test_any_clock_keeps_consecutive_setpoints_within_the_cable_limits(
         compiled: bool, seed: int, scale: float, stalls: list[tuple[int, float]],
-        late: list[tuple[int, float]], jitter: float, rate: float) -> None:
+        late: list[tuple[int, float]], jitter: float, rate: float, hostile: float) -> None:
     """Random stalls (0-2 s), late ticks (0-5 periods) and jitter injected into the
-    loop's clock, for a random game: every consecutive pair of setpoints keeps the cable
-    limits (first and second differences at the nominal period), the targets are one
+    loop's clock, for a random game (some packets NaN, inf or huge): every consecutive
+    pair of setpoints keeps the cable limits (first and second differences at the
+    nominal period), the targets are one
     period apart (setpoint k is for t0 + k period), and across a stall the stream
     resumes from the last setpoint (the next one is within one step of it)."""
     rng = np.random.default_rng(seed)
     sim = 1.6  # s of game
-    game = states(seed, int(sim * rate), scale)
+    game = states(seed, int(sim * rate), scale, hostile)
     arrivals, t, datagrams = [], 0.005, []
     for state in game:
         arrivals.append(t)
