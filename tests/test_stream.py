@@ -245,6 +245,8 @@ def states(seed: int, n: int, scale: float, hostile: float = 0.0) -> list[Vehicl
        hostile=st.sampled_from([0.0, 0.0, 0.05]))
 @example(seed=1, scale=40.0, stalls=[(700, 0.3), (1100, 1.0)], late=[], jitter=0.0,
          rate=60.0, hostile=0.0)
+@example(seed=0, scale=0.0, stalls=[(20, 2.0), (21, 1.0)], late=[], jitter=0.0, rate=60.0,
+         hostile=0.0)  # stalls longer than the session: it still runs its ticks
 def test_any_clock_keeps_consecutive_setpoints_within_the_cable_limits(
         compiled: bool, seed: int, scale: float, stalls: list[tuple[int, float]],
         late: list[tuple[int, float]], jitter: float, rate: float, hostile: float) -> None:
@@ -280,7 +282,7 @@ def test_any_clock_keeps_consecutive_setpoints_within_the_cable_limits(
     loop.use_compiled_tick(compiled)
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(time, "sleep", script.sleep)
-        loop.run(duration=sim)
+        loop.run(duration=sim + sum(delays.values()))  # ~sim / period ticks, any stalls
     lengths = np.array(script.lengths)
     assert len(lengths) > 200
     within_limits(lengths)
