@@ -23,6 +23,11 @@ Layout (all tables and keys required)::
     [pose]          roll/pitch/yaw/heave/lateral _scale, acceleration_pitch_gain,
                     roll/pitch/yaw _limit_deg, heave_limit, lateral_limit (m),
                     yaw/heave/lateral _washout (rad/s), smoothing (rad/s)
+    [mpc]           optional: the model-predictive cueing (:data:`_MPC_SCHEMA`, and
+                    ``prediction`` = "hold" or "decay")
+
+``base = "NAME"`` (optional, top level): the tables this file does not give are taken from
+that profile (the ``mpc-*`` profiles give ``[mpc]`` and take the rest from ``default``).
 """
 
 from __future__ import annotations
@@ -135,8 +140,46 @@ class PoseParams:
 
 
 @dataclass(frozen=True)
+class MpcParams:
+    """Model-predictive cueing (:mod:`washout.mpc`); SI units, radians.
+
+    Three-vectors are per translational axis (x, y, z) for force and excursion weights and
+    per rotational axis (roll, pitch, yaw) for rotation weights. Weights are per second of
+    horizon (the cost is a time integral), in 1 / (unit of the weighted quantity)^2.
+    """
+
+    rate_hz: float
+    fine_steps: int
+    coarse_steps: int
+    coarse_factor: int
+    prediction: str
+    decay_time_constant: float
+    force_scale: Vec3
+    force_limit: Vec3
+    rotation_scale: Vec3
+    rotation_limit: Vec3
+    weight_force: Vec3
+    weight_rotation: Vec3
+    weight_position: Vec3
+    weight_velocity: Vec3
+    weight_acceleration: Vec3
+    weight_jerk: Vec3
+    weight_angle: Vec3
+    weight_angular_velocity: Vec3
+    weight_angular_acceleration: Vec3
+    weight_angular_jerk: Vec3
+    weight_tilt_rate_excess: float
+    tilt_rate_threshold: float
+    max_tilt: float
+    max_jerk: float
+    max_angular_acceleration: float
+    max_angular_jerk: float
+    margin: float
+
+
+@dataclass(frozen=True)
 class Profile:
-    """A validated washout profile (SI units, radians)."""
+    """A validated washout profile (SI units, radians); ``mpc`` None without [mpc]."""
 
     name: str
     source: str
@@ -146,6 +189,7 @@ class Profile:
     tilt: TiltParams
     rotational: RotationalParams
     pose: PoseParams
+    mpc: MpcParams | None = None
 
 
 # --------------------------------------------------------------------------- schema
@@ -200,8 +244,37 @@ _SCHEMA: dict[str, dict[str, tuple[str, str, float]]] = {
         "smoothing": ("pos", "rad/s", 1.0),
     },
 }
-_TOP_KEYS = {"name", "description", *_SCHEMA}
-_SUFFIXES = ("_deg_s2", "_deg_s", "_deg")
+_MPC_SCHEMA: dict[str, tuple[str, str, float]] = {
+    "rate_hz": ("pos", "Hz", 1.0),
+    "decay_time_constant": ("pos", "s", 1.0),
+    "force_scale": ("nonneg3", "-", 1.0),
+    "force_limit": ("limit3", "m/s^2", 1.0),
+    "rotation_scale": ("nonneg3", "-", 1.0),
+    "rotation_limit": ("limit3", "rad/s", 1.0),
+    "weight_force": ("nonneg3", "1/(m/s^2)^2/s", 1.0),
+    "weight_rotation": ("nonneg3", "1/(rad/s)^2/s", 1.0),
+    "weight_position": ("nonneg3", "1/m^2/s", 1.0),
+    "weight_velocity": ("nonneg3", "1/(m/s)^2/s", 1.0),
+    "weight_acceleration": ("nonneg3", "1/(m/s^2)^2/s", 1.0),
+    "weight_jerk": ("pos3", "1/(m/s^3)^2/s", 1.0),
+    "weight_angle": ("nonneg3", "1/rad^2/s", 1.0),
+    "weight_angular_velocity": ("nonneg3", "1/(rad/s)^2/s", 1.0),
+    "weight_angular_acceleration": ("nonneg3", "1/(rad/s^2)^2/s", 1.0),
+    "weight_angular_jerk": ("pos3", "1/(rad/s^3)^2/s", 1.0),
+    "weight_tilt_rate_excess": ("nonneg", "1/(rad/s)^2/s", 1.0),
+    "tilt_rate_threshold_deg_s": ("pos", "deg/s", _DEG),
+    "max_tilt_deg": ("pos", "deg", _DEG),
+    "max_jerk": ("pos", "m/s^3", 1.0),
+    "max_angular_acceleration_deg_s2": ("pos", "deg/s^2", _DEG),
+    "max_angular_jerk_deg_s3": ("pos", "deg/s^3", _DEG),
+    "margin": ("pos", "-", 1.0),
+}
+"""The [mpc] table's numeric keys; also ``fine_steps``, ``coarse_steps``, ``coarse_factor``
+(integers >= 1) and ``prediction`` ("hold" or "decay")."""
+_MPC_INTS = ("fine_steps", "coarse_steps", "coarse_factor")
+MPC_PREDICTIONS = ("hold", "decay")
+_TOP_KEYS = {"name", "description", "base", "mpc", *_SCHEMA}
+_SUFFIXES = ("_deg_s3", "_deg_s2", "_deg_s", "_deg")
 
 
 def _field_name(key: str) -> str:
@@ -274,13 +347,34 @@ def load_profile(name_or_path: str | Path = DEFAULT_PROFILE) -> Profile:
         naming the file, the key and the reason.
     """
     path = resolve_profile_path(name_or_path)
-    data = read_toml(path, ProfileError, shipped_profiles())
+    data = _with_base(read_toml(path, ProfileError, shipped_profiles()), path.name, ())
     return parse_profile(data, source=path.name)
+
+
+def _with_base(data: dict[str, Any], source: str, seen: tuple[str, ...]) -> dict[str, Any]:
+    """``data`` with the tables of its ``base`` profile (recursively) where it has none."""
+    base = data.get("base")
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise ProfileError(source, "base", f"must be a profile name or .toml path, got {base!r}")
+    if base in seen or len(seen) > 8:
+        raise ProfileError(source, "base", f"circular bases: {' -> '.join((*seen, base))}")
+    path = resolve_profile_path(base)
+    if not path.exists():
+        raise ProfileError(source, "base", f"no profile {base!r}; shipped: "
+                           f"{', '.join(shipped_profiles())}")
+    parent = _with_base(read_toml(path, ProfileError, shipped_profiles()), path.name,
+                        (*seen, base))
+    merged = {k: v for k, v in parent.items() if k not in ("name", "description", "base")}
+    merged.update({k: v for k, v in data.items() if k != "base"})
+    return merged
 
 
 def profile_data(name_or_path: str | Path = DEFAULT_PROFILE) -> dict[str, Any]:
     """The raw TOML tables of a profile (to derive a variant and :func:`parse_profile` it)."""
-    return tomllib.loads(resolve_profile_path(name_or_path).read_text(encoding="utf-8"))
+    path = resolve_profile_path(name_or_path)
+    return _with_base(tomllib.loads(path.read_text(encoding="utf-8")), path.name, ())
 
 
 def parse_profile(data: dict[str, Any], source: str = "<profile>") -> Profile:
@@ -297,6 +391,7 @@ def parse_profile(data: dict[str, Any], source: str = "<profile>") -> Profile:
             _field_name(key): v.value(table, key, kind, unit, factor, f"{section}.{key}")
             for key, (kind, unit, factor) in schema.items()
         }
+    mpc = _parse_mpc(v, data["mpc"]) if "mpc" in data else None
     tilt = sections["tilt"]
     if tilt["max_angle"] >= math.pi / 2:
         v.fail("tilt.max_angle_deg", f"must be < 90 deg, got {math.degrees(tilt['max_angle'])}")
@@ -309,4 +404,36 @@ def parse_profile(data: dict[str, Any], source: str = "<profile>") -> Profile:
         tilt=TiltParams(**tilt),
         rotational=RotationalParams(**sections["rotational"]),
         pose=PoseParams(**sections["pose"]),
+        mpc=mpc,
     )
+
+
+def _parse_mpc(v: _Validator, table: Any) -> MpcParams:
+    """The [mpc] table (see :data:`_MPC_SCHEMA`)."""
+    if not isinstance(table, dict):
+        v.fail("[mpc]", "must be a table")
+    allowed = {*_MPC_SCHEMA, *_MPC_INTS, "prediction"}
+    v.no_unknown(table, allowed, "mpc.")
+    out: dict[str, Any] = {
+        _field_name(key): v.value(table, key, kind, unit, factor, f"mpc.{key}")
+        for key, (kind, unit, factor) in _MPC_SCHEMA.items()}
+    for key in _MPC_INTS:
+        raw = table.get(key)
+        if raw is None:
+            v.fail(f"mpc.{key}", "missing (integer >= 1)")
+        if isinstance(raw, bool) or not isinstance(raw, int) or raw < 1:
+            v.fail(f"mpc.{key}", f"must be an integer >= 1, got {raw!r}")
+        out[key] = int(raw)
+    pred = table.get("prediction")
+    if pred not in MPC_PREDICTIONS:
+        v.fail("mpc.prediction", f"must be one of {', '.join(MPC_PREDICTIONS)}, got {pred!r}")
+    out["prediction"] = pred
+    if not 10.0 <= out["rate_hz"] <= 200.0:
+        v.fail("mpc.rate_hz", f"must be within 10-200 Hz, got {out['rate_hz']}")
+    if out["margin"] > 1.0:
+        v.fail("mpc.margin", f"must be in (0, 1] (fraction of the box), got {out['margin']}")
+    if out["fine_steps"] + out["coarse_steps"] > 200:
+        v.fail("mpc.coarse_steps", "fine_steps + coarse_steps must be <= 200 (QP size)")
+    if out["max_tilt"] >= math.pi / 2:
+        v.fail("mpc.max_tilt_deg", f"must be < 90 deg, got {math.degrees(out['max_tilt'])}")
+    return MpcParams(**out)
