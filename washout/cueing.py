@@ -8,8 +8,9 @@ derivatives, no finite differences), and ``limited`` naming the soft limits that
 The safety limiter (:mod:`washout.limiter`) runs after it.
 
 Algorithms: ``classical`` (default; :class:`washout.classical.ClassicalWashout`, Reid &
-Nahon structure) and ``pose`` (:class:`washout.pose.PoseMapping`, the direct mapping of
-seed 001 papers 3 and 7). Both hold no per-step dicts, JSON or logging.
+Nahon structure), ``pose`` (:class:`washout.pose.PoseMapping`, the direct mapping of
+seed 001 papers 3 and 7) and ``mpc`` (:class:`washout.mpc.MpcCueing`, model-predictive
+cueing on the perceived cues). None holds per-step dicts, JSON or logging.
 
 Composition with the home pose (R_h, p_h): ``R = R_h R_cue``, ``p = p_h + R_h p_cue``,
 velocities rotated by R_h (vrms8's home orientation is level, so R_h = I there).
@@ -44,7 +45,7 @@ from washout.profile import DEFAULT_PROFILE, Profile, load_profile
 
 FloatArray = NDArray[np.float64]
 
-ALGORITHMS = ("classical", "pose")
+ALGORITHMS = ("classical", "pose", "mpc")
 DEFAULT_ALGORITHM = "classical"
 
 # Names of the soft limits a cueing algorithm reports in PlatformTarget.limited.
@@ -89,11 +90,13 @@ def make_cueing(name: str = DEFAULT_ALGORITHM, robot: Robot | None = None,
     Parameters
     ----------
     name : str
-        ``"classical"`` or ``"pose"``.
+        ``"classical"``, ``"pose"`` or ``"mpc"``.
     robot : Robot, optional
         Its home pose is the neutral platform pose; default ``cdpr.robot.load("vrms8")``.
     profile : Profile or str or Path
-        A loaded profile, a shipped profile name or a ``.toml`` path.
+        A loaded profile, a shipped profile name or a ``.toml`` path. For ``mpc`` a
+        shipped name without an [mpc] table (``default``, ``gentle``, ``sport``) means its
+        ``mpc-`` twin.
 
     Raises
     ------
@@ -105,6 +108,10 @@ def make_cueing(name: str = DEFAULT_ALGORITHM, robot: Robot | None = None,
         from cdpr.robot import load
 
         robot = load()
+    if name == "mpc":
+        from washout.mpc import MpcCueing, mpc_profile
+
+        return MpcCueing(robot, mpc_profile(profile))
     prof = profile if isinstance(profile, Profile) else load_profile(profile)
     if name == "classical":
         from washout.classical import ClassicalWashout

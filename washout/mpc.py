@@ -31,12 +31,14 @@ only, a preview of the recorded future (:meth:`MpcCueing.set_preview`). The refe
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -61,7 +63,7 @@ from washout.cueing import (
 )
 from washout.messages import GRAVITY, PlatformTarget, VehicleState
 from washout.mpc_model import CondensedQP, FloatArray, heave_spec, pair_spec, yaw_spec
-from washout.profile import MpcParams, Profile, ProfileError
+from washout.profile import MpcParams, Profile, ProfileError, load_profile, shipped_profiles
 
 MPC_FALLBACK = "mpc-fallback"
 """The tick runs on the previous plan: the solve for it failed or was late."""
@@ -73,6 +75,9 @@ REFERENCE_SOLVER = "quadprog"
 PREDICTIONS = ("hold", "decay", "preview")
 FEASIBILITY_TOL = 1e-6
 """Constraint violation (m, rad, ...) above which a solution is refused (a fallback)."""
+
+SWITCH_INTERVAL = 1e-4
+"""The interpreter's thread switch interval (s) while the worker thread solves."""
 
 _P = slice(POSITION, POSITION + 3)
 _RPY = slice(RPY, RPY + 3)
@@ -166,6 +171,22 @@ class Preview:
         """(f, w) at ``times`` (M, 3 each)."""
         idx = np.clip(np.searchsorted(self.t, times, side="right") - 1, 0, len(self.t) - 1)
         return self.f[idx], self.w[idx]
+
+
+def mpc_profile(profile: Profile | str | Path) -> Profile:
+    """The profile the mpc cueing runs with: ``profile`` itself when it has an [mpc]
+    table; a shipped name without one (``default``) means its ``mpc-`` twin; else
+    :class:`ProfileError` saying what to use."""
+    prof = profile if isinstance(profile, Profile) else load_profile(profile)
+    if prof.mpc is not None:
+        return prof
+    text = str(profile) if not isinstance(profile, Profile) else prof.name
+    twin = f"mpc-{text}"
+    if twin in shipped_profiles():
+        return load_profile(twin)
+    names = ", ".join(p for p in shipped_profiles() if p.startswith("mpc"))
+    raise ProfileError(prof.source, "[mpc]",
+                       f"missing table: the mpc cueing needs one (shipped: {names})")
 
 
 def grid_steps(params: MpcParams) -> FloatArray:
@@ -351,6 +372,11 @@ class MpcCueing:
 
         self._step1 = [discretize(qp.spec.A, qp.spec.B, qp.spec.E, self.period)
                        for qp in self.qps]
+        # the vestibular error states carried from one plan to the next fade with
+        # mpc.vestibular_memory: the canal's 80 s adaptation (and the otolith's 5 s) would
+        # otherwise keep the cabin off home long after the vehicle stopped
+        self._forget = math.exp(-self.period / self.params.vestibular_memory)
+        self._vestibular = [np.arange(qp.n) >= qp.n_kinematic for qp in self.qps]
         self._warm_up()
         self.reset()
 
@@ -507,7 +533,9 @@ class MpcCueing:
         r_now = [np.array([rf[0], rw[1]]), np.array([rf[1], rw[0]]), rf[2:3], rw[2:3]]
         x_next = []
         for c, (Ad, Bd, Ed) in enumerate(self._step1):
-            x_next.append(Ad @ self._x[c] + Bd @ u[c] + Ed @ r_now[c])
+            x = Ad @ self._x[c] + Bd @ u[c] + Ed @ r_now[c]
+            x[self._vestibular[c]] *= self._forget
+            x_next.append(x)
         self._x = x_next
         t_next = t_k + self.period
         if self._pending is None:  # a late solve still running: no second one
@@ -516,6 +544,10 @@ class MpcCueing:
             self.solves += 1
             if self.asynchronous:
                 if self._executor is None:
+                    # the solve holds the GIL in its numpy and daqp calls (~0.05-0.3 ms
+                    # each): a tick that wakes meanwhile gets it after the switch
+                    # interval, 5 ms by default, 0.1 ms from here on
+                    sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
                     self._executor = ThreadPoolExecutor(1, thread_name_prefix="mpc")
                 self._pending = self._executor.submit(self._job, self._generation, t_next,
                                                       x0, refs)

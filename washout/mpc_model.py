@@ -223,6 +223,9 @@ class CondensedQP:
         n, m, q = A.shape[0], B.shape[1], E.shape[1]
         N = len(self.steps)
         self.n, self.m, self.q, self.N = n, m, q, N
+        self.n_kinematic = 3 * len(spec.kin)
+        """The first states are the platform's (value, rate, acceleration per coordinate);
+        the rest the vestibular error filters'."""
         self.disc = [discretize(A, B, E, float(dt)) for dt in self.steps]
         Phi = np.zeros((N * n, n))
         Gam = np.zeros((N * n, N * m))

@@ -26,8 +26,9 @@ Layout (all tables and keys required)::
     [mpc]           optional: the model-predictive cueing (:data:`_MPC_SCHEMA`, and
                     ``prediction`` = "hold" or "decay")
 
-``base = "NAME"`` (optional, top level): the tables this file does not give are taken from
-that profile (the ``mpc-*`` profiles give ``[mpc]`` and take the rest from ``default``).
+``base = "NAME"`` (optional, top level): the tables and keys this file does not give are
+taken from that profile (``mpc-default`` gives ``[mpc]`` and takes the rest from
+``default``; ``mpc-gentle`` and ``mpc-sport`` give only the [mpc] keys they change).
 """
 
 from __future__ import annotations
@@ -175,6 +176,7 @@ class MpcParams:
     max_angular_acceleration: float
     max_angular_jerk: float
     margin: float
+    vestibular_memory: float
 
 
 @dataclass(frozen=True)
@@ -268,6 +270,7 @@ _MPC_SCHEMA: dict[str, tuple[str, str, float]] = {
     "max_angular_acceleration_deg_s2": ("pos", "deg/s^2", _DEG),
     "max_angular_jerk_deg_s3": ("pos", "deg/s^3", _DEG),
     "margin": ("pos", "-", 1.0),
+    "vestibular_memory": ("pos", "s", 1.0),
 }
 """The [mpc] table's numeric keys; also ``fine_steps``, ``coarse_steps``, ``coarse_factor``
 (integers >= 1) and ``prediction`` ("hold" or "decay")."""
@@ -367,7 +370,13 @@ def _with_base(data: dict[str, Any], source: str, seen: tuple[str, ...]) -> dict
     parent = _with_base(read_toml(path, ProfileError, shipped_profiles()), path.name,
                         (*seen, base))
     merged = {k: v for k, v in parent.items() if k not in ("name", "description", "base")}
-    merged.update({k: v for k, v in data.items() if k != "base"})
+    for key, value in data.items():
+        if key == "base":
+            continue
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = {**merged[key], **value}  # a table: key by key over the base's
+        else:
+            merged[key] = value
     return merged
 
 
