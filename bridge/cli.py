@@ -212,7 +212,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.seconds) and 2.0 <= args.seconds <= 600.0):
         raise CliError(f"--seconds must be within 2-600 s, got {args.seconds}")
     try:
-        return run(args.robot, seconds=args.seconds, out_dir=args.out, profile=args.profile)
+        return run(args.robot, seconds=args.seconds, out_dir=args.out, profile=args.profile,
+                   algorithm=args.algorithm)
     except DemoError as exc:
         print(f"cablesim demo: {exc}", file=sys.stderr)
         return 2
@@ -255,7 +256,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                                  algorithm=args.algorithm, source=args.source, speed=speed,
                                  rate_hz=args.rate, drive=args.drive,
                                  allow_truncated=args.allow_truncated, progress=progress,
-                                 gui=args.gui)
+                                 gui=args.gui, preview=args.preview)
         if progress is not None:
             sys.stderr.write("\n")
         report = None
@@ -330,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--control", help="zmq+sub://HOST:PORT of an operator console; the "
                    "message 'estop' parks the rig and stops")
     p.add_argument("--profile", default="default", help="washout profile name or .toml")
-    p.add_argument("--algorithm", default="classical", choices=["classical", "pose"])
+    p.add_argument("--algorithm", default="classical", choices=["classical", "pose", "mpc"])
     p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
                    help="tension distribution")
     p.add_argument("--rate", type=float, default=1000.0, help="loop rate, Hz")
@@ -383,8 +384,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--from", dest="source", choices=["raw", "vehicle"], default="raw",
                    help="re-decode /game/raw (default) or use the recorded /vehicle/state")
     p.add_argument("--profile", help="washout profile name or .toml (default: recorded)")
-    p.add_argument("--algorithm", choices=["classical", "pose"],
+    p.add_argument("--algorithm", choices=["classical", "pose", "mpc"],
                    help="cueing algorithm (default: recorded)")
+    p.add_argument("--preview", action="store_true", help="mpc: let the MPC see the "
+                   "recorded future of the vehicle signal (an upper bound for tuning, "
+                   "never live)")
     p.add_argument("--speed", default="max", help="max (as fast as it goes, default), 1 "
                    "(real time) or any positive factor")
     p.add_argument("--rate", type=float, help="loop and plant rate, Hz (default: recorded)")
@@ -403,6 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
             "cablesim live into the pybullet plant, recorded to MCAP, with its report")
     p.add_argument("--seconds", type=float, default=20.0, help="length of the drive, s")
     p.add_argument("--profile", default="default", help="washout profile name or .toml")
+    p.add_argument("--algorithm", default="classical", choices=["classical", "pose", "mpc"],
+                   help="cueing algorithm")
     p.add_argument("--out", default="out", help="folder for the files it writes")
 
     p = add("bench", cmd_bench, "end-to-end latency benchmark: stand-in game -> cablesim "

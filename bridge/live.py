@@ -60,6 +60,8 @@ def build_loop(robot: Robot, listen: str, fmt: str = "auto", rig: str = "none",
     try:
         decoder = make_decoder(fmt)
         washout = Washout(robot, profile, algorithm)
+        if hasattr(washout.cueing, "asynchronous"):  # mpc: solve on its worker thread
+            washout.cueing.asynchronous = True
         setpoints = SetpointGenerator(robot, method)
         driver = open_rig(rig, feedback, robot=robot, dt=1.0 / rate_hz, drive=drive)
         return RealTimeLoop(listener, decoder, washout, setpoints, driver, Supervisor(),
@@ -251,6 +253,10 @@ def run_live(robot: Robot, args: Any) -> int:
     summary["protocols"] = dict(counts) if counts else {loop.decoder.name: stats.decoded}
     summary["last_decode_error"] = stats.last_error
     summary["recording"] = None if recorder is None else recorder.as_dict()
+    cueing = loop.washout.cueing
+    if hasattr(cueing, "solve_stats"):  # mpc: solve times against its period
+        summary["mpc"] = cueing.solve_stats()
+        cueing.close()
     if args.json:
         sys.stdout.write(json.dumps(summary) + "\n")
     else:
@@ -275,6 +281,11 @@ def print_summary(s: dict[str, Any]) -> None:
               f"outside the box, final state {s['final_mode']}")
     limits = ", ".join(f"{k} {v}" for k, v in sorted(s["limits"].items(), key=lambda kv: -kv[1]))
     print(f"  limits    {limits or 'none'} (ticks)")
+    m = s.get("mpc")
+    if m and m["count"]:
+        print(f"  mpc       {m['count']} solves, p50 {m['p50_s'] * 1e3:.2f} ms, p99 "
+              f"{m['p99_s'] * 1e3:.2f} ms (period {m['period_s'] * 1e3:.0f} ms), "
+              f"{m['fallbacks']} fallbacks")
     for e in s["events"]:
         print(f"  event     t={e['t']:.3f} s  {e['from']} -> {e['to']}: {e['reason']}")
     for miss in s.get("missed_ticks", []):

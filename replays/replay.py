@@ -498,8 +498,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
                 metadata: dict[str, str] | None = None, record_raw: bool = True,
                 record_topics: Collection[str] | None = None,
                 drive: str | None = None, progress: ProgressCallback | None = None,
-                clock: Callable[[], float] = time.thread_time, gui: bool = False
-                ) -> dict[str, Any]:
+                clock: Callable[[], float] = time.thread_time, gui: bool = False,
+                preview: Any = None) -> dict[str, Any]:
     """The live pipeline on packets, into the pybullet plant, on the simulated clock.
 
     The core of :func:`replay_session` (and of the test fixtures' generator).
@@ -551,7 +551,10 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         sink: Any = recorder
         if recorder is not None and (not record_raw or record_topics is not None):
             sink = _TopicFilter(recorder, record_topics, () if record_raw else (RAW_TOPIC,))
-        loop = RealTimeLoop(source, decoder, Washout(robot, profile, algorithm),
+        washout = Washout(robot, profile, algorithm)
+        if preview is not None:  # mpc --preview: the recorded future
+            washout.cueing.set_preview(preview)  # type: ignore[attr-defined]
+        loop = RealTimeLoop(source, decoder, washout,
                             SetpointGenerator(robot, method), rig, Supervisor(),
                             recorder=sink, rate_hz=rate_hz, clock=clock)
         tension = _TensionWatch(rig)
@@ -619,6 +622,28 @@ class _TensionWatch:
         self.rig.close()
 
 
+def _preview(packets: Sequence[ReplayPacket], fmt: str) -> Any:
+    """The recorded vehicle signal of ``packets`` (a fresh decoder of ``fmt``), for
+    ``--preview``: :class:`washout.mpc.Preview` on the packets' receive times."""
+    from washout.mpc import Preview
+
+    decoder: Any = VehicleStateDecoder() if fmt == "vehicle" else make_decoder(fmt)
+    t, f, w = [], [], []
+    for packet in packets:
+        try:
+            state = decoder.decode(packet.data, packet.t_recv)
+        except Exception:  # malformed packets are the loop's to count, not the preview's
+            continue
+        if state is None:
+            continue
+        t.append(state.t_recv)
+        f.append(state.specific_force)
+        w.append(state.angular_velocity)
+    if not t:
+        raise ValueError("--preview: no packet of the session decodes to a vehicle state")
+    return Preview(np.array(t), np.array(f), np.array(w))
+
+
 def _rate_from(metadata: dict[str, str], path: Path) -> float:
     text = metadata.get("rate_hz", "")
     if not text:
@@ -635,8 +660,8 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
                    speed: float = math.inf, rate_hz: float | None = None,
                    drive: str | None = None, method: str | None = None,
                    allow_truncated: bool = False,
-                   progress: ProgressCallback | None = None, gui: bool = False
-                   ) -> dict[str, Any]:
+                   progress: ProgressCallback | None = None, gui: bool = False,
+                   preview: bool = False) -> dict[str, Any]:
     """Replay a session file through the live pipeline into the pybullet plant.
 
     Parameters
@@ -663,6 +688,9 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
         Replay a file whose writer was killed up to its last complete chunk.
     progress : callable, optional
         ``progress(sim_done_s, sim_total_s, wall_s)``, called every few ticks.
+    preview : bool
+        mpc only: the MPC sees the recorded future vehicle signal (its packets decoded
+        up front, :class:`washout.mpc.Preview`); an upper bound, never live.
 
     Returns
     -------
@@ -709,11 +737,16 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
     # a recorded park ends at the session's last message; the replay's e-stop comes at
     # its first tick at or after the recorded one: a little room to finish the same park
     t_end = session.t_last + (PARK_MARGIN_S if session.estops else 0.0)
+    if preview and algorithm != "mpc":
+        raise ValueError("--preview needs --algorithm mpc")
+    if preview:
+        metadata["preview"] = "recorded future"
     summary = run_packets(packets, robot_obj, decoder=decoder, t0=session.t_first,
                           t_end=t_end, profile=profile, algorithm=algorithm,
                           method=method, rate_hz=rate, speed=speed, estops=session.estops,
                           out=out, metadata=metadata, record_raw=source == "raw",
-                          drive=drive, progress=progress, gui=gui)
+                          drive=drive, progress=progress, gui=gui,
+                          preview=_preview(packets, fmt) if preview else None)
     summary.update({"input": str(p), "out": None if out is None else str(out),
                     "source": source, "robot": robot_obj.name, "profile": str(profile),
                     "algorithm": algorithm, "method": method, "format": fmt,

@@ -62,11 +62,12 @@ def _drain(stream: IO[str], lines: list[str], ready: threading.Event) -> None:
 
 
 def _start_live(robot: str, profile: str, port: int, mcap: Path, seconds: float,
-                rate_hz: float) -> tuple[subprocess.Popen[str], list[str], threading.Thread]:
+                rate_hz: float, algorithm: str = "classical"
+                ) -> tuple[subprocess.Popen[str], list[str], threading.Thread]:
     cmd = _cablesim("live", "--listen", f"udp://127.0.0.1:{port}", "--rig", "pybullet",
                     "--record", str(mcap), "--robot", robot, "--profile", profile,
                     "--rate", f"{rate_hz:g}", "--duration", f"{seconds + PARK_ALLOWANCE_S:g}",
-                    "--json", "--quiet")
+                    "--algorithm", algorithm, "--json", "--quiet")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     lines: list[str] = []
@@ -90,7 +91,8 @@ def _last_json(text: str, what: str, stderr: str) -> dict[str, Any]:
 
 
 def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | Path = "out",
-        profile: str = "default", rate_hz: float = 1000.0) -> int:
+        profile: str = "default", rate_hz: float = 1000.0, algorithm: str = "classical"
+        ) -> int:
     """Run the demo; returns the exit code (see the module docstring)."""
     from replays.report import format_summary, session_report
 
@@ -102,9 +104,10 @@ def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | P
     port = free_udp_port()
     started = time.monotonic()
     print(f"cablesim demo on {robot.name}: a synthetic {seconds:g} s drive at 60 Hz over UDP "
-          f"-> cablesim live ({rate_hz:g} Hz loop, washout '{profile}', pybullet plant) "
-          f"-> {mcap}", flush=True)
-    live, live_err, reader = _start_live(robot_name, profile, port, mcap, seconds, rate_hz)
+          f"-> cablesim live ({rate_hz:g} Hz loop, {algorithm} cueing '{profile}', pybullet "
+          f"plant) -> {mcap}", flush=True)
+    live, live_err, reader = _start_live(robot_name, profile, port, mcap, seconds, rate_hz,
+                                         algorithm)
     try:
         send = subprocess.run(
             _cablesim("send", "--to", f"udp://127.0.0.1:{port}", "--duration", f"{seconds:g}",

@@ -68,7 +68,8 @@ from washout.profile import MpcParams, Profile, ProfileError, load_profile, ship
 MPC_FALLBACK = "mpc-fallback"
 """The tick runs on the previous plan: the solve for it failed or was late."""
 MPC_CLIP = "mpc-clip"
-"""The sampled plan was clipped to the box (a guard; the QP keeps the knots inside)."""
+"""The sampled plan was clipped to the robot's box (a guard: the QP keeps its knots inside
+the margin box, ``mpc.margin`` of it)."""
 
 SOLVER = "daqp"
 REFERENCE_SOLVER = "quadprog"
@@ -345,11 +346,14 @@ class MpcCueing:
         self.robot = robot
         self.profile = profile
         self.params: MpcParams = profile.mpc  # type: ignore[assignment]
-        self.qps, box = build_qps(robot, profile)
+        self.qps, _ = build_qps(robot, profile)
         self.period = 1.0 / self.params.rate_hz
         self._steps = grid_steps(self.params)
         self._knots = np.concatenate([[0.0], np.cumsum(self._steps)])
-        self._lower, self._upper = box[0].copy(), box[1].copy()
+        home = np.concatenate([robot.home_position, robot.home_rpy])
+        # the guard clips at the robot's own box (the QP keeps the knots in the margin box)
+        self._lower = np.asarray(robot.workspace.lower, float) - home
+        self._upper = np.asarray(robot.workspace.upper, float) - home
         self._builder = TargetBuilder(robot)
         self._level = self._builder.level
         self._home = (np.array(robot.home_position, dtype=float) if self._level
