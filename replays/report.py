@@ -202,9 +202,39 @@ def _cue_signals(states: Sequence[Any], targets: Sequence[Any], head: np.ndarray
             "platform": res["platform_perceived"]}
 
 
-def summarize(data: SessionData, robot: Robot, wall_s: float | None = None
-              ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The summary dict and the arrays the plots need."""
+def _side_by_side(state_objs: list[Any], target_objs: list[Any], robot: Robot,
+                  meta: dict[str, str], head: np.ndarray, metrics: Any
+                  ) -> tuple[dict[str, Any], str | None, list[Any]]:
+    """Cueing metrics of classical and mpc on the session's vehicle states: the recorded
+    algorithm's own, the other one's run offline on the same ticks through the limiter
+    (:func:`washout.compare.offline_targets`); and the other one's name and targets."""
+    from washout.compare import COMPARED, offline_targets
+    from washout.evaluate import evaluate
+
+    own = meta.get("algorithm") or "classical"
+    table: dict[str, Any] = {}
+    if own in COMPARED:
+        table[own] = json_ready(metrics.as_dict())
+    other = next((a for a in COMPARED if a != own), None) if own in COMPARED else None
+    if other is None:
+        return table, None, []
+    try:
+        t = np.array([tg.t for tg in target_objs], dtype=float)
+        targets = offline_targets(state_objs, t, robot, meta.get("profile") or "default",
+                                  other)
+        table[other] = json_ready(evaluate(state_objs, targets, head_offset=head,
+                                           robot=robot).as_dict())
+        table[other]["offline"] = True
+    except Exception as exc:  # a profile of another machine, or no mpc twin of it
+        table[other] = {"error": str(exc)}
+        return table, None, []
+    return table, other, targets
+
+
+def summarize(data: SessionData, robot: Robot, wall_s: float | None = None,
+              compare: bool = True) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The summary dict and the arrays the plots need; ``compare``: also the cueing of
+    classical and mpc side by side (``summary["cueing_compare"]``)."""
     from washout.evaluate import evaluate
 
     meta = data.metadata.get(METADATA_NAME, {})
@@ -257,6 +287,15 @@ def summarize(data: SessionData, robot: Robot, wall_s: float | None = None
         summary["cueing"] = json_ready(metrics.as_dict())
         step = max(1, math.ceil(len(target_objs) / MAX_PLOT_POINTS))  # a plot's worth
         cues = _cue_signals(state_objs, target_objs[::step], head)
+        cues["name"] = meta.get("algorithm") or "classical"  # type: ignore[assignment]
+        if compare:
+            table, other, other_targets = _side_by_side(state_objs, target_objs, robot,
+                                                        meta, head, metrics)
+            summary["cueing_compare"] = table
+            if other is not None:
+                cues["other"] = _cue_signals(state_objs, other_targets[::step],
+                                             head)["platform"]
+                cues["other_name"] = other  # type: ignore[assignment]
     arrays = {"targets": targets, "rig": rig, "setpoints": setp, "timing": timing,
               "compute": compute, "cues": cues, "t0": data.t_first}
     return summary, arrays
@@ -371,7 +410,11 @@ def _plots(arrays: dict[str, Any], robot: Robot, out_dir: Path, period_s: float 
         if cues is not None:
             k = 1.0 if i < 3 else 180.0 / math.pi
             ax.plot(cues["t"] - t0, cues["vehicle"][:, i] * k, label="vehicle", lw=1.0)
-            ax.plot(cues["t"] - t0, cues["platform"][:, i] * k, label="platform", lw=1.0)
+            ax.plot(cues["t"] - t0, cues["platform"][:, i] * k,
+                    label=f"platform ({cues.get('name', 'session')})", lw=1.0)
+            if "other" in cues:  # the other algorithm, offline on the same input
+                ax.plot(cues["t"] - t0, cues["other"][:, i] * k,
+                        label=f"platform ({cues['other_name']}, offline)", lw=1.0)
         ax.set_ylabel(labels[i])
         ax.grid(alpha=0.3)
     legend(axes[0], loc="upper right")
@@ -504,6 +547,18 @@ def format_summary(summary: dict[str, Any]) -> str:
         rows.append(("cue RMS", ", ".join(
             f"{a} {'-' if rms.get(a) is None else format(rms[a], '.3f')}"
             for a in cue.get("axes", []))))
+    for name, m in (s.get("cueing_compare") or {}).items():
+        if "correlation" not in m:
+            rows.append((f"  {name}", f"not compared: {m.get('error')}"))
+            continue
+        corr, false = m["correlation"], m["false_cue"]
+        tilt = m["tilt_rate"]
+        rows.append((f"  {name}", ("offline: " if m.get("offline") else "session: ") + ", ".join(
+            f"{a} {'-' if corr.get(a) is None else format(corr[a], '+.2f')}"
+            for a in ("fx", "fy", "roll", "pitch", "yaw"))
+            + f"; false fx {_fmt(false.get('fx'), 100, '.1f')} fy "
+              f"{_fmt(false.get('fy'), 100, '.1f')} %; tilt rate "
+              f"{_fmt(tilt.get('roll'), 100, '.1f')}/{_fmt(tilt.get('pitch'), 100, '.1f')} %"))
     if s.get("summary_file"):
         rows.append(("files", f"{s['summary_file']} and {len(s.get('plots', []))} PNGs"))
     width = max(len(k) for k, _ in rows)

@@ -4,6 +4,11 @@ Usage::
 
     python tools/cueing_report.py [--robot vrms8] [--profile default ...] [--json]
         [--capture PATH] [--rate HZ] [--no-limiter] [--no-frequency]
+        [--compare [--plot FILE.png]]
+
+``--compare`` runs classical (``default``), mpc (``mpc-default``) and mpc with the
+capture's future as preview side by side: correlation, false cues, tilt rate, targets
+outside the box and the MPC's solve p99 (the issue-15 aims; a benchmark, not a test).
 
 The capture (``../shared/data/telemetry/dr2_noorinbee_descent.npz``, 202 s of Noorinbee
 Ridge Descent at 60 Hz) is decoded with :mod:`bridge.decoders.dirt`; each profile's cueing
@@ -40,16 +45,22 @@ PROFILES = ("default", "gentle", "sport")
 
 def run_cueing(states: Sequence[VehicleState], robot: Robot, profile: str,
                rate: float | None = None, limiter: bool = True,
-               algorithm: str = "classical") -> list[PlatformTarget]:
+               algorithm: str = "classical", preview: bool = False,
+               stats: dict[str, Any] | None = None) -> list[PlatformTarget]:
     """Step one profile's cueing (and the limiter) over the states.
 
     With ``rate`` None the cueing steps once per state at the state's time step; else at
-    ``rate`` Hz with the last state held between packets.
+    ``rate`` Hz with the last state held between packets. ``preview`` (mpc): the MPC sees
+    the capture's future; ``stats`` gets the MPC's solve statistics.
     """
     from washout.cueing import make_cueing
 
     cue = make_cueing(algorithm, robot, profile)
     cue.reset()
+    if preview:
+        from washout.mpc import Preview
+
+        cue.set_preview(Preview.of_states(list(states)))  # type: ignore[attr-defined]
     lim = None
     if limiter:
         from washout.limiter import SafetyLimiter
@@ -69,16 +80,103 @@ def run_cueing(states: Sequence[VehicleState], robot: Robot, profile: str,
         dts = np.diff(t, prepend=t[0] - dirt.PHYSICS_DT)
         for s, dt in zip(states, dts, strict=True):
             tick(s, float(dt))
-        return targets
-    h = 1.0 / rate
-    n = math.floor((t[-1] - t[0]) / h) + 1
-    k = 0
-    for i in range(n):
-        ti = t[0] + i * h
-        while k + 1 < len(t) and t[k + 1] <= ti + 1e-12:
-            k += 1
-        tick(states[k], h)
+    else:
+        h = 1.0 / rate
+        n = math.floor((t[-1] - t[0]) / h) + 1
+        k = 0
+        for i in range(n):
+            ti = t[0] + i * h
+            while k + 1 < len(t) and t[k + 1] <= ti + 1e-12:
+                k += 1
+            tick(states[k], h)
+    if stats is not None and hasattr(cue, "solve_stats"):
+        stats.update(cue.solve_stats())
     return targets
+
+
+COMPARE = (("classical", "default", False), ("mpc", "mpc-default", False),
+           ("mpc", "mpc-default", True))
+"""The side-by-side runs of ``--compare``: (algorithm, profile, preview)."""
+
+
+def compare_runs(states: Sequence[VehicleState], robot: Robot, rate: float | None,
+                 limiter: bool, runs: Sequence[tuple[str, str, bool]] = COMPARE,
+                 plot: Path | None = None, progress: bool = True) -> dict[str, Any]:
+    """Classical against mpc (and mpc with preview) on the same capture: metrics per run
+    (JSON-ready) and, with ``plot``, the perceived fx and fy of all of them."""
+    from washout.evaluate import compare as compare_cues
+    from washout.evaluate import hold, platform_cues, vehicle_cues
+    from washout.profile import load_profile
+
+    result: dict[str, Any] = {"robot": robot.name, "rate_hz": rate, "limiter": limiter,
+                              "n_states": len(states), "runs": {}}
+    curves: dict[str, Any] = {}
+    for algorithm, profile, preview in runs:
+        label = f"{algorithm}{' --preview' if preview else ''} ({profile})"
+        t0 = time.perf_counter()
+        stats: dict[str, Any] = {}
+        targets = run_cueing(states, robot, profile, rate, limiter, algorithm, preview, stats)
+        head = load_profile(profile).head.offset
+        metrics = evaluate(states, targets, head_offset=head, robot=robot)
+        outside = sum(1 for tg in targets if not robot.workspace.contains(tg.pose, 1e-9))
+        result["runs"][label] = {"metrics": metrics.as_dict(), "solve": stats or None,
+                                 "outside_box": outside, "run_s": time.perf_counter() - t0}
+        if plot is not None:
+            tv, fv, wv = vehicle_cues(states)
+            tp, fp, wp = platform_cues(targets, head)
+            res = compare_cues(tp, hold(tv, fv, tp), hold(tv, wv, tp), fp, wp)
+            curves[label] = (tp, res["platform_perceived"], res["vehicle_perceived"])
+        if progress:
+            print(f"  {label}: {len(targets)} ticks, {time.perf_counter() - t0:.1f} s",
+                  file=sys.stderr)
+    if plot is not None and curves:
+        _plot_compare(curves, plot)
+        result["plot"] = str(plot)
+    return result
+
+
+def _plot_compare(curves: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
+    first = next(iter(curves.values()))
+    t0 = first[0][0]
+    for i, (ax, name) in enumerate(zip(axes, ("f_x", "f_y"), strict=True)):
+        ax.plot(first[0] - t0, first[2][:, i], "k", lw=1.2, label="vehicle")
+        for label, (t, p, _) in curves.items():
+            ax.plot(t - t0, p[:, i], lw=0.9, label=f"platform, {label}")
+        ax.set_ylabel(f"perceived {name} - rest [m/s^2]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title("perceived specific force (otolith model): vehicle vs platform")
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def print_compare(result: dict[str, Any]) -> None:
+    """The side-by-side table (percent, ms)."""
+    print(f"robot {result['robot']}, {'limiter on' if result['limiter'] else 'no limiter'}, "
+          f"rate {result['rate_hz'] or 'game (60 Hz)'}; {result['n_states']} DiRT states")
+    print(f"{'run':<34}{'corr fx':>8}{'corr fy':>8}{'false fx':>9}{'false fy':>9}"
+          f"{'tilt r':>8}{'tilt p':>8}{'ws roll':>8}{'out':>5}{'p99 ms':>8}")
+    for label, r in result["runs"].items():
+        m = r["metrics"]
+        c, f, tr, ws = m["correlation"], m["false_cue"], m["tilt_rate"], m["workspace_usage"]
+        p99 = (r["solve"] or {}).get("p99_s")
+        print(f"{label:<34}{_fmt(c['fx']):>8}{_fmt(c['fy']):>8}"
+              f"{_fmt(f['fx'], 100, 1):>9}{_fmt(f['fy'], 100, 1):>9}"
+              f"{_fmt(tr['roll'], 100, 1):>8}{_fmt(tr['pitch'], 100, 1):>8}"
+              f"{_fmt((ws or {}).get('roll'), 100, 0):>8}{r['outside_box']:>5}"
+              f"{'-' if p99 is None else format(p99 * 1e3, '.2f'):>8}")
+    print("false = perceived cue above threshold with the wrong sign; tilt = platform rate "
+          "> 3 deg/s while the vehicle's rotation is below the canal threshold; out = "
+          "targets outside the box; p99 = MPC solve (4 QPs), s per period")
 
 
 def frequency_table(robot: Robot, profile: str, algorithm: str = "classical",
@@ -188,6 +286,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--frequency", action=argparse.BooleanOptionalAction, default=True,
                         help="compute the frequency-response table (default on)")
     parser.add_argument("--json", action="store_true", help="print SI JSON only")
+    parser.add_argument("--compare", action="store_true", help="classical (default) vs mpc "
+                        "(mpc-default) vs mpc --preview side by side, instead of profiles")
+    parser.add_argument("--plot", type=Path, help="with --compare: PNG of the perceived "
+                        "fx and fy of every run")
     args = parser.parse_args(argv)
     try:
         robot = load(args.robot)
@@ -211,13 +313,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not args.json:
             print(f"decoded {len(states)} states in {time.perf_counter() - t0:.2f} s",
                   file=sys.stderr)
-        result = report(states, robot, profiles, args.rate, args.limiter,
-                        args.frequency, args.algorithm, progress=not args.json)
+        if args.compare:
+            result = compare_runs(states, robot, args.rate, args.limiter, plot=args.plot,
+                                  progress=not args.json)
+        else:
+            result = report(states, robot, profiles, args.rate, args.limiter,
+                            args.frequency, args.algorithm, progress=not args.json)
     except (OSError, ValueError, KeyError) as exc:
         print(f"cueing_report: error: {exc}", file=sys.stderr)
         return 1
     if args.json:
         print(json.dumps(result))
+    elif args.compare:
+        print_compare(result)
     else:
         print_table(result)
     return 0

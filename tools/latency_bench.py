@@ -262,8 +262,8 @@ def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrm
                  progress: Callable[[str], None] | None = None,
                  wake_min_spacing: float = 0.25, rt_priority: int | None = None,
                  rig_transport: str = DEFAULT_RIG_TRANSPORT,
-                 object_path: bool = False, wake_guard: float | None = None
-                 ) -> dict[str, Any]:
+                 object_path: bool = False, wake_guard: float | None = None,
+                 algorithm: str = "classical") -> dict[str, Any]:
     """One scenario: start rig probe, bridge and sender; return its result row.
     ``rt_priority`` runs the bridge and the rig probe (the rig side; not the game) under
     SCHED_FIFO at that priority; ``rig_transport`` is the rig hop's (:func:`rig_url_for`);
@@ -279,6 +279,8 @@ def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrm
     rig_log, send_log = workdir / f"{sc.name}-rig.npz", workdir / f"{sc.name}-send.npz"
     cmd = ["-m", "bridge", "live", "--robot", robot, "--listen", listen, "--format", "native",
            "--rig", rig_url, "--json", "--quiet"]
+    if algorithm != "classical":
+        cmd += ["--algorithm", algorithm]
     if sc.mode == "wake":
         cmd += ["--wake-on-input", "--wake-min-spacing", f"{wake_min_spacing:g}"]
         if wake_guard is not None:
@@ -337,6 +339,7 @@ def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrm
         "record": sc.record,
         "packets_unmatched": int(m.sent - lat.size),
         "superseded": int(summary.get("superseded", 0)),
+        "mpc": summary.get("mpc"),
         "detail": {
             "latency_min_us": float(lat.min()) * 1e6 if lat.size else None,
             "send_to_bridge_us": latency_percentiles_us(m.t_recv - m.t_send),
@@ -455,6 +458,15 @@ def format_table(result: dict[str, Any]) -> str:
                      f"{sc['deadline_misses']:6d} {sc['ticks']:6d}")
     for sk in result.get("skipped", []):
         lines.append(f"{sk['name']:<22s} skipped: {sk['reason']}")
+    for sc in result["scenarios"]:
+        m = sc.get("mpc")
+        if m and m.get("count"):
+            half = 0.5 * m["period_s"]
+            lines.append(f"mpc {sc['name']}: {m['count']} solves, p50 {m['p50_s'] * 1e3:.2f}"
+                         f" ms, p99 {m['p99_s'] * 1e3:.2f} ms, max {m['max_s'] * 1e3:.2f} ms "
+                         f"(half the period {half * 1e3:.0f} ms: "
+                         f"{'met' if m['p99_s'] <= half else 'MISSED'}), "
+                         f"{m['fallbacks']} fallbacks")
     if f50:
         lines.append(f"floor: bare UDP echo round trip on loopback p50 {f50:.0f} us, "
                      f"p99 {floor['p99']:.0f} us")
@@ -525,8 +537,10 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
               progress: Callable[[str], None] | None = None,
               wake_min_spacing: float = 0.25, rt_priority: int | None = None,
               rig_transport: str = DEFAULT_RIG_TRANSPORT,
-              object_path: bool = False, wake_guard: float | None = None) -> dict[str, Any]:
-    """The whole benchmark; returns the JSON-ready result (module docstring)."""
+              object_path: bool = False, wake_guard: float | None = None,
+              algorithm: str = "classical") -> dict[str, Any]:
+    """The whole benchmark; returns the JSON-ready result (module docstring).
+    ``algorithm``: the bridge's cueing (``live --algorithm``; mpc adds its solve times)."""
     if not (0.5 <= duration <= 600.0):
         raise ValueError(f"--duration must be within 0.5-600 s per scenario, got {duration}")
     plan = scenarios(bases, modes)
@@ -548,7 +562,7 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
             rows.append(run_scenario(sc, duration, Path(tmp), robot,
                                      lambda text, i=i: say(f"[{i}/{len(plan)}] {text}"),
                                      wake_min_spacing, rt_priority, rig_transport,
-                                     object_path, wake_guard))
+                                     object_path, wake_guard, algorithm))
         if floor:
             say("floor: bare UDP echo on loopback")
             result["floor_us"] = measure_floor(1000 if duration < 5.0 else 3000)
@@ -578,7 +592,7 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
     result["scenarios"] = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
     result["skipped"] = skipped
     result["config"] = {
-        "duration_s": duration, "robot": robot, "modes": list(modes),
+        "duration_s": duration, "robot": robot, "modes": list(modes), "algorithm": algorithm,
         "wake_min_spacing_periods": wake_min_spacing,
         "wake_guard_periods": wake_guard if wake_guard is not None else _live_wake_guard(),
         "bridge_scheduling": "other" if rt_priority is None else f"SCHED_FIFO {rt_priority}",
@@ -634,6 +648,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object-path", action="store_true",
                         help="run the bridge without its compiled tick (live --object-path), "
                         "to compare")
+    parser.add_argument("--algorithm", choices=("classical", "pose", "mpc"), default="classical",
+                        help="the bridge's cueing (live --algorithm); mpc also reports its "
+                        "solve times against half its period")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -655,7 +672,8 @@ def run_from_args(args: argparse.Namespace) -> int:
                            args.rt_priority, getattr(args, "rig_transport",
                                                      DEFAULT_RIG_TRANSPORT),
                            getattr(args, "object_path", False),
-                           getattr(args, "wake_guard", None))
+                           getattr(args, "wake_guard", None),
+                           getattr(args, "algorithm", "classical"))
     except (BenchError, subprocess.TimeoutExpired) as exc:
         if progress is not None:
             sys.stderr.write("\n")
