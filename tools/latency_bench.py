@@ -463,7 +463,8 @@ def format_table(result: dict[str, Any]) -> str:
         if m and m.get("count"):
             half = 0.5 * m["period_s"]
             lines.append(f"mpc {sc['name']}: {m['count']} solves, p50 {m['p50_s'] * 1e3:.2f}"
-                         f" ms, p99 {m['p99_s'] * 1e3:.2f} ms, max {m['max_s'] * 1e3:.2f} ms "
+                         f" ms, p99 {m['p99_s'] * 1e3:.2f} ms (CPU "
+                         f"{m['cpu_p99_s'] * 1e3:.2f}), max {m['max_s'] * 1e3:.2f} ms "
                          f"(half the period {half * 1e3:.0f} ms: "
                          f"{'met' if m['p99_s'] <= half else 'MISSED'}), "
                          f"{m['fallbacks']} fallbacks")

@@ -333,8 +333,9 @@ class MpcCueing:
 
     Attributes
     ----------
-    solve_times : deque of float
-        Seconds of the last solves (all four channels), for the benchmark.
+    solve_times, solve_cpu_times : deque of float
+        Wall and thread-CPU seconds of the last solves (all four channels), for the
+        benchmark (on a loaded machine the wall time includes preemption).
     fallbacks, solves : int
         Boundaries that fell back; solves started.
     """
@@ -369,6 +370,7 @@ class MpcCueing:
         self.asynchronous = asynchronous
         self.preview: Preview | None = None
         self.solve_times: deque[float] = deque(maxlen=200_000)
+        self.solve_cpu_times: deque[float] = deque(maxlen=200_000)
         self._executor: ThreadPoolExecutor | None = None
         self._lock = threading.Lock()
         # one-period ZOH step of each channel (for the boundary state update)
@@ -471,7 +473,7 @@ class MpcCueing:
     def _solve(self, t_start: float, x0: list[FloatArray], refs: list[FloatArray],
                record: bool = True) -> Plan | None:
         """The plan from t_start: all four QPs, checked; None when one fails."""
-        c0 = time.perf_counter()
+        c0, p0 = time.perf_counter(), time.thread_time()
         N = len(self._steps)
         kin = np.zeros((N + 1, 6, 3))
         jerk = np.zeros((N, 6))
@@ -494,6 +496,7 @@ class MpcCueing:
             inputs.append(U)
         if record:
             self.solve_times.append(time.perf_counter() - c0)
+            self.solve_cpu_times.append(time.thread_time() - p0)
         return Plan(t_start, self._knots, kin, jerk, inputs)
 
     def _job(self, generation: int, t_start: float, x0: list[FloatArray],
@@ -607,11 +610,16 @@ class MpcCueing:
         return target
 
     def solve_stats(self) -> dict[str, float]:
-        """Solve time statistics (s): count, p50, p99, max, and the period."""
+        """Solve time statistics (s): count, wall p50 / p99 / max, thread-CPU p50 / p99,
+        the period and the fallbacks."""
         ts = np.array(self.solve_times, dtype=float)
+        cpu = np.array(self.solve_cpu_times, dtype=float)
+        nan = math.nan
         if ts.size == 0:
-            return {"count": 0, "p50_s": math.nan, "p99_s": math.nan, "max_s": math.nan,
-                    "period_s": self.period, "fallbacks": self.fallbacks}
+            return {"count": 0, "p50_s": nan, "p99_s": nan, "max_s": nan, "cpu_p50_s": nan,
+                    "cpu_p99_s": nan, "period_s": self.period, "fallbacks": self.fallbacks}
         return {"count": int(ts.size), "p50_s": float(np.percentile(ts, 50)),
                 "p99_s": float(np.percentile(ts, 99)), "max_s": float(ts.max()),
+                "cpu_p50_s": float(np.percentile(cpu, 50)),
+                "cpu_p99_s": float(np.percentile(cpu, 99)),
                 "period_s": self.period, "fallbacks": self.fallbacks}
