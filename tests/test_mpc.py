@@ -229,3 +229,48 @@ def test_factory_and_twins() -> None:
     assert make_cueing("mpc", ROBOT, "sport").profile.name == "mpc-sport"
     assert make_cueing("mpc", ROBOT).profile.name == "mpc-default"
     assert make_cueing("classical", ROBOT, "mpc-default").name == "classical"
+
+
+def test_same_motion_at_60_250_1000_hz() -> None:
+    """The MPC runs at its own 50 Hz whatever the tick rate: the same drive at 60, 250 and
+    1000 Hz ticks gives the same motion within 2 % of each axis' range."""
+    def drive(rate: float) -> tuple[np.ndarray, np.ndarray]:
+        cue = MpcCueing(ROBOT, PROFILE)
+        dt = 1.0 / rate
+        t = np.arange(round(12.0 * rate) + 1) * dt
+        out = np.empty((len(t), 6))
+        for k, tk in enumerate(t):
+            f = (-3.0 * math.sin(0.7 * tk), 4.0 * math.sin(1.3 * tk), GRAVITY)
+            w = (0.0, 0.0, 0.3 * math.sin(1.3 * tk))
+            out[k] = cue.step(state(tk, f, w), dt).pose
+        return t, out
+
+    runs = {rate: drive(rate) for rate in (60.0, 250.0, 1000.0)}
+    common = np.arange(0.0, 12.0 + 1e-9, 0.1)
+    _, ref = runs[1000.0]
+    span = np.ptp(ref, axis=0)
+    moving = span > 1e-4
+    assert moving.sum() >= 5
+    for rate in (60.0, 250.0):
+        _, poses = runs[rate]
+        idx = np.rint(common * rate).astype(int)
+        err = np.max(np.abs(poses[idx] - ref[np.rint(common * 1000.0).astype(int)]), axis=0)
+        assert np.all(err[moving] <= 0.02 * span[moving]), (rate, err / np.maximum(span, 1e-12))
+
+
+def test_the_pipeline_runs_mpc_on_the_object_path() -> None:
+    """The compiled tick covers classical only: mpc takes the object path (as pose), and
+    the whole washout stage (sanitizer, mpc, limiter) keeps its targets in the box."""
+    from bridge.fastpath import CompiledTick
+    from cdpr.setpoint import SetpointGenerator
+    from washout.pipeline import Washout
+
+    washout = Washout(ROBOT, "mpc-default", "mpc")
+    assert CompiledTick.of(washout, SetpointGenerator(ROBOT)) is None
+    assert washout.algorithm == "mpc"
+    washout.prepare(1e-3)
+    for k in range(600):
+        f = (0.0, 6.0 if k > 50 else 0.0, GRAVITY)
+        tg = washout.step(state(k * 1e-3 + 0.0005 * (k // 60), f), k * 1e-3)
+        assert ROBOT.workspace.contains(tg.pose, 1e-9)
+    assert tg.rpy[0] > 0.0
