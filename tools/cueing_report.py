@@ -163,20 +163,24 @@ def print_compare(result: dict[str, Any]) -> None:
     """The side-by-side table (percent, ms)."""
     print(f"robot {result['robot']}, {'limiter on' if result['limiter'] else 'no limiter'}, "
           f"rate {result['rate_hz'] or 'game (60 Hz)'}; {result['n_states']} DiRT states")
-    print(f"{'run':<34}{'corr fx':>8}{'corr fy':>8}{'false fx':>9}{'false fy':>9}"
+    print(f"{'run':<34}{'corr fx':>8}{'corr fy':>8}{'rms fx':>8}{'rms fy':>8}"
+          f"{'false fx':>9}{'false fy':>9}"
           f"{'tilt r':>8}{'tilt p':>8}{'ws roll':>8}{'out':>5}{'p99 ms':>8}{'cpu p99':>8}")
     for label, r in result["runs"].items():
         m = r["metrics"]
         c, f, tr, ws = m["correlation"], m["false_cue"], m["tilt_rate"], m["workspace_usage"]
         p99 = (r["solve"] or {}).get("p99_s")
         cpu99 = (r["solve"] or {}).get("cpu_p99_s")
+        rms = m["rms_error"]
         print(f"{label:<34}{_fmt(c['fx']):>8}{_fmt(c['fy']):>8}"
+              f"{_fmt(rms['fx']):>8}{_fmt(rms['fy']):>8}"
               f"{_fmt(f['fx'], 100, 1):>9}{_fmt(f['fy'], 100, 1):>9}"
               f"{_fmt(tr['roll'], 100, 1):>8}{_fmt(tr['pitch'], 100, 1):>8}"
               f"{_fmt((ws or {}).get('roll'), 100, 0):>8}{r['outside_box']:>5}"
               f"{'-' if p99 is None else format(p99 * 1e3, '.2f'):>8}"
               f"{'-' if cpu99 is None else format(cpu99 * 1e3, '.2f'):>8}")
-    print("false = perceived cue above threshold with the wrong sign; tilt = platform rate "
+    print("rms = perceived specific-force error, m/s^2; "
+          "false = perceived cue above threshold with the wrong sign; tilt = platform rate "
           "> 3 deg/s while the vehicle's rotation is below the canal threshold; out = "
           "targets outside the box; p99 = MPC solve (4 QPs) wall / thread-CPU ms")
 
