@@ -274,3 +274,19 @@ def test_the_pipeline_runs_mpc_on_the_object_path() -> None:
         tg = washout.step(state(k * 1e-3 + 0.0005 * (k // 60), f), k * 1e-3)
         assert ROBOT.workspace.contains(tg.pose, 1e-9)
     assert tg.rpy[0] > 0.0
+
+
+def test_profile_bases_name_their_errors(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text(f'name = "a"\ndescription = "d"\nbase = "{b}"\n')
+    b.write_text(f'name = "b"\ndescription = "d"\nbase = "{a}"\n')
+    with pytest.raises(ProfileError, match=r"base: circular bases"):
+        load_profile(a)
+    a.write_text('name = "a"\ndescription = "d"\nbase = "nope"\n')
+    with pytest.raises(ProfileError, match=r"a\.toml: base: no profile 'nope'"):
+        load_profile(a)
+    a.write_text('name = "a"\ndescription = "d"\nbase = "mpc-default"\n[mpc]\nrate_hz = 100.0\n')
+    p = load_profile(a)
+    assert p.mpc is not None and p.mpc.rate_hz == 100.0
+    assert p.mpc.force_scale == PROFILE.mpc.force_scale  # type: ignore[union-attr]
+    assert p.translational == load_profile("default").translational
