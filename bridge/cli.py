@@ -212,7 +212,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.seconds) and 2.0 <= args.seconds <= 600.0):
         raise CliError(f"--seconds must be within 2-600 s, got {args.seconds}")
     try:
-        return run(args.robot, seconds=args.seconds, out_dir=args.out, profile=args.profile)
+        return run(args.robot, seconds=args.seconds, out_dir=args.out, profile=args.profile,
+                   **_demo_foxglove(args))
     except DemoError as exc:
         print(f"cablesim demo: {exc}", file=sys.stderr)
         return 2
@@ -250,12 +251,19 @@ def cmd_replay(args: argparse.Namespace) -> int:
             raise CliError(f"--out {out} is the input file: choose another name")
         Path(out).parent.mkdir(parents=True, exist_ok=True)
     progress = None if args.quiet else progress_printer()
+    viewer = None
+    if args.foxglove:  # issue 17: watch the replay live
+        from replays.viewer import open_viewer
+
+        viewer = open_viewer(args.foxglove, allow_remote=args.allow_remote,
+                             **_foxglove_rates(args))
+        print(f"cablesim replay: Foxglove at {viewer.url}", file=sys.stderr)
     try:
         summary = replay_session(args.input, out=out, robot=args.robot, profile=args.profile,
                                  algorithm=args.algorithm, source=args.source, speed=speed,
                                  rate_hz=args.rate, drive=args.drive,
                                  allow_truncated=args.allow_truncated, progress=progress,
-                                 gui=args.gui)
+                                 gui=args.gui, viewer=viewer)
         if progress is not None:
             sys.stderr.write("\n")
         report = None
@@ -264,7 +272,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
                                     wall_s=summary["wall_s"])
     except (RecordingError, DecoderUnavailableError) as exc:
         raise CliError(str(exc)) from exc
+    finally:
+        if viewer is not None:
+            viewer.close()
     summary["report"] = report
+    summary["foxglove"] = None if viewer is None else viewer.as_dict()
     if args.json:
         emit_json(json_ready(summary))
     else:
@@ -273,6 +285,60 @@ def cmd_replay(args: argparse.Namespace) -> int:
             print(format_summary(report))
     rec = summary.get("recorder")
     return 1 if rec and (rec["dropped"] or rec["errors"]) else 0
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    """``cablesim keys DIR``: the CURVE certificates of the rig link (bridge.rigs.curve)."""
+    from bridge.rigs.curve import write_keys
+
+    paths = write_keys(args.folder, force=args.force)
+    if args.json:
+        emit_json({k: str(v) for k, v in paths.items()})
+        return 0
+    print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    print(f"  bridge machine: server.key_secret and client.key (cablesim live --rig "
+          f"zmq+pub://HOST:PORT --curve {args.folder})")
+    print("  rig controller: server.key and client.key_secret (docs/rig_protocol.md)")
+    return 0
+
+
+def _demo_foxglove(args: argparse.Namespace) -> dict[str, Any]:
+    """``demo --foxglove``: the options passed on to its ``live`` (none without)."""
+    if not getattr(args, "foxglove", None):
+        return {}
+    from replays.viewer import parse_address
+
+    parse_address(args.foxglove)  # refused here, in one line, not in the child
+    return {"foxglove": args.foxglove, "foxglove_rates": _foxglove_rates(args)}
+
+
+def _foxglove_rates(args: argparse.Namespace) -> dict[str, float]:
+    """The ``--foxglove-rate`` / ``--foxglove-scene-rate`` given (the viewer's defaults
+    for the others)."""
+    out = {}
+    if getattr(args, "foxglove_rate", None) is not None:
+        out["rate_hz"] = args.foxglove_rate
+    if getattr(args, "foxglove_scene_rate", None) is not None:
+        out["scene_rate_hz"] = args.foxglove_scene_rate
+    return out
+
+
+def add_link_arguments(p: argparse.ArgumentParser) -> None:
+    """``live``'s rig-link security options (issue 17)."""
+    p.add_argument("--curve", metavar="DIR", help="--rig zmq+pub://: authenticate and "
+                   "encrypt the link with CURVE, keys from DIR (cablesim keys DIR)")
+    p.add_argument("--insecure", action="store_true", help="allow a plain rig link on a "
+                   "non-loopback address (said on every status line)")
+
+
+def add_foxglove_arguments(p: argparse.ArgumentParser) -> None:
+    """``--foxglove [HOST:]PORT`` and its rates (live, replay, demo; issue 17)."""
+    p.add_argument("--foxglove", metavar="[HOST:]PORT", help="serve the session live to "
+                   "Foxglove (ws://127.0.0.1:PORT; another host needs --allow-remote)")
+    p.add_argument("--foxglove-rate", type=float, metavar="HZ", help="most messages per "
+                   "second and topic at the viewer (default 60; /events: all)")
+    p.add_argument("--foxglove-scene-rate", type=float, metavar="HZ",
+                   help="most /scene/rig messages per second at the viewer (default 30)")
 
 
 # --------------------------------------------------------------------------- parser
@@ -361,6 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "stage objects, without the compiled tick (bridge/fastpath.py): the same "
                    "output, slower; to compare")
     p.add_argument("--quiet", action="store_true", help="no status line")
+    add_link_arguments(p)
+    add_foxglove_arguments(p)
 
     p = add("send", cmd_send, "the stand-in game: stream a capture or a synthetic drive")
     p.add_argument("capture", nargs="?", help="a capture file (.npz DiRT, F1 recorder .bin, "
@@ -398,12 +466,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-truncated", action="store_true",
                    help="replay a file whose writer was killed up to its last chunk")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    add_foxglove_arguments(p)
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow --foxglove on a non-loopback address")
 
     p = add("demo", cmd_demo, "the embedded default: a synthetic drive over UDP through "
             "cablesim live into the pybullet plant, recorded to MCAP, with its report")
     p.add_argument("--seconds", type=float, default=20.0, help="length of the drive, s")
     p.add_argument("--profile", default="default", help="washout profile name or .toml")
     p.add_argument("--out", default="out", help="folder for the files it writes")
+    add_foxglove_arguments(p)
+
+    p = add("keys", cmd_keys, "write a CURVE certificate pair for the bridge and one for the "
+            "rig controller (--rig zmq+pub:// --curve DIR)")
+    p.add_argument("folder", metavar="DIR", help="where to write server.key, "
+                   "server.key_secret, client.key, client.key_secret")
+    p.add_argument("--force", action="store_true", help="replace existing keys")
 
     p = add("bench", cmd_bench, "end-to-end latency benchmark: stand-in game -> cablesim "
             "live -> rig-side subscriber on loopback, per scenario, with the UDP floor")

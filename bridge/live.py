@@ -40,7 +40,8 @@ def build_loop(robot: Robot, listen: str, fmt: str = "auto", rig: str = "none",
                profile: str = "default", algorithm: str = "classical",
                rate_hz: float = 1000.0, method: str = "qp", feedback: str | None = None,
                allow_remote: bool = False, allow_sources: list[str] | None = None,
-               recorder: Recorder | None = None, drive: str | None = None) -> RealTimeLoop:
+               recorder: Recorder | None = None, drive: str | None = None, *,
+               curve: str | None = None, insecure: bool = False) -> RealTimeLoop:
     """Everything a live session needs, wired (raises ValueError / OSError on bad input).
 
     The rig gets the robot (the ``pybullet`` plant simulates it) and the loop period as
@@ -61,7 +62,8 @@ def build_loop(robot: Robot, listen: str, fmt: str = "auto", rig: str = "none",
         decoder = make_decoder(fmt)
         washout = Washout(robot, profile, algorithm)
         setpoints = SetpointGenerator(robot, method)
-        driver = open_rig(rig, feedback, robot=robot, dt=1.0 / rate_hz, drive=drive)
+        driver = open_rig(rig, feedback, robot=robot, dt=1.0 / rate_hz, drive=drive,
+                          curve=curve, insecure=insecure)
         return RealTimeLoop(listener, decoder, washout, setpoints, driver, Supervisor(),
                             recorder=recorder, rate_hz=rate_hz)
     except Exception:
@@ -106,7 +108,8 @@ def software_version() -> str:
 def session_metadata(args: Any, source: str = "live") -> dict[str, str]:
     """The ``cablesim`` metadata record of a session file (all values strings):
     robot (as given), robot_toml (the robot file's text), profile, algorithm, method,
-    rate_hz, format, rig, version, command_line, source, hold_policy."""
+    rate_hz, format, rig, version, command_line, source, hold_policy, rig_link (and
+    rig_server_key with ``--curve``: :func:`rig_link_metadata`)."""
     try:
         robot_toml = resolve_robot_path(args.robot).read_text()
     except (OSError, ValueError) as exc:  # the robot loaded, so this is rare
@@ -116,7 +119,44 @@ def session_metadata(args: Any, source: str = "live") -> dict[str, str]:
             "rate_hz": f"{args.rate:g}", "format": str(args.format), "rig": str(args.rig),
             "version": software_version(),
             "command_line": shlex.join(["cablesim", *sys.argv[1:]]),
-            "source": source, "hold_policy": HOLD_POLICY}
+            "source": source, "hold_policy": HOLD_POLICY, **rig_link_metadata(args)}
+
+
+def rig_link_metadata(args: Any) -> dict[str, str]:
+    """``rig_link`` (:data:`bridge.rigs.curve.LINKS`: whether the rig link was
+    authenticated and encrypted) and, with CURVE, ``rig_server_key`` (the server's z85
+    public key: which certificate the rig had to trust)."""
+    from bridge.rigs.curve import check_link, key_paths
+    from bridge.rigs.zmq_pub import _endpoint
+
+    rig = str(getattr(args, "rig", "none"))
+    if not rig.startswith("zmq+pub://"):
+        return {"rig_link": "none"}
+    curve = getattr(args, "curve", None)
+    try:
+        link = check_link(rig, _endpoint(rig, "zmq+pub"), curve,
+                          bool(getattr(args, "insecure", False)))
+    except ValueError:  # the rig opened, so this is rare
+        return {"rig_link": "unknown"}
+    out = {"rig_link": link}
+    if curve:
+        import zmq.auth
+
+        public, _ = zmq.auth.load_certificate(key_paths(curve)["server.key_secret"])
+        out["rig_server_key"] = public.decode()
+    return out
+
+
+def rig_link(rig: Any) -> str:
+    """How the rig link is secured: ``curve`` (authenticated, encrypted), ``insecure``
+    (plain on a non-loopback address, ``--insecure``), ``plain`` (loopback or ipc) or
+    ``none`` (no ZeroMQ rig)."""
+    return str(getattr(rig, "link", "none"))
+
+
+def rig_link_note(rig: Any) -> str:
+    """The status line's warning for an ``--insecure`` rig link (else empty)."""
+    return "  INSECURE rig link (no CURVE)" if rig_link(rig) == "insecure" else ""
 
 
 def open_control(url: str) -> Any:
@@ -170,7 +210,9 @@ def run_live(robot: Robot, args: Any) -> int:
     io_priority = raise_zmq_io_threads()  # before the first socket (chrt -f too)
     loop = build_loop(robot, args.listen, args.format, args.rig, args.profile, args.algorithm,
                       args.rate, args.method, args.feedback, args.allow_remote,
-                      args.allow_source, drive=getattr(args, "drive", None))
+                      args.allow_source, drive=getattr(args, "drive", None),
+                      curve=getattr(args, "curve", None),
+                      insecure=getattr(args, "insecure", False))
     if getattr(args, "object_path", False):
         loop.use_compiled_tick(False)
     if getattr(args, "wake_on_input", False):  # H4: tick as soon as a packet arrives
@@ -179,6 +221,7 @@ def run_live(robot: Robot, args: Any) -> int:
                                   is None else args.wake_guard)
     recorder = None
     control = None
+    viewer = viewer_sink = None
     try:
         if args.control:
             control = open_control(args.control)
@@ -186,11 +229,25 @@ def run_live(robot: Robot, args: Any) -> int:
             decoder = None if args.format == "auto" else loop.decoder.name
             recorder = open_recorder(record_path, robot, args, decoder)
             loop.recorder = recorder
+        if getattr(args, "foxglove", None):  # issue 17: the live viewer
+            from replays.viewer import attach_viewer
+
+            viewer, viewer_sink = attach_viewer(
+                args.foxglove, robot=robot, recorder=recorder, period_s=1.0 / args.rate,
+                allow_remote=args.allow_remote, rate_hz=args.foxglove_rate,
+                scene_rate_hz=args.foxglove_scene_rate,
+                decoder=None if args.format == "auto" else loop.decoder.name)
+            if viewer_sink is not None:
+                loop.recorder = viewer_sink
     except BaseException:
         loop.listener.close()
         loop.rig.close()
         if control is not None:
             control.close()
+        if recorder is not None:
+            recorder.close()
+        if viewer is not None:
+            viewer.close()
         raise
     requests: list[str] = []
     finishing: list[bool] = []
@@ -213,12 +270,16 @@ def run_live(robot: Robot, args: Any) -> int:
     def status(s: LoopStatus) -> None:
         if not args.quiet:
             extra = "" if recorder is None else f"  rec dropped {recorder.dropped}"
+            extra += rig_link_note(loop.rig)
             sys.stderr.write(s.line() + extra + "\n")
             sys.stderr.flush()
 
     for sig in previous:
         signal.signal(sig, on_signal)
     where = f", recording to {record_path}" if record_path is not None else ""
+    if viewer is not None:
+        where += f", Foxglove at {viewer.url}"
+    where += rig_link_note(loop.rig)
     sys.stderr.write(f"cablesim live: listening on {args.listen}, rig {args.rig}, robot "
                      f"{robot.name}, loop at {args.rate:g} Hz{where} (Ctrl-C parks and "
                      f"stops)\n")
@@ -235,6 +296,10 @@ def run_live(robot: Robot, args: Any) -> int:
         finally:
             if recorder is not None:
                 recorder.close(timeout=60.0)
+            if viewer_sink is not None:
+                viewer_sink.close(timeout=5.0)
+            if viewer is not None:
+                viewer.close()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
     summary = stats.summary(loop.supervisor.events)
@@ -251,6 +316,8 @@ def run_live(robot: Robot, args: Any) -> int:
     summary["protocols"] = dict(counts) if counts else {loop.decoder.name: stats.decoded}
     summary["last_decode_error"] = stats.last_error
     summary["recording"] = None if recorder is None else recorder.as_dict()
+    summary["foxglove"] = None if viewer is None else viewer.as_dict()
+    summary["rig_link"] = rig_link(loop.rig)
     if args.json:
         sys.stdout.write(json.dumps(summary) + "\n")
     else:

@@ -374,6 +374,7 @@ class McapRecorder:
         self._scene_due = False
         self._scene_cost_s = 3e-4  # running estimate, s: a scene waits for a window this long
         self._frame_json: bytes | None = None
+        self.viewer: Any = None  # a replays.viewer.FoxgloveViewer: offered every message
         self._file = _RawFile(self.path)
         try:
             self._writer = _FastWriter(self._file, chunk_size=self.chunk_size,
@@ -492,6 +493,8 @@ class McapRecorder:
         self._sequence[channel_id] = seq + 1
         self._writer.add_message(channel_id, log_ns, data, publish_ns, seq)
         self._unflushed += 1
+        if self.viewer is not None:
+            self.viewer.offer(topic, log_ns, data)
 
     def _write(self, topic: str, t: float, obj: object) -> None:
         try:

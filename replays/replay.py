@@ -498,8 +498,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
                 metadata: dict[str, str] | None = None, record_raw: bool = True,
                 record_topics: Collection[str] | None = None,
                 drive: str | None = None, progress: ProgressCallback | None = None,
-                clock: Callable[[], float] = time.thread_time, gui: bool = False
-                ) -> dict[str, Any]:
+                clock: Callable[[], float] = time.thread_time, gui: bool = False,
+                viewer: Any = None) -> dict[str, Any]:
     """The live pipeline on packets, into the pybullet plant, on the simulated clock.
 
     The core of :func:`replay_session` (and of the test fixtures' generator).
@@ -521,6 +521,9 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         Record only these topics (default all).
     gui : bool
         Open pybullet's window on the plant.
+    viewer : replays.viewer.FoxgloveViewer, optional
+        Serve the replay live to Foxglove (fed by the recorder's writer thread; without
+        ``out`` by a :class:`replays.viewer.ViewerSink`).
     clock : callable
         The loop's clock for its stage times (default the main thread's CPU time; pass
         ``time.perf_counter`` for wall time).
@@ -544,6 +547,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
     source = ReplaySource(packets)
     rig = _make_rig(robot, rate_hz, drive, gui)
     recorder: McapRecorder | None = None
+    viewer_sink: Any = None
     cpu_start = time.process_time()
     try:
         if out is not None:
@@ -551,6 +555,15 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         sink: Any = recorder
         if recorder is not None and (not record_raw or record_topics is not None):
             sink = _TopicFilter(recorder, record_topics, () if record_raw else (RAW_TOPIC,))
+        if viewer is not None:  # issue 17: the live viewer
+            from replays.viewer import ViewerSink
+
+            if recorder is not None:
+                recorder.viewer = viewer
+            else:
+                viewer_sink = ViewerSink(viewer, robot=robot,
+                                         decoder=getattr(decoder, "name", None))
+                sink = viewer_sink
         loop = RealTimeLoop(source, decoder, Washout(robot, profile, algorithm),
                             SetpointGenerator(robot, method), rig, Supervisor(),
                             recorder=sink, rate_hz=rate_hz, clock=clock)
@@ -562,6 +575,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         rig.close()
         if recorder is not None:
             recorder.close(timeout=600.0)
+        if viewer_sink is not None:
+            viewer_sink.close(timeout=10.0)
     process_cpu = time.process_time() - cpu_start  # the writer's tail included
     summary = loop.stats.summary(loop.supervisor.events)
     summary.pop("compute_us", None)
@@ -635,8 +650,8 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
                    speed: float = math.inf, rate_hz: float | None = None,
                    drive: str | None = None, method: str | None = None,
                    allow_truncated: bool = False,
-                   progress: ProgressCallback | None = None, gui: bool = False
-                   ) -> dict[str, Any]:
+                   progress: ProgressCallback | None = None, gui: bool = False,
+                   viewer: Any = None) -> dict[str, Any]:
     """Replay a session file through the live pipeline into the pybullet plant.
 
     Parameters
@@ -663,6 +678,8 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
         Replay a file whose writer was killed up to its last complete chunk.
     progress : callable, optional
         ``progress(sim_done_s, sim_total_s, wall_s)``, called every few ticks.
+    viewer : replays.viewer.FoxgloveViewer, optional
+        Serve the replay live to Foxglove (:func:`run_packets`).
 
     Returns
     -------
@@ -713,7 +730,7 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
                           t_end=t_end, profile=profile, algorithm=algorithm,
                           method=method, rate_hz=rate, speed=speed, estops=session.estops,
                           out=out, metadata=metadata, record_raw=source == "raw",
-                          drive=drive, progress=progress, gui=gui)
+                          drive=drive, progress=progress, gui=gui, viewer=viewer)
     summary.update({"input": str(p), "out": None if out is None else str(out),
                     "source": source, "robot": robot_obj.name, "profile": str(profile),
                     "algorithm": algorithm, "method": method, "format": fmt,

@@ -62,11 +62,12 @@ def _drain(stream: IO[str], lines: list[str], ready: threading.Event) -> None:
 
 
 def _start_live(robot: str, profile: str, port: int, mcap: Path, seconds: float,
-                rate_hz: float) -> tuple[subprocess.Popen[str], list[str], threading.Thread]:
+                rate_hz: float, extra: tuple[str, ...] = ()
+                ) -> tuple[subprocess.Popen[str], list[str], threading.Thread]:
     cmd = _cablesim("live", "--listen", f"udp://127.0.0.1:{port}", "--rig", "pybullet",
                     "--record", str(mcap), "--robot", robot, "--profile", profile,
                     "--rate", f"{rate_hz:g}", "--duration", f"{seconds + PARK_ALLOWANCE_S:g}",
-                    "--json", "--quiet")
+                    "--json", "--quiet", *extra)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     lines: list[str] = []
@@ -90,8 +91,11 @@ def _last_json(text: str, what: str, stderr: str) -> dict[str, Any]:
 
 
 def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | Path = "out",
-        profile: str = "default", rate_hz: float = 1000.0) -> int:
-    """Run the demo; returns the exit code (see the module docstring)."""
+        profile: str = "default", rate_hz: float = 1000.0, foxglove: str | None = None,
+        foxglove_rates: dict[str, float] | None = None) -> int:
+    """Run the demo; returns the exit code (see the module docstring). ``foxglove``:
+    ``live --foxglove [HOST:]PORT`` (watch it live; ``foxglove_rates``: ``rate_hz``,
+    ``scene_rate_hz``)."""
     from replays.report import format_summary, session_report
 
     robot = load(robot_name)
@@ -104,7 +108,21 @@ def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | P
     print(f"cablesim demo on {robot.name}: a synthetic {seconds:g} s drive at 60 Hz over UDP "
           f"-> cablesim live ({rate_hz:g} Hz loop, washout '{profile}', pybullet plant) "
           f"-> {mcap}", flush=True)
-    live, live_err, reader = _start_live(robot_name, profile, port, mcap, seconds, rate_hz)
+    extra: tuple[str, ...] = ()
+    if foxglove:
+        rates = foxglove_rates or {}
+        extra = ("--foxglove", foxglove)
+        if "rate_hz" in rates:
+            extra += ("--foxglove-rate", f"{rates['rate_hz']:g}")
+        if "scene_rate_hz" in rates:
+            extra += ("--foxglove-scene-rate", f"{rates['scene_rate_hz']:g}")
+    live, live_err, reader = _start_live(robot_name, profile, port, mcap, seconds, rate_hz,
+                                         extra)
+    if foxglove:
+        url = next((line.split("Foxglove at ")[1].split(",")[0].split(" ")[0]
+                    for line in live_err if "Foxglove at " in line), foxglove)
+        print(f"  watch    Foxglove: Open connection... > Foxglove WebSocket > {url} "
+              f"(layout docs/foxglove_layout.json)", flush=True)
     try:
         send = subprocess.run(
             _cablesim("send", "--to", f"udp://127.0.0.1:{port}", "--duration", f"{seconds:g}",
@@ -127,6 +145,10 @@ def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | P
     print(f"  loop     {session['ticks']} ticks, {session['deadline_misses']} deadline misses, "
           f"compute p50 {session['compute_us']['p50']:.0f} us, p99 "
           f"{session['compute_us']['p99']:.0f} us", flush=True)
+    if session.get("foxglove"):
+        v = session["foxglove"]
+        print(f"  viewer   {v['sent']} messages to {v['clients']} Foxglove client(s) at "
+              f"{v['url']}", flush=True)
     print(f"  report   reading {mcap} ...", flush=True)
     summary = session_report(mcap, report_dir, robot=robot)
     print(format_summary(summary))

@@ -16,7 +16,8 @@ PHYSICS_DT_S = 1e-3
 
 
 def open_rig(url: str, feedback_url: str | None = None, robot: Robot | None = None,
-             dt: float | None = None, drive: str | None = None) -> RigDriver:
+             dt: float | None = None, drive: str | None = None, *,
+             curve: str | None = None, insecure: bool = False) -> RigDriver:
     """The rig driver of a ``--rig`` URL.
 
     Parameters
@@ -38,11 +39,19 @@ def open_rig(url: str, feedback_url: str | None = None, robot: Robot | None = No
         ``pybullet`` only: the winch drive model (:data:`replays.winch.DRIVES`; default
         the plant's, ``servo``).
 
+    curve : str, optional
+        ``zmq+pub`` only: a ``cablesim keys`` folder (CURVE, :mod:`bridge.rigs.curve`).
+    insecure : bool
+        ``zmq+pub`` only: allow a plain link on a non-loopback address.
+
     Raises
     ------
     ValueError
-        Unknown URL, or ``pybullet`` without a robot.
+        Unknown URL, ``pybullet`` without a robot, ``--curve`` on another rig, a plain
+        link on a network address without ``insecure``.
     """
+    if curve and not url.startswith("zmq+pub://"):
+        raise ValueError(f"--curve applies to --rig zmq+pub://HOST:PORT, not {url!r}")
     if url == "none":
         from bridge.rigs.none import NullRig
 
@@ -68,7 +77,7 @@ def open_rig(url: str, feedback_url: str | None = None, robot: Robot | None = No
     if url.startswith("zmq+pub://"):
         from bridge.rigs.zmq_pub import ZmqPubRig
 
-        return ZmqPubRig(url, feedback_url)
+        return ZmqPubRig(url, feedback_url, curve=curve, insecure=insecure)
     raise ValueError(f"unknown rig {url!r}: use {RIG_URLS}")
 
 

@@ -216,16 +216,40 @@ class ZmqPubRig:
         ``zmq+sub://HOST:PORT`` (or ``zmq+sub://ipc:///PATH``) where the controller
         publishes RigState (connected).
     context : zmq.Context, optional
+    curve : str or Path, optional
+        A ``cablesim keys`` folder: the PUB is a CURVE server, its subscribers
+        authenticated against the public keys there (:mod:`bridge.rigs.curve`).
+    insecure : bool
+        Allow a plain link on a non-loopback address (else refused before binding).
+
+    Attributes
+    ----------
+    link : str
+        ``curve``, ``plain`` (loopback or ipc) or ``insecure``.
     """
 
     def __init__(self, url: str, feedback_url: str | None = None,
-                 context: zmq.Context | None = None) -> None:
+                 context: zmq.Context | None = None, *, curve: str | None = None,
+                 insecure: bool = False) -> None:
+        from bridge.rigs.curve import CurveServer, check_link
+
         self.url = url
+        endpoint = _endpoint(url, "zmq+pub")
+        self.link = check_link(url, endpoint, curve, insecure)  # before any socket
         self._ctx = context or zmq.Context.instance()
+        self._curve = CurveServer(curve, self._ctx) if curve else None
         self._pub = self._ctx.socket(zmq.PUB)
         self._pub.setsockopt(zmq.LINGER, 0)
         self._pub.setsockopt(zmq.SNDHWM, 100)
-        self._pub.bind(_endpoint(url, "zmq+pub"))
+        try:
+            if self._curve is not None:
+                self._curve.secure(self._pub)
+            self._pub.bind(endpoint)
+        except BaseException:
+            self._pub.close()
+            if self._curve is not None:
+                self._curve.close()
+            raise
         self._sub = None
         if feedback_url:
             self._sub = self._ctx.socket(zmq.SUB)
@@ -306,3 +330,6 @@ class ZmqPubRig:
         self._pub.close()
         if self._sub is not None:
             self._sub.close()
+        if self._curve is not None:
+            self._curve.close()
+            self._curve = None
