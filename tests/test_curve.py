@@ -202,3 +202,30 @@ def test_live_records_that_the_link_was_authenticated(keys: Path, tmp_path: Path
     meta = read_metadata(mcap)["cablesim"]
     assert meta["rig_link"] == "curve"
     assert meta["rig_server_key"] == zmq.auth.load_certificate(keys / "server.key")[0].decode()
+
+
+def test_bench_rig_curve_measures_both_links(tmp_path: Path) -> None:
+    """``cablesim bench --rig-curve``: each scenario over plain TCP and over CURVE; the
+    probe as a CURVE client matches packets like the plain one, and the hop measurement
+    got every message of both links (latencies are measured, not asserted)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "bridge", "bench", "--json", "--quiet", "--duration", "1.5",
+         "--scenarios", "input1k-udp", "--modes", "wake", "--rig-curve", "--no-floor",
+         "--no-baseline", "--out", str(tmp_path)],
+        cwd=ROOT, capture_output=True, text=True, timeout=400)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout)
+    names = [s["name"] for s in result["scenarios"]]
+    assert names == ["input1k-udp-wake-tcp", "input1k-udp-wake-curve"], names
+    assert [s["rig_link"] for s in result["scenarios"]] == ["plain", "curve"]
+    for sc in result["scenarios"]:
+        assert 0 < sc["packets_matched"] <= sc["packets_sent"], sc
+        assert sc["detail"]["setpoints_received"] > 0.5 * sc["ticks"], sc
+    (pair,) = result["curve_vs_plain"]
+    assert pair["scenario"] == "input1k-udp-wake"
+    assert pair["p50_us"] == pytest.approx(pair["curve_p50_us"] - pair["plain_p50_us"])
+    hop = result["curve_hop"]
+    for link in ("plain", "curve"):
+        assert hop[link]["received"] == hop[link]["expected"] == 3 * 500
+        assert 0.0 < hop[link]["p50_us"] <= hop[link]["p99_us"]
+        assert hop[link]["cpu_us_per_message"] > 0.0

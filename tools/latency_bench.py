@@ -262,16 +262,18 @@ def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrm
                  progress: Callable[[str], None] | None = None,
                  wake_min_spacing: float = 0.25, rt_priority: int | None = None,
                  rig_transport: str = DEFAULT_RIG_TRANSPORT,
-                 object_path: bool = False, wake_guard: float | None = None
-                 ) -> dict[str, Any]:
+                 object_path: bool = False, wake_guard: float | None = None,
+                 curve: Path | None = None) -> dict[str, Any]:
     """One scenario: start rig probe, bridge and sender; return its result row.
+    ``curve``: a ``cablesim keys`` folder: the rig hop over TCP with CURVE (``live
+    --curve``, the probe as its client; the row is named ``...-curve``).
     ``rt_priority`` runs the bridge and the rig probe (the rig side; not the game) under
     SCHED_FIFO at that priority; ``rig_transport`` is the rig hop's (:func:`rig_url_for`);
     ``object_path`` runs the bridge without its compiled tick (``live --object-path``);
     ``wake_guard`` is the wake mode's ``live --wake-guard`` (None: its default)."""
     say = progress or (lambda text: None)
     in_port = free_udp_port() if sc.transport == "udp" else free_tcp_port()
-    rig_url = rig_url_for(rig_transport, workdir, sc.name)
+    rig_url = rig_url_for("tcp" if curve is not None else rig_transport, workdir, sc.name)
     listen = f"udp://127.0.0.1:{in_port}" if sc.transport == "udp" else \
         f"zmq+pull://127.0.0.1:{in_port}?bind=1"
     to = f"udp://127.0.0.1:{in_port}" if sc.transport == "udp" else \
@@ -287,11 +289,16 @@ def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrm
         cmd.append("--object-path")
     if sc.record:
         cmd += ["--record", str(workdir / f"{sc.name}.mcap")]
+    probe_curve: list[str] = []
+    if curve is not None:
+        cmd += ["--curve", str(curve)]
+        probe_curve = ["--curve", str(curve)]
     rig = live = sender = None
     try:
         say(f"{sc.name}: starting the rig probe and the bridge")
         rig = _spawn(["-m", "tools.latency_probes", "rig", "--connect", rig_url,
-                      "--log", str(rig_log)], prefix=realtime_prefix(rt_priority))
+                      "--log", str(rig_log), *probe_curve],
+                     prefix=realtime_prefix(rt_priority))
         live = _spawn(cmd, prefix=realtime_prefix(rt_priority))
         line = _readline(live, live.stderr, START_TIMEOUT_S, "cablesim live")
         if not line.startswith("cablesim live: listening on"):
@@ -325,7 +332,8 @@ def run_scenario(sc: Scenario, duration: float, workdir: Path, robot: str = "vrm
     lat = m.latency_s
     listener = summary.get("listener", {})
     return {
-        "name": sc.name,
+        "name": sc.name if curve is None else f"{sc.name}-curve",
+        "rig_link": "curve" if curve is not None else "plain",
         "transport": sc.transport,
         "rate_hz": sc.rate_hz,
         "latency_us": latency_percentiles_us(lat),
@@ -462,6 +470,18 @@ def format_table(result: dict[str, Any]) -> str:
     if transport:
         lines.append(f"rig hop: ZeroMQ PUB -> SUB over {transport}"
                      + (" (a Unix-domain socket)" if transport == "ipc" else " (loopback)"))
+    for c in result.get("curve_vs_plain", []):
+        lines.append(f"CURVE vs plain TCP, {c['scenario']}: p50 {c['curve_p50_us']:.0f} vs "
+                     f"{c['plain_p50_us']:.0f} us ({c['p50_us']:+.0f} us; rig hop p50 "
+                     f"{c['rig_hop_p50_us']:+.0f} us)" if c["p50_us"] is not None else
+                     f"CURVE vs plain TCP, {c['scenario']}: no latency measured")
+    hop = result.get("curve_hop")
+    if hop:
+        lines.append(f"rig hop alone (tools.curve_hop, {hop['rounds']} alternating rounds): "
+                     f"p50 plain {hop['plain']['p50_us']:.0f} us, CURVE "
+                     f"{hop['curve']['p50_us']:.0f} us ({hop['p50_diff_us']:+.0f} us); CPU "
+                     f"per message {hop['plain']['cpu_us_per_message']:.1f} vs "
+                     f"{hop['curve']['cpu_us_per_message']:.1f} us")
     b = result.get("baseline")
     if b:
         lines.append(f"baseline (SLSQP tensions): compute p50 {b['baseline_compute_us']['p50']:.0f}"
@@ -525,8 +545,11 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
               progress: Callable[[str], None] | None = None,
               wake_min_spacing: float = 0.25, rt_priority: int | None = None,
               rig_transport: str = DEFAULT_RIG_TRANSPORT,
-              object_path: bool = False, wake_guard: float | None = None) -> dict[str, Any]:
-    """The whole benchmark; returns the JSON-ready result (module docstring)."""
+              object_path: bool = False, wake_guard: float | None = None,
+              rig_curve: bool = False) -> dict[str, Any]:
+    """The whole benchmark; returns the JSON-ready result (module docstring).
+    ``rig_curve``: each scenario twice, interleaved, over TCP: plain (``...-tcp``) and
+    with CURVE (``...-curve``); ``curve_vs_plain`` gives the p50 differences."""
     if not (0.5 <= duration <= 600.0):
         raise ValueError(f"--duration must be within 0.5-600 s per scenario, got {duration}")
     plan = scenarios(bases, modes)
@@ -544,6 +567,12 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
         for i, sc in enumerate(plan, 1):
             if sc.record and not record_ok:
                 skipped.append({"name": sc.name, "reason": "cablesim live has no --record"})
+                continue
+            if rig_curve:  # issue 17: the CURVE link next to the plain one, interleaved
+                rows.extend(_curve_pair(sc, duration, Path(tmp), robot,
+                                        lambda text, i=i: say(f"[{i}/{len(plan)}] {text}"),
+                                        wake_min_spacing, rt_priority, object_path,
+                                        wake_guard))
                 continue
             rows.append(run_scenario(sc, duration, Path(tmp), robot,
                                      lambda text, i=i: say(f"[{i}/{len(plan)}] {text}"),
@@ -576,13 +605,19 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
         plot_histograms(rows, plot, f50)
         result["plot"] = str(plot)
     result["scenarios"] = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
+    if rig_curve:
+        from tools.curve_hop import measure as measure_curve_hop
+
+        result["curve_vs_plain"] = curve_vs_plain(result["scenarios"])
+        say("the rig hop alone: plain vs CURVE, alternating rounds")
+        result["curve_hop"] = measure_curve_hop(2000 if duration >= 5.0 else 500, 3)
     result["skipped"] = skipped
     result["config"] = {
         "duration_s": duration, "robot": robot, "modes": list(modes),
         "wake_min_spacing_periods": wake_min_spacing,
         "wake_guard_periods": wake_guard if wake_guard is not None else _live_wake_guard(),
         "bridge_scheduling": "other" if rt_priority is None else f"SCHED_FIFO {rt_priority}",
-        "rig_transport": rig_transport,
+        "rig_transport": "tcp (plain and CURVE)" if rig_curve else rig_transport,
         "bridge_tick": "object path" if object_path else "compiled",
         "load_average_1min": {"start": load_start, "end": os.getloadavg()[0]},
         "cpus": os.cpu_count(),
@@ -596,6 +631,51 @@ def run_bench(duration: float = 10.0, bases: Sequence[str] = tuple(BASES),
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "latency_bench.json").write_text(json.dumps(ordered, indent=1) + "\n")
     return ordered
+
+
+def _curve_pair(sc: Scenario, duration: float, workdir: Path, robot: str,
+                progress: Callable[[str], None], wake_min_spacing: float,
+                rt_priority: int | None, object_path: bool, wake_guard: float | None
+                ) -> list[dict[str, Any]]:
+    """One scenario over TCP without, then with CURVE (keys made in ``workdir``)."""
+    from bridge.rigs.curve import write_keys
+
+    keys = workdir / "curve-keys"
+    if not (keys / "server.key_secret").exists():
+        write_keys(keys)
+    plain = run_scenario(sc, duration, workdir, robot, progress, wake_min_spacing,
+                         rt_priority, "tcp", object_path, wake_guard)
+    plain["name"] = f"{sc.name}-tcp"
+    secure = run_scenario(sc, duration, workdir, robot, progress, wake_min_spacing,
+                          rt_priority, "tcp", object_path, wake_guard, curve=keys)
+    return [plain, secure]
+
+
+def curve_vs_plain(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per scenario: the p50 / p99 of the CURVE link minus the plain TCP one, us (the
+    bridge -> rig hop and end to end)."""
+    out = []
+    by_name = {r["name"]: r for r in rows}
+    for r in rows:
+        if not r["name"].endswith("-curve"):
+            continue
+        base = by_name.get(r["name"].removesuffix("-curve") + "-tcp")
+        if base is None:
+            continue
+
+        def diff(a: dict[str, Any], b: dict[str, Any], key: str) -> float | None:
+            return None if a.get(key) is None or b.get(key) is None else a[key] - b[key]
+
+        hop_c, hop_p = r["detail"]["bridge_to_rig_us"], base["detail"]["bridge_to_rig_us"]
+        out.append({"scenario": r["name"].removesuffix("-curve"),
+                    "p50_us": diff(r["latency_us"], base["latency_us"], "p50"),
+                    "p99_us": diff(r["latency_us"], base["latency_us"], "p99"),
+                    "rig_hop_p50_us": diff(hop_c, hop_p, "p50"),
+                    "curve_p50_us": r["latency_us"]["p50"],
+                    "plain_p50_us": base["latency_us"]["p50"],
+                    "curve_setpoints": r["detail"]["setpoints_received"],
+                    "plain_setpoints": base["detail"]["setpoints_received"]})
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -634,6 +714,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object-path", action="store_true",
                         help="run the bridge without its compiled tick (live --object-path), "
                         "to compare")
+    parser.add_argument("--rig-curve", action="store_true",
+                        help="run each scenario twice over TCP, plain and with CURVE "
+                        "(live --curve), interleaved, and report the difference")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -655,7 +738,8 @@ def run_from_args(args: argparse.Namespace) -> int:
                            args.rt_priority, getattr(args, "rig_transport",
                                                      DEFAULT_RIG_TRANSPORT),
                            getattr(args, "object_path", False),
-                           getattr(args, "wake_guard", None))
+                           getattr(args, "wake_guard", None),
+                           getattr(args, "rig_curve", False))
     except (BenchError, subprocess.TimeoutExpired) as exc:
         if progress is not None:
             sys.stderr.write("\n")

@@ -145,8 +145,9 @@ def run_sender(url: str, rate_hz: float, duration: float, log: str) -> int:
     return 0
 
 
-def run_rig(url: str, log: str, max_seconds: float = 600.0) -> int:
-    """Subscribe to ``zmq+pub://`` setpoints and stamp each on arrival (module docstring)."""
+def run_rig(url: str, log: str, max_seconds: float = 600.0, curve: str | None = None) -> int:
+    """Subscribe to ``zmq+pub://`` setpoints and stamp each on arrival (module docstring);
+    ``curve``: a ``cablesim keys`` folder, connect as its CURVE client."""
     import zmq
 
     from bridge.rigs.zmq_pub import RigProtocolError, peek_input, unpack_setpoint
@@ -161,6 +162,10 @@ def run_rig(url: str, log: str, max_seconds: float = 600.0) -> int:
     sub.setsockopt(zmq.SUBSCRIBE, b"")
     sub.setsockopt(zmq.LINGER, 0)
     sub.setsockopt(zmq.RCVHWM, 100_000)
+    if curve:
+        from bridge.rigs.curve import secure_client
+
+        secure_client(sub, curve)
     sub.connect(endpoint)
     stop: list[int] = []
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -263,6 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", required=True,
                    help="zmq+pub://HOST:PORT or zmq+pub://ipc:///PATH of the bridge")
     p.add_argument("--log", required=True, help=".npz file")
+    p.add_argument("--curve", metavar="DIR", help="connect as the CURVE client of DIR's keys")
     p = sub.add_parser("echo")
     p.add_argument("--port", type=int, default=0)
     return parser
@@ -273,7 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.role == "sender":
         return run_sender(args.to, args.rate, args.duration, args.log)
     if args.role == "rig":
-        return run_rig(args.connect, args.log)
+        return run_rig(args.connect, args.log, curve=args.curve)
     return run_echo(args.port)
 
 
