@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import select
+import shutil
 import stat
 import subprocess
 import sys
@@ -229,3 +230,81 @@ def test_bench_rig_curve_measures_both_links(tmp_path: Path) -> None:
         assert hop[link]["received"] == hop[link]["expected"] == 3 * 500
         assert 0.0 < hop[link]["p50_us"] <= hop[link]["p99_us"]
         assert hop[link]["cpu_us_per_message"] > 0.0
+
+
+def _doc_code(language: str) -> str:
+    import re
+
+    doc = (ROOT / "docs" / "rig_protocol.md").read_text()
+    blocks = re.findall(rf"```{language}\n(.*?)```", doc, re.S)
+    assert blocks, f"docs/rig_protocol.md has no {language} block"
+    return blocks[-1]
+
+
+def _send_until(rig: ZmqPubRig, received: list[str], proc: subprocess.Popen[str],
+                n: int) -> None:
+    """Publish until the subscriber process has printed a line, then ``n`` more."""
+    import threading
+
+    assert proc.stdout is not None
+    reader = threading.Thread(target=lambda: received.extend(proc.stdout), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 30.0
+    while not received:
+        rig.send(_setpoint(0.0))
+        time.sleep(5e-3)
+        assert time.monotonic() < deadline, "the documented subscriber never got one"
+    for i in range(n):
+        rig.send(_setpoint(1.0 + i * 1e-3))
+        time.sleep(5e-4)
+    time.sleep(0.5)
+
+
+def test_documented_python_subscriber_receives_setpoints(keys: Path) -> None:
+    """The Python block of docs/rig_protocol.md, run as written (endpoint and a bounded
+    loop substituted), in the folder holding client.key_secret and server.key."""
+    port = free_tcp_port()
+    rig = ZmqPubRig(f"zmq+pub://127.0.0.1:{port}", curve=str(keys))
+    code = _doc_code("python").replace("tcp://bridge-host:5600", f"tcp://127.0.0.1:{port}")
+    code = code.replace("while True:\n    seq, setpoint = unpack_setpoint(sub.recv())",
+                        "sub.setsockopt(zmq.RCVTIMEO, 2000)\nwhile True:\n"
+                        "    seq, setpoint = unpack_setpoint(sub.recv())\n"
+                        "    print(seq, setpoint.t, flush=True)")
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=keys, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    lines: list[str] = []
+    try:
+        _send_until(rig, lines, proc, 200)
+    finally:
+        proc.wait(10)  # the 2 s receive timeout ends it
+        rig.close()
+    times = [float(line.split()[1]) for line in lines if float(line.split()[1]) >= 1.0]
+    assert times == [1.0 + i * 1e-3 for i in range(200)]
+
+
+@pytest.mark.skipif(not (Path("/usr/include/zmq.h").exists() and shutil.which("cc")),
+                    reason="needs a C compiler and libzmq's header (libzmq3-dev)")
+def test_documented_c_subscriber_receives_setpoints(keys: Path, tmp_path: Path) -> None:
+    """The C block of docs/rig_protocol.md, compiled against libzmq, gets the CURVE
+    link's setpoints in order."""
+    source = tmp_path / "rig_sub.c"
+    source.write_text(_doc_code("c"))
+    binary = tmp_path / "rig_sub"
+    subprocess.run(["cc", "-Wall", "-O2", str(source), "-o", str(binary), "-lzmq"],
+                   check=True, capture_output=True, timeout=120)
+    port = free_tcp_port()
+    rig = ZmqPubRig(f"zmq+pub://127.0.0.1:{port}", curve=str(keys))
+    proc = subprocess.Popen([str(binary), f"tcp://127.0.0.1:{port}"], cwd=keys, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    lines: list[str] = []
+    try:
+        _send_until(rig, lines, proc, 200)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        rig.close()
+    seqs = [int(line.split()[1]) for line in lines]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    assert sum("t=1." in line for line in lines) == 200
+    assert all("8 cables, tension[0] 300.0 N" in line for line in lines)

@@ -334,3 +334,49 @@ def test_live_session_serves_the_recorded_channels_decimated(tmp_path: Path) -> 
             if match is None:  # float round trip of the log time: within 1 ns
                 match = recorded.get((topic, log_ns + 1)) or recorded.get((topic, log_ns - 1))
             assert match == msg, topic
+
+
+# --------------------------------------------------------------------------- layout
+
+
+def _strings(node: Any) -> list[str]:
+    if isinstance(node, dict):
+        return [s for v in node.values() for s in _strings(v)]
+    if isinstance(node, list):
+        return [s for v in node for s in _strings(v)]
+    return [node] if isinstance(node, str) else []
+
+
+def test_shipped_layout_is_current_and_names_only_served_fields() -> None:
+    """docs/foxglove_layout.json is what tools.foxglove_layout builds, and every message
+    path in it is a served topic with a field its JSON Schema has (index within the
+    cable count for arrays)."""
+    import re
+
+    from tools.foxglove_layout import LIMITS_TOPIC, build_layout, layout_text
+
+    shipped = (ROOT / "docs" / "foxglove_layout.json").read_text()
+    assert shipped == layout_text(), "regenerate: python -m tools.foxglove_layout"
+    layout = build_layout()
+    paths = [s for s in _strings(layout["content"]) if re.match(r"^/[a-z/]+\.", s)]
+    assert len(paths) >= 8 + 2 + 6 + 1 + 1
+    for path in paths:
+        topic, _, field = path.partition(".")
+        if topic == LIMITS_TOPIC:
+            assert field in ("min", "max")
+            continue
+        assert topic in TOPICS, path
+        name = re.match(r"[a-z_]+", field)
+        assert name is not None
+        props = schema_for(topic)[1]["properties"]
+        assert name.group(0) in props, path
+        index = re.search(r"\[(\d+)\]", field)
+        if index:
+            assert int(index.group(1)) < 8, path
+    three_d = layout["content"]["items"][0]["content"]
+    assert three_d["panelType"] == "ThreeDee"
+    assert three_d["config"]["topics"]["/scene/rig"]["visible"] is True
+    assert set(three_d["config"]["transforms"]) == {"frame:base", "frame:platform",
+                                                    "frame:plant"}
+    script = layout["userScripts"]["tension-limits"]["sourceCode"]
+    assert "min: 40, max: 800" in script  # vrms8's limits
