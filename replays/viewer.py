@@ -237,7 +237,7 @@ class ViewerSink(McapRecorder):
 
     def record(self, topic: str, t: float, obj: object) -> None:
         """Queue one object if a client is subscribed and the topic is due (log time)."""
-        if not self.viewer.active:
+        if not self.viewer.subscriptions:
             return
         period = self._gate_period.get(topic, 0.0)
         if period:
@@ -252,6 +252,14 @@ class ViewerSink(McapRecorder):
 
     def _add(self, topic: str, log_ns: int, publish_ns: int, data: bytes) -> None:
         self.viewer.offer(topic, log_ns, data)
+
+    def _idle_window(self) -> None:
+        viewer = self.viewer  # None for a moment: the thread starts in super().__init__
+        if (viewer is None or not viewer.subscriptions) and not self._queue:  # doze
+            self._tick.wait(0.1)
+            self._tick.clear()
+            return
+        super()._idle_window()
 
 
 def open_viewer(address: str, *, allow_remote: bool = False, rate_hz: float = POSE_RATE_HZ,
