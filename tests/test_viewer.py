@@ -380,3 +380,33 @@ def test_shipped_layout_is_current_and_names_only_served_fields() -> None:
                                                     "frame:plant"}
     script = layout["userScripts"]["tension-limits"]["sourceCode"]
     assert "min: 40, max: 800" in script  # vrms8's limits
+
+
+def test_replay_at_real_time_feeds_a_viewer_without_recording(viewer: FoxgloveViewer) -> None:
+    """``replay --speed 1 --foxglove`` without ``--out``: the viewer-only sink on the
+    replay's loop; the client gets targets at <= 60 Hz of log time, scenes, and every
+    supervisor event of the replay."""
+    from replays.replay import replay_session
+
+    client = Client(viewer.url)
+    client.read_advertise()
+    client.subscribe(["/washout/target", "/scene/rig", EVENTS_TOPIC])
+    assert _wait(lambda: viewer.subscriptions == 3)
+    reader = threading.Thread(target=client.collect, args=(25.0,), kwargs={
+        "until": lambda c: any(m[2]["mode"] == "stopped" for m in c.messages[EVENTS_TOPIC])},
+        daemon=True)
+    reader.start()
+    try:
+        summary = replay_session(ROOT / "tests" / "data" / "session_native.mcap", speed=1.0,
+                                 viewer=viewer)
+        reader.join(30.0)
+    finally:
+        client.close()
+    assert summary["recorder"] is None  # nothing written
+    modes = [m[2]["mode"] for m in client.messages[EVENTS_TOPIC]]
+    assert modes == [e["to"] for e in summary["events"]]
+    targets = client.messages["/washout/target"]
+    span_s = (targets[-1][1] - targets[0][1]) * 1e-9
+    assert span_s > 1.0 and len(targets) <= span_s * 60 * 1.25 + 2
+    assert len(targets) >= span_s * 20  # the aim: >= 20 Hz at the client
+    assert client.messages["/scene/rig"]
