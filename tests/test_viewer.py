@@ -279,7 +279,8 @@ def test_live_session_serves_the_recorded_channels_decimated(tmp_path: Path) -> 
     """``cablesim live --rig pybullet --record --foxglove``: a client subscribed to every
     channel gets the recording's channels and schemas, /washout/target at <= 60 Hz and
     a live /scene/rig, and every message it got is in the recording (same bytes after
-    JSON decoding, same log time)."""
+    JSON decoding, same log time); a second client that stops reading at once costs the
+    recording no message."""
     port, ws_port = free_udp_port(), free_tcp_port()
     mcap = tmp_path / "s.mcap"
     live = subprocess.Popen(
@@ -299,6 +300,10 @@ def test_live_session_serves_the_recorded_channels_decimated(tmp_path: Path) -> 
         client = Client(f"ws://127.0.0.1:{ws_port}")
         client.read_advertise()
         client.subscribe(list(TOPICS))
+        stalled = Client(f"ws://127.0.0.1:{ws_port}", max_queue=1)  # never reads again
+        stalled.read_advertise()
+        stalled.subscribe(list(TOPICS))
+        stalled.ws.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
         send = subprocess.Popen(
             [sys.executable, "-m", "bridge", "send", "--to", f"udp://127.0.0.1:{port}",
              "--duration", "4", "--rate", "60", "--quiet"], cwd=ROOT,
@@ -307,13 +312,16 @@ def test_live_session_serves_the_recorded_channels_decimated(tmp_path: Path) -> 
         client.close()
         send.wait(30)
         out, err = live.communicate(timeout=60)
+        stalled.ws.socket.close()
     finally:
         if live.poll() is None:
             live.kill()
             live.wait()
     assert live.returncode == 0, err[-2000:]
     summary = json.loads(out.strip().splitlines()[-1])
-    assert summary["foxglove"]["clients"] == 1 and summary["foxglove"]["sent"] > 0
+    assert summary["foxglove"]["clients"] == 2 and summary["foxglove"]["sent"] > 0
+    # the stalled client cost the recording nothing: its writer thread never blocked
+    assert summary["recording"]["dropped"] == 0 and summary["recording"]["errors"] == 0
     recorded_schemas = read_schemas(mcap)
     for topic, c in client.by_topic.items():
         if topic in recorded_schemas:
