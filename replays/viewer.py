@@ -20,9 +20,10 @@ messages per second of wall time (default :data:`POSE_RATE_HZ`, 60), ``/scene/ri
 is let through when ``now >= due - 0.2 period`` and ``due`` then advances by one period
 (the 20 % slack keeps a jittery 30 Hz source at 30 Hz, not 15).
 
-Cost without a client: :meth:`offer` checks the due time and ``Channel.has_sinks()``
-(false until a client subscribes) and returns; :class:`ViewerSink` drops every item in
-``record()`` after one attribute test while nothing is subscribed (nothing is encoded).
+Cost without a client: :meth:`offer` tests the subscription count and returns (~0.6-1 us
+in the writer thread); :class:`ViewerSink` drops every item in ``record()`` after the
+same test (~0.2-0.3 us more than the loop's call to a null recorder) and its writer
+dozes in 0.1 s waits (the process's idle CPU 0.6 ms per 5 s).
 A client that stops reading: the SDK keeps at most ``backlog`` messages per client and
 drops the oldest (``Channel.log`` never waits for a socket).
 """
@@ -54,8 +55,10 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 """The WebSocket subprotocol the SDK's server speaks (it refuses foxglove.websocket.v1)."""
 DEFAULT_PORT = 8765
 SLACK = 0.2
-SCENE_OVERDRAW = 1.15
 """A message may come this fraction of a period early (jitter of the source)."""
+SCENE_OVERDRAW = 1.15
+"""The viewer-only sink draws this many times the scene rate (a scene is due one period
+after the last, drawn at the next setpoint after that: without the margin ~15 % fewer)."""
 
 
 def parse_address(text: str, allow_remote: bool = False) -> tuple[str, int]:
