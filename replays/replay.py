@@ -499,7 +499,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
                 record_topics: Collection[str] | None = None,
                 drive: str | None = None, progress: ProgressCallback | None = None,
                 clock: Callable[[], float] = time.thread_time, gui: bool = False,
-                preview: Any = None) -> dict[str, Any]:
+                preview: Any = None, viewer: Any = None) -> dict[str, Any]:
     """The live pipeline on packets, into the pybullet plant, on the simulated clock.
 
     The core of :func:`replay_session` (and of the test fixtures' generator).
@@ -521,6 +521,9 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         Record only these topics (default all).
     gui : bool
         Open pybullet's window on the plant.
+    viewer : replays.viewer.FoxgloveViewer, optional
+        Serve the replay live to Foxglove (fed by the recorder's writer thread; without
+        ``out`` by a :class:`replays.viewer.ViewerSink`).
     clock : callable
         The loop's clock for its stage times (default the main thread's CPU time; pass
         ``time.perf_counter`` for wall time).
@@ -544,6 +547,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
     source = ReplaySource(packets)
     rig = _make_rig(robot, rate_hz, drive, gui)
     recorder: McapRecorder | None = None
+    viewer_sink: Any = None
     cpu_start = time.process_time()
     try:
         if out is not None:
@@ -551,6 +555,15 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         sink: Any = recorder
         if recorder is not None and (not record_raw or record_topics is not None):
             sink = _TopicFilter(recorder, record_topics, () if record_raw else (RAW_TOPIC,))
+        if viewer is not None:  # issue 17: the live viewer
+            from replays.viewer import ViewerSink
+
+            if recorder is not None:
+                recorder.viewer = viewer
+            else:
+                viewer_sink = ViewerSink(viewer, robot=robot,
+                                         decoder=getattr(decoder, "name", None))
+                sink = viewer_sink
         washout = Washout(robot, profile, algorithm)
         if preview is not None:  # mpc --preview: the recorded future
             washout.cueing.set_preview(preview)  # type: ignore[attr-defined]
@@ -565,6 +578,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         rig.close()
         if recorder is not None:
             recorder.close(timeout=600.0)
+        if viewer_sink is not None:
+            viewer_sink.close(timeout=10.0)
     process_cpu = time.process_time() - cpu_start  # the writer's tail included
     summary = loop.stats.summary(loop.supervisor.events)
     summary.pop("compute_us", None)
@@ -661,7 +676,7 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
                    drive: str | None = None, method: str | None = None,
                    allow_truncated: bool = False,
                    progress: ProgressCallback | None = None, gui: bool = False,
-                   preview: bool = False) -> dict[str, Any]:
+                   preview: bool = False, viewer: Any = None) -> dict[str, Any]:
     """Replay a session file through the live pipeline into the pybullet plant.
 
     Parameters
@@ -691,6 +706,8 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
     preview : bool
         mpc only: the MPC sees the recorded future vehicle signal (its packets decoded
         up front, :class:`washout.mpc.Preview`); an upper bound, never live.
+    viewer : replays.viewer.FoxgloveViewer, optional
+        Serve the replay live to Foxglove (:func:`run_packets`).
 
     Returns
     -------
@@ -746,7 +763,7 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
                           method=method, rate_hz=rate, speed=speed, estops=session.estops,
                           out=out, metadata=metadata, record_raw=source == "raw",
                           drive=drive, progress=progress, gui=gui,
-                          preview=_preview(packets, fmt) if preview else None)
+                          preview=_preview(packets, fmt) if preview else None, viewer=viewer)
     summary.update({"input": str(p), "out": None if out is None else str(out),
                     "source": source, "robot": robot_obj.name, "profile": str(profile),
                     "algorithm": algorithm, "method": method, "format": fmt,
