@@ -81,14 +81,36 @@ def cmd_ik(args: argparse.Namespace) -> int:
     robot = _robot(args)
     pose = parse_pose(robot, args.pose)
     geo = inverse_kinematics(robot, pose)
+    clear = None
+    if robot.interference is not None:
+        from cdpr.interference import clearances
+
+        clear = clearances(robot, pose[None, :])
     if args.json:
-        emit_json({"lengths": geo.lengths.tolist(),
-                   "structure_matrix": geo.structure_matrix.tolist()})
+        payload: dict[str, Any] = {"lengths": geo.lengths.tolist(),
+                                   "structure_matrix": geo.structure_matrix.tolist()}
+        if clear is not None:
+            spec = robot.interference
+            pair = clear.cable[0]
+            payload["clearance"] = {
+                "cable_cabin": clear.cabin[0].tolist(),
+                "cable_cable": np.where(np.isfinite(pair), pair, 0.0).tolist(),
+                "min_cable_cabin": float(clear.min_cabin[0]),
+                "min_cable_cable": float(clear.min_cable[0]),
+                "required_cable_cabin": spec.clearance_cabin,
+                "required_cable_cable": spec.clearance_cable,
+                "interference_free": bool(clear.free[0])}
+        emit_json(payload)
         return 0
     print(f"{robot.name}: {format_pose(robot, pose)}")
-    print("cable  length [m]   wrap [deg]")
+    print("cable  length [m]   wrap [deg]" + ("   to cabin [m]  to cables [m]" if clear else ""))
     for i, (length, wrap) in enumerate(zip(geo.lengths, geo.wrap_angles, strict=True)):
-        print(f"{i + 1:5d}  {length:10.6f}   {math.degrees(wrap):9.3f}")
+        extra = (f"   {clear.cabin[0, i]:12.4f}   {np.min(clear.cable[0, i]):12.4f}"
+                 if clear is not None else "")
+        print(f"{i + 1:5d}  {length:10.6f}   {math.degrees(wrap):9.3f}{extra}")
+    if clear is not None:
+        print("interference-free" if clear.free[0] else "INTERFERENCE: a clearance of "
+              "[interference] is not kept")
     return 0
 
 
@@ -156,7 +178,7 @@ def cmd_workspace(args: argparse.Namespace) -> int:
     print(report.describe())
     if args.plot:
         print(f"plot written to {args.plot}")
-    return 0 if report.feasible_fraction == 1.0 else 1
+    return 0 if report.n_usable == report.n_poses else 1
 
 
 def cmd_live(args: argparse.Namespace) -> int:
@@ -313,7 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD)
     p.add_argument("--mass", type=float, help="platform mass with payload, kg (default: file)")
 
-    p = add("workspace", cmd_workspace, "how much of the safe box is wrench-feasible")
+    p = add("workspace", cmd_workspace, "how much of the safe box is wrench-feasible and "
+            "free of cable interference")
     p.add_argument("--plot", help="write a PNG of workspace slices to this file")
     p.add_argument("--points", type=int, default=5, help="grid points per axis (default 5)")
 

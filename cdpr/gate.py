@@ -13,7 +13,11 @@ Python in between,
 2. the cable lengths, unit vectors and structure matrix A (6, m) (seed 000 Eqs. (2)-(3),
    (8); :func:`cdpr.kinematics.straight_ik`);
 3. the required wrench ``w`` (seed 001 paper 3 Eq. (19); :func:`cdpr.dynamics.wrench_kernel`);
-4. the tensions ``argmin ||tau - t*||^2`` s.t. ``A tau = w``, ``lo <= tau <= hi``, with the
+4. the interference check of the pose (:func:`cdpr.interference.interference_kernel`:
+   cable-cabin and cable-cable clearances of the robot file's ``[interference]``); an
+   interfering state is not admissible (status 0, :attr:`Gate.interfering`), without a
+   tension solve;
+5. the tensions ``argmin ||tau - t*||^2`` s.t. ``A tau = w``, ``lo <= tau <= hi``, with the
    continuity target ``t* = (tau_mid + c tau_prev) / (1 + c)`` towards the previous
    feasible tensions (the problem of :mod:`cdpr.tension.qp`, solved exactly by
    :func:`cdpr.tension.polygon.project_tensions` for m = n + 2 cables).
@@ -26,7 +30,8 @@ the offsets of :func:`work_layout`. The fast kernel is for 6-DOF robots without 
 :class:`cdpr.tension.TensionDistributor` for every other robot or method.
 
 Status codes of :func:`gate`: 1 feasible (W holds the tensions and their residual); 0 no
-admissible tensions were found; -1 the tension step refused the problem (A rank
+admissible tensions were found, or the pose interferes (W's interference flag, see
+:func:`interference_offsets`, is then 1); -1 the tension step refused the problem (A rank
 deficient); -2 non-finite A or w (no tension solve). For 0 and -1 :class:`Gate` asks the
 slow path (:func:`cdpr.tension.solution.finish`: the nearest admissible tensions, feasible
 when their residual is within tolerance), exactly as the QP path did.
@@ -42,6 +47,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from cdpr.dynamics import WRENCH_CONSTANTS, WrenchModel, wrench_kernel
 from cdpr.fastinit import slot_filler
+from cdpr.interference import (
+    INTERFERENCE_CONSTANTS,
+    interference_constants,
+    interference_kernel,
+)
 from cdpr.jit import kernel
 from cdpr.kinematics import CableGeometry, PoseKinematics, geometry_from, straight_ik
 from cdpr.robot import Robot
@@ -66,7 +76,8 @@ LENGTHS = 39
 then the residual, the previous tensions (m), the has-previous flag and the continuity
 target (m)."""
 
-# G: wrench constants, continuity c, m, anchor/attachment points (6 m), lo, hi, mid (m each)
+# G: wrench constants, continuity c, m, anchor/attachment points (6 m), lo, hi, mid (m each),
+# then the interference constants (INTERFERENCE_CONSTANTS + m^2)
 _G_C = WRENCH_CONSTANTS
 _G_M = WRENCH_CONSTANTS + 1
 _G_POINTS = WRENCH_CONSTANTS + 2
@@ -77,6 +88,29 @@ def work_layout(m: int) -> tuple[int, int, int, int, int, int]:
     flag, continuity target, total length)."""
     tau = LENGTHS + 10 * m
     return tau, tau + m, tau + m + 1, tau + 2 * m + 1, tau + 2 * m + 2, tau + 3 * m + 2
+
+
+def interference_offsets(m: int) -> tuple[int, int, int]:
+    """Offsets in W after :func:`work_layout`'s total for m cables: (clearances (2: the
+    smallest cable-cabin and cable-cable distance, m), interfering flag (1), scratch
+    (9 m)); and the total length is the scratch's end, ``interference_offsets(m)[2] + 9 m``."""
+    total = work_layout(m)[5]
+    return total, total + 2, total + 3
+
+
+@kernel
+def clear(G: FloatArray, X: FloatArray, W: FloatArray) -> bool:
+    """Step 4 of the module docstring on W's IK block (after :func:`problem`): the
+    clearances into W, the flag set when the pose interferes; True when it does not."""
+    m = int(G[_G_M])
+    c = _G_POINTS + 9 * m
+    total = LENGTHS + 13 * m + 2  # work_layout(m)[5]
+    ok = interference_kernel(G[c:c + INTERFERENCE_CONSTANTS + m * m], G[_G_POINTS:_G_POINTS
+                             + 3 * m], X, W[ROT:ROT + 9], W[LENGTHS + 7 * m:LENGTHS + 10 * m],
+                             W[total + 3:total + 3 + 9 * m].reshape((m, 9)),
+                             W[total:total + 2])
+    W[total + 2] = 0.0 if ok else 1.0
+    return ok
 
 
 @kernel
@@ -142,6 +176,8 @@ def gate(G: FloatArray, X: FloatArray, W: FloatArray) -> int:
     status = problem(G, X, W)
     if status != 1:
         return status
+    if not clear(G, X, W):
+        return 0
     m = int(G[_G_M])
     tau_o = LENGTHS + 10 * m
     res_o = tau_o + m
@@ -206,6 +242,8 @@ class Gate:
         calls on the home state; a ratio of wall times, dispatch included).
     G, W : ndarray
         The constants and the work vector of :func:`gate`.
+    interfering : bool
+        The last checked state was rejected for interference (:mod:`cdpr.interference`).
     """
 
     def __init__(self, robot: Robot, tau_min: ArrayLike, tau_max: ArrayLike, *,
@@ -220,17 +258,25 @@ class Gate:
         self.m = m
         self._exits = robot.anchors
         self._wrap = self._ik._wrap
-        G = np.empty(_G_POINTS + 9 * m)
+        C = interference_constants(robot)
+        G = np.empty(_G_POINTS + 9 * m + C.size)
         G[:WRENCH_CONSTANTS] = self._wm.constants
         G[_G_C] = continuity
         G[_G_M] = m
         G[_G_POINTS:_G_POINTS + 6 * m] = self._ik.points
         G[_G_POINTS + 6 * m:_G_POINTS + 7 * m] = self._box.lo
         G[_G_POINTS + 7 * m:_G_POINTS + 8 * m] = self._box.hi
-        G[_G_POINTS + 8 * m:] = self._box.mid
+        G[_G_POINTS + 8 * m:_G_POINTS + 9 * m] = self._box.mid
+        G[_G_POINTS + 9 * m:] = C
         self.G = G
-        self._tau_o, self._res_o, self._prev_o, self._flag_o, _, n = work_layout(m)
-        self.W = np.zeros(n)
+        self._C = C
+        self._tau_o, self._res_o, self._prev_o, self._flag_o, _, _ = work_layout(m)
+        clear_o, interf_o, seg_o = interference_offsets(m)
+        self.W = np.zeros(seg_o + 9 * m)
+        self._clearances = self.W[clear_o:clear_o + 2]
+        self._interf = self.W[interf_o:interf_o + 1]
+        self._seg = self.W[seg_o:seg_o + 9 * m].reshape(m, 9)
+        self.interfering = False
         self._wrench = self.W[WRENCH:WRENCH + 6]
         self._A = self.W[LENGTHS + m:LENGTHS + 7 * m].reshape(6, m)
         self._block = self.W[LENGTHS:LENGTHS + 11 * m].reshape(11, m)
@@ -248,6 +294,10 @@ class Gate:
         self.kinematics_share = 1.0
         if self._ik._fast:
             problem(G, home, self.W)
+            clear(G, home, self.W)
+        else:
+            self._clear_generic(home, self.W[ROT:ROT + 9], robot.anchors, robot.home_position,
+                                robot.attachments_t)
         if self.fast:
             gate(G, home, self.W)
             self.kinematics_share = _share(G, home, self.W)
@@ -258,6 +308,7 @@ class Gate:
         self._dist.reset()
         self.W[self._flag_o] = 0.0
         self.checked = False
+        self.interfering = False
         self._result = None
         self._solved: tuple[FloatArray, float, float] | None = None
 
@@ -300,15 +351,17 @@ class Gate:
         time, s): the answer, and :meth:`result` of the checked state (the slow tension
         path for the statuses 0 and -1)."""
         if status == 1:
+            self.interfering = False
             self.solved(elapsed)
             return True
-        share = self.kinematics_share if status != -2 else 1.0
+        self.interfering = interfering = status == 0 and self._interf[0] != 0.0
+        share = self.kinematics_share if status != -2 and not interfering else 1.0
         self.kinematics_s += share * elapsed
         self.tensions_s += (1.0 - share) * elapsed
         self.checked = True
         self._result = self._solved = None
         self._feasible = False
-        if status == -2:
+        if status == -2 or interfering:
             return False
         t0 = perf_counter()
         try:
@@ -337,6 +390,7 @@ class Gate:
         self.checked = True
         self._result = self._solved = None
         self._feasible = False
+        self.interfering = False
         W = self.W
         try:
             self._state[:] = X
@@ -349,6 +403,11 @@ class Gate:
                 w = tuple(w[i] for i in self.robot.wrench_rows)
             if not (math.isfinite(A.sum()) and math.isfinite(sum(w))):
                 return False
+            exits = np.broadcast_to(geo.exit_points, (self.m, 3))
+            if not self._clear_generic(X, W[ROT:ROT + 9], exits, X[:3], geo.arms.T):
+                self.interfering = True
+                self.kinematics_s += perf_counter() - t0
+                return False
             t1 = perf_counter()
             self.kinematics_s += t1 - t0
             try:
@@ -360,6 +419,25 @@ class Gate:
             return self._feasible
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
             return False
+
+    def _clear_generic(self, X: FloatArray, R: FloatArray, exits: FloatArray,
+                       position: FloatArray, arms_t: FloatArray) -> bool:
+        """:func:`interference_kernel` of a pose whose IK ran in Python: exit points (m, 3),
+        arms R b_i as (3, m); the clearances and flag into W as :func:`clear` writes them."""
+        ok = interference_kernel(
+            self._C, np.ascontiguousarray(np.asarray(exits, dtype=np.float64).T).reshape(-1),
+            np.ascontiguousarray(position, dtype=np.float64),
+            np.ascontiguousarray(R, dtype=np.float64).reshape(9),
+            np.ascontiguousarray(arms_t, dtype=np.float64).reshape(-1), self._seg,
+            self._clearances)
+        self._interf[0] = 0.0 if ok else 1.0
+        return bool(ok)
+
+    @property
+    def clearances(self) -> tuple[float, float]:
+        """The smallest cable-cabin and cable-cable distance of the last checked state, m
+        (inf without ``[interference]``)."""
+        return float(self._clearances[0]), float(self._clearances[1])
 
     def result(self) -> tuple[CableGeometry, TensionSolution] | None:
         """(CableGeometry, TensionSolution) of the last checked state (fresh arrays), or

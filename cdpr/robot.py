@@ -43,7 +43,9 @@ _CABLE_KEYS = {
     "gear_ratio",
 }
 _TOP_KEYS = {"name", "dof", "gravity", "platform", "tension", "cable_defaults", "cable",
-             "workspace", "home", "notes"}
+             "workspace", "home", "notes", "interference"}
+_INTERFERENCE_KEYS = {"envelope", "box_min", "box_max", "attachment_neighbourhood",
+                      "clearance_cable_cabin", "clearance_cable_cable"}
 _PLATFORM_KEYS = {"mass", "com", "inertia", "mass_range", "size"}
 _WORKSPACE_KEYS_6 = {"x", "y", "z", "roll_deg", "pitch_deg", "yaw_deg", "max_velocity",
                      "max_acceleration", "max_jerk", "max_angular_acceleration"}
@@ -66,6 +68,21 @@ class SafeBox:
         """True where ``pose`` (..., 6: x, y, z, roll, pitch, yaw) lies inside the box."""
         pose = np.asarray(pose, dtype=float)
         return np.all((pose >= self.lower - tol) & (pose <= self.upper + tol), axis=-1)
+
+
+@dataclass(frozen=True)
+class InterferenceSpec:
+    """The robot file's ``[interference]`` (:mod:`cdpr.interference`), m.
+
+    The cabin envelope is the box ``[box_min, box_max]`` of the platform frame F_p; the
+    first ``neighbourhood`` m of each cable from its own attachment are not checked.
+    """
+
+    box_min: FloatArray  # (3,), F_p
+    box_max: FloatArray  # (3,)
+    neighbourhood: float
+    clearance_cabin: float
+    clearance_cable: float
 
 
 @dataclass(frozen=True)
@@ -106,6 +123,7 @@ class Robot:
     home_rpy: FloatArray  # (3,) rad
     notes: str = ""
     size: FloatArray | None = None  # (3,) cabin envelope L x W x H, m, for drawing
+    interference: InterferenceSpec | None = None  # [interference]; None: not checked
     wrench_rows: tuple[int, ...] = field(default=(0, 1, 2, 3, 4, 5))
 
     @property
@@ -351,6 +369,7 @@ def parse(data: dict[str, Any], source: str = "<robot>") -> Robot:
     notes = data.get("notes", "")
     if not isinstance(notes, str):
         v.fail("notes", "must be a string")
+    interference = _interference(v, data, size, dim)
 
     return Robot(
         name=name,
@@ -377,8 +396,46 @@ def parse(data: dict[str, Any], source: str = "<robot>") -> Robot:
         home_rpy=home_rpy,
         notes=notes,
         size=size,
+        interference=interference,
         wrench_rows=(0, 1, 2, 3, 4, 5) if dof == 6 else (0, 1, 5),
     )
+
+
+def _interference(v: _Validator, data: dict[str, Any], size: FloatArray | None,
+                  dim: int) -> InterferenceSpec | None:
+    """``[interference]``: the envelope box (default: ``platform.size`` with P at the centre
+    of its floor, planar robots: centred, z +-0.5 size), neighbourhood and clearances, m."""
+    if "interference" not in data:
+        return None
+    table = v.table(data, "interference")
+    v.no_unknown(table, _INTERFERENCE_KEYS, "interference.")
+    envelope = table.get("envelope", "box")
+    if envelope != "box":
+        v.fail("interference.envelope", f'must be "box" (the oriented box of the platform '
+               f'frame), got {envelope!r}')
+    if "box_min" in table or "box_max" in table or size is None:
+        if size is None and not ("box_min" in table and "box_max" in table):
+            v.fail("interference.box_min", "missing (with box_max; or give platform.size)")
+        lo = v.vector(table, "box_min", dim, key="interference.box_min")
+        hi = v.vector(table, "box_max", dim, key="interference.box_max")
+        if dim == 2:
+            lo, hi = np.append(lo, -0.5), np.append(hi, 0.5)
+    else:
+        half = 0.5 * size
+        lo = np.array([-half[0], -half[1], 0.0 if dim == 3 else -0.5])
+        hi = np.array([half[0], half[1], size[2] if dim == 3 else 0.5])
+    if not np.all(lo < hi):
+        v.fail("interference.box_max", f"must be > box_min on every axis, got "
+               f"{list(lo)} .. {list(hi)}")
+    near = v.nonnegative(table, "attachment_neighbourhood",
+                         "interference.attachment_neighbourhood", 0.0)
+    cabin = v.nonnegative(table, "clearance_cable_cabin", "interference.clearance_cable_cabin",
+                          0.0)
+    cable = v.nonnegative(table, "clearance_cable_cable", "interference.clearance_cable_cable",
+                          0.0)
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return InterferenceSpec(lo, hi, near, cabin, cable)
 
 
 class _Validator(TomlValidator):

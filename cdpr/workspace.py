@@ -238,6 +238,11 @@ class WorkspaceReport:
         The home pose is feasible for every mass.
     elapsed_s : float
         Wall time of the check.
+    interference_free : ndarray of bool, shape of ``feasible``, or None
+        Per grid pose, the cables keep the robot file's ``[interference]`` clearances
+        (:mod:`cdpr.interference`); None for a robot without that section.
+    min_clearance_cabin, min_clearance_cable : float
+        The smallest cable-cabin and cable-cable distance over the grid, m (nan: none).
     """
 
     robot: str
@@ -256,6 +261,27 @@ class WorkspaceReport:
     infeasible_poses: FloatArray
     home_feasible: bool
     elapsed_s: float
+    interference_free: BoolArray | None = None
+    min_clearance_cabin: float = math.nan
+    min_clearance_cable: float = math.nan
+
+    @property
+    def n_interference_free(self) -> int | None:
+        """Grid poses free of interference (None: not checked)."""
+        free = self.interference_free
+        return None if free is None else int(free.sum())
+
+    @property
+    def interference_free_fraction(self) -> float | None:
+        """n_interference_free / n_poses (None: not checked)."""
+        free = self.interference_free
+        return None if free is None else float(free.mean())
+
+    @property
+    def n_usable(self) -> int:
+        """Grid poses both wrench-feasible and free of interference."""
+        free = self.interference_free
+        return self.n_feasible if free is None else int(np.sum(self.feasible & free))
 
     @property
     def points_per_axis(self) -> tuple[int, ...]:
@@ -284,6 +310,11 @@ class WorkspaceReport:
             "home_feasible": self.home_feasible,
             "infeasible_poses": self.infeasible_poses.tolist(),
             "elapsed_s": self.elapsed_s,
+            "n_interference_free": self.n_interference_free,
+            "interference_free_fraction": self.interference_free_fraction,
+            "n_usable": self.n_usable,
+            "min_clearance_cable_cabin": _finite_or_none(self.min_clearance_cabin),
+            "min_clearance_cable_cable": _finite_or_none(self.min_clearance_cable),
         }
 
     def describe(self) -> str:
@@ -308,11 +339,24 @@ class WorkspaceReport:
             f"home pose feasible: {'yes' if self.home_feasible else 'NO'}; "
             f"checked in {self.elapsed_s:.2f} s",
         ]
+        if self.interference_free is None:
+            lines.insert(-1, "interference: not checked (no [interference] in the robot file)")
+        else:
+            lines.insert(-1, f"interference-free: {self.n_interference_free}/{self.n_poses} "
+                         f"({self.interference_free_fraction:.1%}); smallest clearance "
+                         f"cable-cabin {self.min_clearance_cabin * 100:.1f} cm, cable-cable "
+                         f"{self.min_clearance_cable * 100:.1f} cm")
+            lines.insert(-1, f"feasible and free: {self.n_usable}/{self.n_poses} "
+                         f"({self.n_usable / self.n_poses:.1%})")
         if self.infeasible_poses.shape[0]:
             lines.append("some infeasible poses (lengths m, angles deg):")
             for pose in self.infeasible_poses[:5]:
                 lines.append("  " + _format_pose(pose, self.axis_names))
         return "\n".join(lines)
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
 
 
 def _format_pose(pose: FloatArray, names: Sequence[str]) -> str:
@@ -384,6 +428,13 @@ def workspace_report(
     home_ok = bool(np.all(_feasible_matrix(robot, home[None, :], mass_list)))
     shape = tuple(counts)
     n = int(poses.shape[0])
+    free, cab, cable = None, math.nan, math.nan
+    if robot.interference is not None:
+        from cdpr.interference import clearances
+
+        c = clearances(robot, poses)
+        free = c.free.reshape(shape)
+        cab, cable = float(np.min(c.cabin)), float(np.min(c.cable))
     return WorkspaceReport(
         robot=robot.name,
         axis_names=names,
@@ -401,6 +452,9 @@ def workspace_report(
         infeasible_poses=poses[bad],
         home_feasible=home_ok,
         elapsed_s=time.perf_counter() - t0,
+        interference_free=free,
+        min_clearance_cabin=cab,
+        min_clearance_cable=cable,
     )
 
 
@@ -409,6 +463,7 @@ def workspace_report(
 # colour classes of the slice maps
 _LEVEL_ONLY = 1  # feasible with the platform level (home orientation) but not at every corner
 _ALL = 2  # feasible at every orientation corner (and level), every mass
+_INTERFERES = 3  # feasible at every corner, but a cable interferes at one of them
 
 
 def _orientation_set(lower: FloatArray, upper: FloatArray, home: FloatArray) -> FloatArray:
@@ -427,7 +482,20 @@ def _classify(
     poses = np.concatenate([np.repeat(positions, n_ori, axis=0),
                             np.tile(orientations, (n_pos, 1))], axis=1)
     ok = np.all(_feasible_matrix(robot, poses, masses), axis=0).reshape(n_pos, n_ori)
-    return np.where(np.all(ok, axis=1), _ALL, np.where(ok[:, 0], _LEVEL_ONLY, 0))
+    return _classes(robot, poses, ok)
+
+
+def _classes(robot: Robot, poses: FloatArray, ok: BoolArray) -> NDArray[np.int_]:
+    """The colour class per row of ok (n, k: wrench-feasible at k orientations of the
+    poses, row-major); :data:`_INTERFERES` where every orientation is feasible but one
+    of them breaks the ``[interference]`` clearances."""
+    cls = np.where(np.all(ok, axis=1), _ALL, np.where(ok[:, 0], _LEVEL_ONLY, 0))
+    if robot.interference is not None:
+        from cdpr.interference import interference_free
+
+        free = interference_free(robot, poses).reshape(ok.shape)
+        cls = np.where((cls == _ALL) & ~np.all(free, axis=1), _INTERFERES, cls)
+    return cls
 
 
 def _draw_map(ax: Any, xs: FloatArray, ys: FloatArray, cls: NDArray[np.int_], cmap: Any,
@@ -494,8 +562,8 @@ def plot_workspace(
     mass_list = _masses(robot, masses)
     if report is None:
         report = workspace_report(robot, masses=mass_list)
-    cmap = ListedColormap(["#d9544d", "#f2b134", "#3aa655"])
-    norm = BoundaryNorm([-0.5, 0.5, 1.5, 2.5], cmap.N)
+    cmap = ListedColormap(["#d9544d", "#f2b134", "#3aa655", "#7b4fa0"])
+    norm = BoundaryNorm([-0.5, 0.5, 1.5, 2.5, 3.5], cmap.N)
     ws = robot.workspace
     frame_lo, frame_hi = _frame_box(robot)
     home = robot.home_pose
@@ -516,10 +584,16 @@ def plot_workspace(
              f"({report.n_feasible}/{report.n_poses} poses, "
              f"{' x '.join(map(str, report.points_per_axis))}), tensions {tmin:g}-{tmax:g} N, "
              f"mass {mtext}")
+    if report.interference_free_fraction is not None:
+        title += (f"; interference-free {report.interference_free_fraction:.1%} "
+                  f"({report.n_interference_free}/{report.n_poses})")
     legend = [Patch(color="#3aa655", label="feasible at every orientation corner (and level),\n"
                     "for every mass"),
               Patch(color="#f2b134", label="feasible only when level"),
               Patch(color="#d9544d", label="infeasible even when level")]
+    if robot.interference is not None:
+        legend.insert(1, Patch(color="#7b4fa0", label="feasible, but a cable interferes\n"
+                               "(cabin or cable closer than [interference])"))
 
     if robot.dof == 6:
         ori = _orientation_set(ws.lower[3:], ws.upper[3:], home[3:])
@@ -565,7 +639,7 @@ def plot_workspace(
         poses[:, 4] = np.repeat(gp.ravel(), n_yaw)
         poses[:, 5] = np.tile(yaw_set, n_cell)
         ok = np.all(_feasible_matrix(robot, poses, mass_list), axis=0).reshape(n_cell, n_yaw)
-        cls = np.where(np.all(ok, axis=1), _ALL, np.where(ok[:, 0], _LEVEL_ONLY, 0))
+        cls = _classes(robot, poses, ok)
         ax = axs[1, 1]
         _draw_map(ax, deg(rs), deg(ps), cls.reshape(gr.shape), cmap, norm)
         _draw_box(ax, deg(ws.lower[3]), deg(ws.upper[3]), deg(ws.lower[4]), deg(ws.upper[4]),

@@ -12,7 +12,9 @@ passes (0, negative, NaN, huge), :meth:`SafetyLimiter.apply` returns a
    ``angular_jerk``, by default ``max_jerk`` read as rad/s^3);
 3. is wrench-feasible: its pose, acceleration, angular velocity and angular acceleration
    have an admissible cable-tension distribution (IK -> required wrench -> tension
-   distribution, DESIGN.md "The robot model").
+   distribution, DESIGN.md "The robot model");
+4. is interference-free: no cable closer to the cabin envelope or to another cable than
+   the robot file's ``[interference]`` clearances (:mod:`cdpr.interference`).
 
 Stages, per tick (names reported in ``PlatformTarget.limited``):
 
@@ -26,6 +28,9 @@ Stages, per tick (names reported in ``PlatformTarget.limited``):
   :meth:`SafetyLimiter._track_axis` (a jerk-limited triple integrator following the
   saturated target) clipped one of them.
 * ``"feasibility"``: the gate backed off along the tracker's path (bisection in time).
+* ``"interference"``: the same, because the candidate's cables came closer to the cabin or
+  to each other than the robot file's ``[interference]`` clearances
+  (:mod:`cdpr.interference`; the gate rejects such a pose before any tension solve).
 * ``"clamp"``: the final hard clamp into the box changed the pose (should never happen;
   counted in :attr:`SafetyLimiter.hard_clamps`).
 
@@ -92,10 +97,12 @@ RAW_RATE_LIMIT = 1e3
 """Input rates (feed-forward velocity, acceleration) are clipped to this first, so that
 products such as ``sigma''(x) v^2`` stay finite."""
 
-_NAMES_ORDER = ("dt", "nan", "box", "velocity", "acceleration", "jerk", "feasibility", "clamp")
+_NAMES_ORDER = ("dt", "nan", "box", "velocity", "acceleration", "jerk", "feasibility", "clamp",
+                "interference")
 # bit k of the kernels' flags is _NAMES_ORDER[k]
-_DT, _NAN, _BOX, _VEL, _ACC, _JERK, _FEAS, _CLAMP = (1 << k for k in range(8))
-_SAME = 256  # _commit: the emitted state is the gate's last checked state
+_DT, _NAN, _BOX, _VEL, _ACC, _JERK, _FEAS, _CLAMP, _INTERF = (1 << k for k in range(9))
+_NAMES_MASK = (1 << len(_NAMES_ORDER)) - 1
+_SAME = 1 << 9  # _commit: the emitted state is the gate's last checked state
 _NAME_TUPLES: set[tuple[str, ...]] = {()}
 """Tuples of names (str only) seen as a target's ``limited``: a set lookup (~0.1 us)
 instead of checking every element again (~1-3 us) on the next tick."""
@@ -112,7 +119,7 @@ def _known_names(names: tuple[Any, ...]) -> bool:
 _FROM_ROWS: Any = object()
 """SafetyLimiter._last_gate: build it from the gate's last solved rows when it is read."""
 _FLAG_NAMES = tuple(tuple(n for k, n in enumerate(_NAMES_ORDER) if f >> k & 1)
-                    for f in range(256))
+                    for f in range(_NAMES_MASK + 1))
 
 _NSUB_MAX = math.ceil(DT_MAX / DT_SUB) + 1
 # S, the limiter's state vector: offsets of its blocks
@@ -881,7 +888,7 @@ class SafetyLimiter:
         gate_, out = self._gate, self._out
         self.kinematics_s, self.tensions_s = gate_.kinematics_s, gate_.tensions_s
         self._t = self.next_t(t, dt_f)
-        names = flags & 255
+        names = flags & _NAMES_MASK
         if not names and type(incoming) is tuple and _known_names(incoming):
             ordered = incoming  # the cueing's own names, as they are
         elif type(incoming) is tuple and (not incoming
@@ -912,7 +919,7 @@ class SafetyLimiter:
         src = _CAND
         flags = 0
         if not admissible:
-            flags = _FEAS
+            flags = _INTERF if self._gate.interfering else _FEAS
             # 1. brake: track the current pose at rest (jerk-limited, consistent).
             S[_HREFS:_HREFS + 6] = S[_X0:_X0 + 6]
             S[_HREFS + 6:_HREFS + 18] = 0.0
