@@ -71,7 +71,7 @@ def segment_box_distance(a: ArrayLike, b: ArrayLike, lo: ArrayLike, hi: ArrayLik
     d = np.asarray(b, dtype=float) - a
     lo = np.asarray(lo, dtype=float)
     hi = np.asarray(hi, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         t_lo = (lo - a) / d
         t_hi = (hi - a) / d
     shape = a.shape[:-1]
@@ -91,11 +91,11 @@ def segment_box_distance(a: ArrayLike, b: ArrayLike, lo: ArrayLike, hi: ArrayLik
     dk = np.where(active, d[..., None, :], 0.0)
     qa = np.sum(dk * dk, axis=-1)
     qb = 2.0 * np.sum(dk * c0, axis=-1)
-    qc = np.sum(c0 * c0, axis=-1)
     with np.errstate(divide="ignore", invalid="ignore"):
         ts = np.where(qa > _EPS, -qb / (2.0 * qa), ta)
     ts = np.clip(ts, ta, tb)
-    f = (qa * ts + qb) * ts + qc
+    e = c0 + dk * ts[..., None]  # the excess at the piece's minimiser (no cancellation)
+    f = np.sum(e * e, axis=-1)
     return np.sqrt(np.maximum(np.min(f, axis=-1), 0.0))
 
 
@@ -135,6 +135,9 @@ def segment_segment_distance(p0: ArrayLike, p1: ArrayLike, q0: ArrayLike,
         s_hi = np.where(a > _EPS, np.clip((b - c) / a, 0.0, 1.0), 0.0)
     s = np.where(t < 0.0, s_lo, np.where(t > 1.0, s_hi, s))
     t = np.clip(t, 0.0, 1.0)
+    point_q = e <= _EPS  # the second segment is a point: closest s of the first to it
+    s = np.where(point_q, s_lo, s)
+    t = np.where(point_q, 0.0, t)
     diff = r + s[..., None] * d1 - t[..., None] * d2
     return np.sqrt(np.sum(diff * diff, axis=-1))
 
@@ -314,7 +317,7 @@ def _box_dist2(ax: float, ay: float, az: float, dx: float, dy: float, dz: float,
     for p in range(n - 1):
         ta, tb = cuts[p], cuts[p + 1]
         tm = 0.5 * (ta + tb)
-        qa = qb = qc = 0.0
+        qa = qb = 0.0
         for k in range(3):
             ak = ax if k == 0 else (ay if k == 1 else az)
             dk = dx if k == 0 else (dy if k == 1 else dz)
@@ -328,10 +331,21 @@ def _box_dist2(ax: float, ay: float, az: float, dx: float, dy: float, dz: float,
                 continue
             qa += dk * dk
             qb += 2.0 * dk * c0
-            qc += c0 * c0
         ts = -qb / (2.0 * qa) if qa > 1e-12 else ta
         ts = min(max(ts, ta), tb)
-        f = (qa * ts + qb) * ts + qc
+        f = 0.0  # the excess at the piece's minimiser, summed directly (no cancellation)
+        for k in range(3):
+            ak = ax if k == 0 else (ay if k == 1 else az)
+            dk = dx if k == 0 else (dy if k == 1 else dz)
+            pk = ak + tm * dk
+            lo, hi = C[1 + k], C[4 + k]
+            if pk < lo:
+                ek = ak + ts * dk - lo
+            elif pk > hi:
+                ek = ak + ts * dk - hi
+            else:
+                continue
+            f += ek * ek
         if f < best:
             best = f
     return max(best, 0.0)
@@ -360,6 +374,9 @@ def _seg_dist2(S: FloatArray, i: int, j: int, o: int) -> float:
     elif t > 1.0:
         t = 1.0
         s = min(max((b - c) / a, 0.0), 1.0) if a > 1e-12 else 0.0
+    if e <= 1e-12:  # the second is a point: the closest s of the first to it
+        t = 0.0
+        s = min(max(-c / a, 0.0), 1.0) if a > 1e-12 else 0.0
     gx = rx + s * d1x - t * d2x
     gy = ry + s * d1y - t * d2y
     gz = rz + s * d1z - t * d2z
