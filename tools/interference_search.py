@@ -175,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--method", choices=("descent", "random"), default="descent",
                     help="coordinate descent from --starts random layouts, or --budget random")
     ap.add_argument("--starts", type=int, default=8)
+    ap.add_argument("--start", action="append", default=[], type=json.loads,
+                    help="a descent start (JSON of CHOICES keys over the outrigged shipped "
+                    "pattern); repeatable")
     ap.add_argument("--tilt", type=float, default=None,
                     help="score the box with roll and pitch limited to +-TILT deg instead")
     args = ap.parse_args(argv)
@@ -201,8 +204,9 @@ def main(argv: list[str] | None = None) -> int:
         # its corner attachments keep no clearance at any pose)
         outrigged = {**shipped, "top_on": 0.1, "bottom_on": 0.1, "top_ot": 0.05,
                      "bottom_ot": 0.05}
-        starts = [outrigged] + [dict(zip(keys, combos[i], strict=True))
-                                for i in order[:args.starts - 1]]
+        starts = [outrigged] + [{**outrigged, **p} for p in args.start]
+        starts += [dict(zip(keys, combos[i], strict=True))
+                   for i in order[:max(args.starts - len(starts), 0)]]
         for n, start in enumerate(starts):
             print(f"start {n}: {start}", flush=True)
             scored.append(descent(data, coarse, start))
@@ -215,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         if n % 200 == 0:
             print(f"{n}/{len(order)} layouts, {time.perf_counter() - t0:.0f} s", flush=True)
     ok = [s for s in scored if s["margin"] > 0.0 and s["wrench_3"] == 1.0]
-    best = sorted(scored, key=lambda s: -s["margin"])[:30]
+    best = sorted(scored, key=lambda s: -s["score"])[:30]
     print(f"{len(ok)} of {len(scored)} layouts free and feasible on 3^6", flush=True)
     ok.sort(key=lambda s: -s["margin"])
     finals = []
