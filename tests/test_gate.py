@@ -161,8 +161,11 @@ def test_gate_object_results_and_hostile_states() -> None:
         assert g.result() is None
     assert g.kinematics_s > 0.0 and g.tensions_s > 0.0
     far = X.copy()
-    far[:3] = (50.0, 50.0, -50.0)  # far outside the frame: no admissible tensions
-    assert not g.check(far)
+    far[:3] = (50.0, 50.0, -50.0)  # far outside the frame: the cables cross the cabin
+    assert not g.check(far) and g.interfering and g.result() is None
+    far = X.copy()
+    far[14] = -200.0  # a 20 g fall: no admissible tensions (cables clear of the cabin)
+    assert not g.check(far) and not g.interfering
     geo, sol = g.result()
     assert not sol.feasible and sol.method == "qp"  # the nearest admissible tensions
     assert np.all(sol.tensions >= g._box.lo) and np.all(sol.tensions <= g._box.hi)

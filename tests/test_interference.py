@@ -97,9 +97,11 @@ clearance_cable_cable = 0.01
 
 
 def _old_vrms8_interfering():
-    """The pre-rework vrms8 layout (header of vrms8.toml before issue 19) with WIDE."""
+    """The pre-rework vrms8 layout and +-40 deg box (vrms8.toml before issue 19) with WIDE."""
     data = tomllib.loads((ROBOTS_DIR / "vrms8.toml").read_text())
     data["interference"] = tomllib.loads(WIDE)
+    data["workspace"] = {**data["workspace"], "roll_deg": [-40.0, 40.0],
+                         "pitch_deg": [-40.0, 40.0]}
     p, q = 3.09, 3.065
     anchors = [[p, q], [q, p], [-q, p], [-p, q], [-p, -q], [-q, -p], [q, -p], [p, -q]]
     x, y = 0.4925, 0.4675
@@ -235,7 +237,18 @@ def test_shipped_declared_boxes_are_interference_free_on_a_grid(name: str) -> No
     assert report.n_interference_free == report.n_poses
     assert report.min_clearance_cabin >= robot.interference.clearance_cabin
     assert report.min_clearance_cable >= robot.interference.clearance_cable
-    assert report.n_usable == report.n_poses
+
+
+def test_vrms8_box_is_feasible_and_free_on_random_poses() -> None:
+    # the aim of issue 19 (the header's 200,000 poses; 20,000 here): 0 interfering, 0
+    # infeasible for 60 and 150 kg
+    from cdpr.workspace import feasible_poses
+
+    robot = load("vrms8")
+    ws = robot.workspace
+    poses = np.random.default_rng(2019).uniform(ws.lower, ws.upper, (20000, 6))
+    assert np.all(interference_free(robot, poses))
+    assert np.all(feasible_poses(robot, poses))
 
 
 @pytest.mark.parametrize(("extra", "field"), [
