@@ -93,7 +93,7 @@ def work_layout(m: int) -> tuple[int, int, int, int, int, int]:
 def interference_offsets(m: int) -> tuple[int, int, int]:
     """Offsets in W after :func:`work_layout`'s total for m cables: (clearances (2: the
     smallest cable-cabin and cable-cable distance, m), interfering flag (1), scratch
-    (9 m)); and the total length is the scratch's end, ``interference_offsets(m)[2] + 9 m``."""
+    (9 (m + 1))); the total length is the scratch's end."""
     total = work_layout(m)[5]
     return total, total + 2, total + 3
 
@@ -107,7 +107,7 @@ def clear(G: FloatArray, X: FloatArray, W: FloatArray) -> bool:
     total = LENGTHS + 13 * m + 2  # work_layout(m)[5]
     ok = interference_kernel(G[c:c + INTERFERENCE_CONSTANTS + m * m], G[_G_POINTS:_G_POINTS
                              + 3 * m], X, W[ROT:ROT + 9], W[LENGTHS + 7 * m:LENGTHS + 10 * m],
-                             W[total + 3:total + 3 + 9 * m].reshape((m, 9)),
+                             W[total + 3:total + 12 + 9 * m].reshape((m + 1, 9)),
                              W[total:total + 2])
     W[total + 2] = 0.0 if ok else 1.0
     return ok
@@ -272,10 +272,10 @@ class Gate:
         self._C = C
         self._tau_o, self._res_o, self._prev_o, self._flag_o, _, _ = work_layout(m)
         clear_o, interf_o, seg_o = interference_offsets(m)
-        self.W = np.zeros(seg_o + 9 * m)
+        self.W = np.zeros(seg_o + 9 * (m + 1))
         self._clearances = self.W[clear_o:clear_o + 2]
         self._interf = self.W[interf_o:interf_o + 1]
-        self._seg = self.W[seg_o:seg_o + 9 * m].reshape(m, 9)
+        self._seg = self.W[seg_o:seg_o + 9 * (m + 1)].reshape(m + 1, 9)
         self.interfering = False
         self._wrench = self.W[WRENCH:WRENCH + 6]
         self._A = self.W[LENGTHS + m:LENGTHS + 7 * m].reshape(6, m)

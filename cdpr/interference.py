@@ -296,59 +296,71 @@ def interference_constants(robot: Robot) -> FloatArray:
 
 
 @kernel
+def _excess(a: float, d: float, t: float, lo: float, hi: float) -> float:
+    """The signed excess of ``a + t d`` past [lo, hi] (0 inside)."""
+    p = a + t * d
+    if p < lo:
+        return p - lo
+    if p > hi:
+        return p - hi
+    return 0.0
+
+
+@kernel
 def _box_dist2(ax: float, ay: float, az: float, dx: float, dy: float, dz: float,
-               C: FloatArray) -> float:
+               C: FloatArray, cuts: FloatArray) -> float:
     """Squared distance of the segment a + t d, t in [0, 1], to the box of C (box frame):
-    the pieces of :func:`segment_box_distance`, in scalar form."""
-    cuts = np.empty(8)
+    the pieces of :func:`segment_box_distance`, in scalar form (``cuts``: scratch of 8,
+    kept sorted by insertion)."""
     cuts[0], cuts[1] = 0.0, 1.0
     n = 2
-    for k in range(3):
-        ak = ax if k == 0 else (ay if k == 1 else az)
-        dk = dx if k == 0 else (dy if k == 1 else dz)
-        if dk != 0.0:
-            for bound in (C[1 + k], C[4 + k]):
-                t = (bound - ak) / dk
-                if 0.0 < t < 1.0:
-                    cuts[n] = t
-                    n += 1
-    cuts[:n].sort()
+    for k in range(6):
+        axis = k % 3
+        ak = ax if axis == 0 else (ay if axis == 1 else az)
+        dk = dx if axis == 0 else (dy if axis == 1 else dz)
+        if dk == 0.0:
+            continue
+        t = (C[1 + k] - ak) / dk  # C[1:4] box_min, C[4:7] box_max
+        if 0.0 < t < 1.0:
+            j = n - 1  # insert t into the sorted cuts[:n] (cuts[n - 1] is 1.0)
+            while cuts[j] > t:
+                cuts[j + 1] = cuts[j]
+                j -= 1
+            cuts[j + 1] = t
+            n += 1
     best = math.inf
     for p in range(n - 1):
         ta, tb = cuts[p], cuts[p + 1]
         tm = 0.5 * (ta + tb)
+        # on this piece each coordinate is below, inside or above its slab throughout
+        ex = _excess(ax, dx, tm, C[1], C[4])
+        ey = _excess(ay, dy, tm, C[2], C[5])
+        ez = _excess(az, dz, tm, C[3], C[6])
         qa = qb = 0.0
-        for k in range(3):
-            ak = ax if k == 0 else (ay if k == 1 else az)
-            dk = dx if k == 0 else (dy if k == 1 else dz)
-            pk = ak + tm * dk
-            lo, hi = C[1 + k], C[4 + k]
-            if pk < lo:
-                c0 = ak - lo
-            elif pk > hi:
-                c0 = ak - hi
-            else:
-                continue
-            qa += dk * dk
-            qb += 2.0 * dk * c0
-        ts = -qb / (2.0 * qa) if qa > 1e-12 else ta
+        if ex != 0.0:
+            qa += dx * dx
+            qb += dx * (ex - tm * dx)
+        if ey != 0.0:
+            qa += dy * dy
+            qb += dy * (ey - tm * dy)
+        if ez != 0.0:
+            qa += dz * dz
+            qb += dz * (ez - tm * dz)
+        ts = -qb / qa if qa > 1e-12 else ta
         ts = min(max(ts, ta), tb)
         f = 0.0  # the excess at the piece's minimiser, summed directly (no cancellation)
-        for k in range(3):
-            ak = ax if k == 0 else (ay if k == 1 else az)
-            dk = dx if k == 0 else (dy if k == 1 else dz)
-            pk = ak + tm * dk
-            lo, hi = C[1 + k], C[4 + k]
-            if pk < lo:
-                ek = ak + ts * dk - lo
-            elif pk > hi:
-                ek = ak + ts * dk - hi
-            else:
-                continue
-            f += ek * ek
+        if ex != 0.0:
+            e = ex + (ts - tm) * dx
+            f += e * e
+        if ey != 0.0:
+            e = ey + (ts - tm) * dy
+            f += e * e
+        if ez != 0.0:
+            e = ez + (ts - tm) * dz
+            f += e * e
         if f < best:
             best = f
-    return max(best, 0.0)
+    return best
 
 
 @kernel
@@ -395,8 +407,8 @@ def interference_kernel(C: FloatArray, exits: FloatArray, position: FloatArray,
     exits : ndarray (3 m,), exit points as (3, m) row-major (x of every cable, then y, z).
     position : ndarray (>= 3,), P, m; R : ndarray (9,), rotation, row-major.
     arms : ndarray (3 m,), R b_i as (3, m) row-major (:func:`cdpr.kinematics.straight_ik`).
-    seg : ndarray (m, 9), scratch: the checked parts (trimmed start, end, attachment xyz),
-        base frame.
+    seg : ndarray (m + 1, 9), scratch: the checked parts (trimmed start, end, attachment
+        xyz), base frame; the last row for the box distance's cuts.
     out : ndarray (2,), written: smallest cable-cabin and cable-cable distance, m.
 
     Returns
@@ -429,7 +441,7 @@ def interference_kernel(C: FloatArray, exits: FloatArray, position: FloatArray,
         dx = R[0] * (ex - sx) + R[3] * (ey - sy) + R[6] * (ez - sz)
         dy = R[1] * (ex - sx) + R[4] * (ey - sy) + R[7] * (ez - sz)
         dz = R[2] * (ex - sx) + R[5] * (ey - sy) + R[8] * (ez - sz)
-        d2 = _box_dist2(ax, ay, az, dx, dy, dz, C)
+        d2 = _box_dist2(ax, ay, az, dx, dy, dz, C, seg[m])
         if d2 < best_cabin:
             best_cabin = d2
     best_cable = math.inf
