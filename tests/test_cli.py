@@ -29,11 +29,21 @@ def test_ik_json_contract() -> None:
     proc = run_cli("ik", "--pose", "0.1,0,1.0,10,0,5", "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
-    assert set(out) == {"lengths", "structure_matrix"}
+    assert set(out) == {"lengths", "structure_matrix", "clearance"}
     robot = load("vrms8")
     pose = np.array([0.1, 0, 1.0, np.radians(10), 0, np.radians(5)])
     assert np.allclose(out["lengths"], inverse_kinematics(robot, pose).lengths, atol=1e-12)
     assert np.array(out["structure_matrix"]).shape == (6, 8)
+    # the clearances of issue 19 (m), the same numbers as cdpr.interference
+    from cdpr.interference import clearances
+
+    c = clearances(robot, pose[None, :])
+    clear = out["clearance"]
+    assert np.allclose(clear["cable_cabin"], c.cabin[0], atol=1e-12)
+    assert np.array(clear["cable_cable"]).shape == (8, 8)
+    assert clear["min_cable_cable"] == pytest.approx(float(c.min_cable[0]), abs=1e-12)
+    assert clear["interference_free"] is True
+    assert clear["min_cable_cabin"] >= clear["required_cable_cabin"] == 0.02
 
 
 def test_fk_json_inverts_ik(capsys: pytest.CaptureFixture[str]) -> None:
