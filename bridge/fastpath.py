@@ -70,7 +70,7 @@ def tick_kernel(sf: FloatArray, w: FloatArray, rpy: FloatArray, vel: FloatArray,
                 san_mem: FloatArray, san_params: FloatArray, cue_state: FloatArray,
                 home: FloatArray, blend_out: FloatArray, P: FloatArray, S: FloatArray,
                 G: FloatArray, W: FloatArray, lim_out: FloatArray, rows: FloatArray,
-                constants: FloatArray, stamps: NDArray[np.int64]) -> int:
+                t_sp: float, constants: FloatArray, stamps: NDArray[np.int64]) -> int:
     """One tick of the washout and the setpoint, the stages' kernels in order.
 
     1. ``run_sanitizer``: :func:`~washout.sanitize._sanitize_kernel` of the plan's inputs
@@ -82,15 +82,15 @@ def tick_kernel(sf: FloatArray, w: FloatArray, rpy: FloatArray, vel: FloatArray,
     4. :func:`~washout.limiter._tick` (track, gate, commit) into ``lim_out`` (22).
     5. When the gate found the committed state feasible and it is the state it checked
        (status 1, ``_SAME``): :func:`~cdpr.setpoint.setpoint_kernel` of the gate's
-       ``rows`` (11, m) and the target's twist into ``message`` (4, m): compensated
-       lengths l0 (m), rates (m/s), tensions (N), motor angles (rad), the rig message's
-       rows.
+       ``rows`` (11, m), the target's twist and its time ``t_sp`` (s) into ``message``
+       (4, m): compensated lengths l0 (m), their rates (m/s), tensions (N), motor angles
+       (rad), the rig message's rows (``constants``' memory rows updated).
 
     ``stamps`` (5, int64) gets CLOCK_MONOTONIC (ns) at the start and after steps 1, 3, 4
-    and 5. The arguments from ``san_mem`` on are the same arrays every tick
-    (:class:`CompiledTick` passes them as one tuple). Returns the limiter's code (bits
-    0-19: flags and gate status + 2), the cueing's limit bits << 20, the sanitizer's
-    acted bits << 28, and :data:`SENT` when step 5 ran.
+    and 5. The arguments from ``san_mem`` on, but ``t_sp``, are the same arrays every
+    tick (:class:`CompiledTick` passes them as two tuples around ``t_sp``). Returns the
+    limiter's code (bits 0-19: flags and gate status + 2), the cueing's limit bits << 20,
+    the sanitizer's acted bits << 28, and :data:`SENT` when step 5 ran.
     """
     stamps[0] = monotonic_ns()
     acted = 0
@@ -113,7 +113,7 @@ def tick_kernel(sf: FloatArray, w: FloatArray, rpy: FloatArray, vel: FloatArray,
     answer = code | cue_bits << 20 | acted << 28
     if (code >> 16) - 2 == 1 and code & _SAME:
         setpoint_kernel(rows[1:7], rows[0], rows[10], lim_out[10:13], lim_out[13:16],
-                        constants, message)
+                        t_sp, constants, message)
         m = message.shape[1]
         for i in range(m):  # rows l0, l_dot, q -> l0, l_dot, tensions, q
             message[3, i] = message[2, i]
@@ -155,7 +155,8 @@ class CompiledTick:
         self._stamps = np.zeros(N_STAMPS, dtype=np.int64)
         # tick_kernel's arguments that are the same arrays every tick (its last ones)
         self._static = (*washout.sanitizer.kernel_arrays, cueing.state, washout.home,
-                        np.empty(22), *arrays, setpoints.constants, self._stamps)
+                        np.empty(22), *arrays)
+        self._tail = (setpoints.constants, self._stamps)
         self._pending: tuple[Any, ...] | None = None
         # the next tick's output arrays (its objects' fields are views of them, so each
         # tick has its own), made after the send: an allocation before it cost ~1-2 us
@@ -177,10 +178,11 @@ class CompiledTick:
         cueing = self._cueing
         x = np.zeros(3)
         copies = tuple(a.copy() for a in self._static)
+        tail = tuple(a.copy() for a in self._tail)
         m_deriv, m_lin = cueing.step_matrices(1e-3)
         tick_kernel(x, x, x, x, x, 0, True, False, 1.0, np.zeros(_OUT_SIZE), m_deriv, m_lin,
                     1e-3, np.empty(TARGET_SIZE), 0.5, 1, 1e-3, np.empty_like(self._message),
-                    *copies)
+                    *copies, 0.0, *tail)
         if getattr(tick_kernel, "signatures", None):
             # a tick never compiles: other array kinds (float32, read-only, strided
             # samples) raise TypeError, and step() runs the sanitizer the Python way
@@ -236,11 +238,12 @@ class CompiledTick:
             message = self._message
         if type(gain) is not float:
             gain = float(gain)
+        t_sp = washout.limiter.next_t(cueing.t + dt_cue, dt_f)  # the target's time
         c1 = perf_counter()
         try:
             code = tick_kernel(*vectors, step_args[3], run_sanitizer, step_args[0],
                                step_args[1], san_out, m_deriv, m_lin, dt_cue, cue_out, gain,
-                               n_sub, h, message, *self._static)
+                               n_sub, h, message, *self._static, t_sp, *self._tail)
         except TypeError:  # sample arrays the kernel was not built for: the Python way
             if step is None or not run_sanitizer:
                 raise  # not the sample's: a caller's message rows of another kind
@@ -248,7 +251,7 @@ class CompiledTick:
             run_sanitizer = False
             code = tick_kernel(*(san_out,) * 5, 0, False, False, 1.0, san_out, m_deriv,
                                m_lin, dt_cue, cue_out, gain, n_sub, h, message,
-                               *self._static)
+                               *self._static, t_sp, *self._tail)
         if run_sanitizer and step is not None:
             san.took(step, code >> 28 & 15)
         self._pending = (step, san_out, dt_cue, cue_out, code, flags, n_sub, h, dt_f,

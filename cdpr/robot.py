@@ -44,6 +44,7 @@ _CABLE_KEYS = {
 }
 _TOP_KEYS = {"name", "dof", "gravity", "platform", "tension", "cable_defaults", "cable",
              "workspace", "home", "notes"}
+_TENSION_KEYS = {"min", "max", "margin"}
 _PLATFORM_KEYS = {"mass", "com", "inertia", "mass_range", "size"}
 _WORKSPACE_KEYS_6 = {"x", "y", "z", "roll_deg", "pitch_deg", "yaw_deg", "max_velocity",
                      "max_acceleration", "max_jerk", "max_angular_acceleration"}
@@ -80,6 +81,13 @@ class Robot:
         Platform attachment points b_i in F_p, metres.
     tension_min, tension_max : ndarray, shape (m,)
         Admissible tension range per cable, newtons.
+    tension_margin : float
+        ``[tension] margin``, N (default 0): the tension planning (the feasibility gate,
+        the setpoints' distribution) keeps to ``[tension_min + margin, tension_max -
+        margin]``, so that the plant's (the rig's) tensions stay inside the limits
+        although its drives track the setpoints' tensions only to within their tension
+        error. Sized from the drive's measured error (``python -m tools.tension_bench``:
+        the margin must exceed the largest plant-minus-setpoint error on real sessions).
     """
 
     name: str
@@ -107,6 +115,7 @@ class Robot:
     notes: str = ""
     size: FloatArray | None = None  # (3,) cabin envelope L x W x H, m, for drawing
     wrench_rows: tuple[int, ...] = field(default=(0, 1, 2, 3, 4, 5))
+    tension_margin: float = 0.0  # N, [tension] margin (see the class docstring)
 
     @property
     def n_cables(self) -> int:
@@ -140,6 +149,21 @@ class Robot:
     def attachments_t(self) -> FloatArray:
         """Attachments as a contiguous (3, m) array."""
         out = np.ascontiguousarray(self.attachments.T)
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def planning_tension_min(self) -> FloatArray:
+        """``tension_min + tension_margin`` (m,), N: the lower bound the tension planning
+        (gate, setpoints) keeps to."""
+        out = self.tension_min + self.tension_margin
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def planning_tension_max(self) -> FloatArray:
+        """``tension_max - tension_margin`` (m,), N: the upper bound of the planning."""
+        out = self.tension_max - self.tension_margin
         out.setflags(write=False)
         return out
 
@@ -243,6 +267,10 @@ def parse(data: dict[str, Any], source: str = "<robot>") -> Robot:
         v.fail("tension.min", f"must be >= 0 N (cables only pull), got {tmin_all}")
     if not tmin_all < tmax_all:
         v.fail("tension", f"min must be < max (got min={tmin_all}, max={tmax_all})")
+    v.no_unknown(tension, _TENSION_KEYS, "tension.")
+    margin = v.number(tension, "margin", "tension.margin", default=0.0)
+    if margin < 0.0:
+        v.fail("tension.margin", f"must be >= 0 N, got {margin}")
 
     defaults = data.get("cable_defaults", {})
     if not isinstance(defaults, dict):
@@ -288,6 +316,9 @@ def parse(data: dict[str, Any], source: str = "<robot>") -> Robot:
         if lo < 0.0 or not lo < hi:
             v.fail(f"{where}.tension_min", f"need 0 <= tension_min < tension_max N, "
                    f"got {lo}, {hi}")
+        if not 2.0 * margin < hi - lo:
+            v.fail("tension.margin", f"{margin:g} N leaves no tensions in {where}'s range "
+                   f"{lo:g} .. {hi:g} N (need 2 margin < max - min)")
         cols["tension_min"].append(lo)
         cols["tension_max"].append(hi)
         cols["drum_radius"].append(
@@ -365,6 +396,7 @@ def parse(data: dict[str, Any], source: str = "<robot>") -> Robot:
         attachments=attachments,
         tension_min=np.array(cols["tension_min"]),
         tension_max=np.array(cols["tension_max"]),
+        tension_margin=margin,
         stiffness=np.array(cols["stiffness"]),
         linear_density=np.array(cols["linear_density"]),
         pulley_radius=np.array(cols["pulley_radius"]),

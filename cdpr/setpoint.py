@@ -5,7 +5,9 @@ wrench with the target's accelerations (seed 001 paper 3 Eq. (19)), the tension
 distribution warm-started from the previous tick (:class:`cdpr.tension.TensionDistributor`),
 cable length rates l_dot = -A^T [v; w] (seed 000 Eq. (10)), elastic compensation
 l0 = l / (1 + tau / EA) (seed 001 paper 3 Eqs. (26)-(28), see
-:func:`cdpr.cable.compensated_lengths`) and motor angles q = q_h + (l0 - l_h) / k_c
+:func:`cdpr.cable.compensated_lengths`), the rate of l0 (geometric rate and stretch rate:
+the winch's velocity feed-forward; the kernel remembers the previous tensions) and motor
+angles q = q_h + (l0 - l_h) / k_c
 (paper 9 Eq. (6), :func:`cdpr.cable.motor_angles_from_lengths`).
 
 :class:`SetpointGenerator` evaluates the per-cable constants (1 / EA, k_c, home lengths)
@@ -35,24 +37,37 @@ from cdpr.tension import DEFAULT_METHOD, TensionDistributor, TensionSolution
 
 FloatArray = NDArray[np.float64]
 
-INV_EA, HOME, KC, ROWS = range(4)
-"""Rows of the (4, m) constants of :func:`setpoint_kernel`: 1 / EA [1/N], home lengths
-[m], k_c [m/rad] and the twist components of A's rows (first n entries, as floats:
-0-2 linear, 3-5 angular)."""
+INV_EA, HOME, KC, ROWS, PREV_TAU, MEMORY = range(6)
+"""Rows of the (6, m) array of :func:`setpoint_kernel`: the constants 1 / EA [1/N], home
+lengths [m], k_c [m/rad] and the twist components of A's rows (first n entries, as
+floats: 0-2 linear, 3-5 angular); then the kernel's memory: the previous setpoint's
+tensions [N] and, in row :data:`MEMORY`, its time [s] (entry 0) and whether there is one
+(entry 1, 1.0 or 0.0)."""
+MAX_RATE_STEP_S = 0.05
+"""Setpoints further apart than this (s), or not after the previous one, take no stretch
+rate (a restart, a reset or a stall: the tension's difference is no rate)."""
 
 
 @kernel
 def setpoint_kernel(A: FloatArray, lengths: FloatArray, tensions: FloatArray,
-                    velocity: FloatArray, angular_velocity: FloatArray, C: FloatArray,
-                    out: FloatArray) -> None:
+                    velocity: FloatArray, angular_velocity: FloatArray, t: float,
+                    C: FloatArray, out: FloatArray) -> None:
     """One tick's cable commands from the geometry and tensions of a platform state.
 
     For each cable i (m cables, A of shape (n, m)):
 
-    * rate ``l_dot_i = -sum_r A[r, i] t_r`` with ``t`` the twist ``[v; omega]`` reduced to
-      A's rows (seed 000 Eq. (10), ``l_dot = -A^T t``), m/s;
     * compensated (unstrained) length ``l0_i = l_i / (1 + tau_i / EA_i)`` (seed 001
       paper 3 Eqs. (26)-(28)), m;
+    * its rate, the winch's velocity feed-forward, m/s: the derivative of ``l0_i``,
+      geometric rate and cable stretch together,
+      ``l0_dot_i = (l_dot_i - l0_i tau_dot_i / EA_i) / (1 + tau_i / EA_i)``, with
+      ``l_dot_i = -sum_r A[r, i] t_r`` (``t`` the twist ``[v; omega]`` reduced to A's
+      rows, seed 000 Eq. (10), ``l_dot = -A^T t``) and the tension rate ``tau_dot_i`` the
+      backward difference to the previous setpoint, ``(tau_i - tau_prev,i) / (t - t_prev)``
+      (0 for the first setpoint, or one more than :data:`MAX_RATE_STEP_S` after it). A
+      position servo fed the geometric rate alone lags every change of the stretch by its
+      velocity lead (25 ms for seed 000 Eq. (36)): ~50 N of tension error RMS on a
+      DiRT Rally stage with steel ropes, where 0.1 mm of length is ~40 N;
     * motor angle ``q_i = (l0_i - l_h,i) / k_c,i`` (paper 9 Eq. (6), q_h = 0), rad.
 
     Parameters
@@ -61,9 +76,11 @@ def setpoint_kernel(A: FloatArray, lengths: FloatArray, tensions: FloatArray,
     lengths : ndarray (m,), geometric cable lengths l_i, m.
     tensions : ndarray (m,), N.
     velocity, angular_velocity : ndarray (3,), m/s and rad/s, base frame.
-    C : ndarray (4, m), the constants (rows :data:`INV_EA`, :data:`HOME`, :data:`KC`,
-        :data:`ROWS`).
-    out : ndarray (3, m), written: rows l0 (m), l_dot (m/s), q (rad).
+    t : float, the setpoint's time, s.
+    C : ndarray (6, m), the constants and the memory (rows :data:`INV_EA`, :data:`HOME`,
+        :data:`KC`, :data:`ROWS`, :data:`PREV_TAU`, :data:`MEMORY`); the memory is
+        updated to this setpoint.
+    out : ndarray (3, m), written: rows l0 (m), l0_dot (m/s), q (rad).
     """
     n = A.shape[0]
     m = A.shape[1]
@@ -71,13 +88,21 @@ def setpoint_kernel(A: FloatArray, lengths: FloatArray, tensions: FloatArray,
         out[1, i] = 0.0
     for r in range(n):
         k = int(C[ROWS, r])
-        t = -(velocity[k] if k < 3 else angular_velocity[k - 3])
+        tw = -(velocity[k] if k < 3 else angular_velocity[k - 3])
         for i in range(m):
-            out[1, i] += t * A[r, i]
+            out[1, i] += tw * A[r, i]
+    step = t - C[MEMORY, 0]
+    rate = 1.0 / step if C[MEMORY, 1] > 0.0 and 0.0 < step <= MAX_RATE_STEP_S else 0.0
     for i in range(m):
-        l0 = lengths[i] / (1.0 + tensions[i] * C[INV_EA, i])
+        stretch = 1.0 + tensions[i] * C[INV_EA, i]
+        l0 = lengths[i] / stretch
+        tau_dot = (tensions[i] - C[PREV_TAU, i]) * rate
         out[0, i] = l0
+        out[1, i] = (out[1, i] - l0 * tau_dot * C[INV_EA, i]) / stretch
         out[2, i] = (l0 - C[HOME, i]) / C[KC, i]
+        C[PREV_TAU, i] = tensions[i]
+    C[MEMORY, 0] = t
+    C[MEMORY, 1] = 1.0
 
 
 class PlatformState(Protocol):
@@ -115,7 +140,9 @@ class CableSetpoint:
     t : float, s.
     lengths : ndarray (m,), commanded (compensated, unstrained) cable lengths, m.
     velocities : ndarray (m,), cable length rates, m/s.
-    tensions : ndarray (m,), feed-forward tensions, N (always within the robot's limits).
+    tensions : ndarray (m,), feed-forward tensions, N (always within the robot's limits,
+        and within the planning bounds ``[tension_min + margin, tension_max - margin]``
+        of :class:`cdpr.robot.Robot`).
     motor_angles : ndarray (m,), rad, from the home calibration.
     feasible : bool, the tensions exert the required wrench.
     method : str, tension distribution method.
@@ -146,31 +173,34 @@ class SetpointGenerator:
                  ) -> None:
         self.robot = robot
         self.method = method
-        self._distributor = TensionDistributor(robot.tension_min, robot.tension_max, method)
+        # the planning bounds: the robot file's margin inside the limits, as the gate's
+        self._distributor = TensionDistributor(robot.planning_tension_min,
+                                               robot.planning_tension_max, method)
         inv_ea = 1.0 / robot.stiffness if compensate else np.zeros(robot.n_cables)
         kc = length_per_motor_radian(robot.drum_radius, robot.groove_pitch, robot.gear_ratio)
         home = inverse_kinematics_rotation(robot, robot.home_position,
                                            matrix_from_rpy(robot.home_rpy))
         self.home_lengths = home.lengths.copy()
         self._shape = (3, robot.n_cables)
-        C = self._constants = np.zeros((4, robot.n_cables))
+        C = self._constants = np.zeros((6, robot.n_cables))
         C[INV_EA], C[HOME], C[KC] = inv_ea, self.home_lengths, kc
         rows = robot.wrench_rows if robot.dof != 6 else range(6)
         C[ROWS, :len(rows)] = rows
         zero = np.zeros(3)
         sp = self.compute(0.0, robot.home_position, robot.home_rpy, zero, zero, zero, zero)
-        self.reset()  # the warm-up call compiled the kernels; its tensions are forgotten
         # and the read-only result rows of the limiter's gate (compute_rows): numba types
         # them apart, and loading that version from the cache took ~5-9 ms in a first tick
         gate_rows = np.zeros((11, robot.n_cables))
         gate_rows[0], gate_rows[10] = self.home_lengths, sp.tensions
         gate_rows.setflags(write=False)
         setpoint_kernel(gate_rows[1:1 + len(rows)], gate_rows[0], gate_rows[10], zero, zero,
-                        C, np.empty(self._shape))  # A has the robot's wrench rows
+                        0.0, C, np.empty(self._shape))  # A has the robot's wrench rows
+        self.reset()  # the warm-up calls compiled the kernels; their tensions are forgotten
 
     def reset(self) -> None:
-        """Forget the previous tensions (the QP continuity term)."""
+        """Forget the previous tensions (the QP continuity term and the stretch rate)."""
         self._distributor.reset()
+        self._constants[PREV_TAU:] = 0.0
 
     def compute(self, t: float, position: FloatArray, rpy: FloatArray, velocity: FloatArray,
                 angular_velocity: FloatArray, acceleration: FloatArray,
@@ -203,9 +233,10 @@ class SetpointGenerator:
                                 target.angular_acceleration)
         geo, sol = solved
         out = np.empty(self._shape)
+        t = float(target.t)
         setpoint_kernel(geo.structure_matrix, geo.lengths, sol.tensions, target.velocity,
-                        target.angular_velocity, self._constants, out)
-        return _new_setpoint(float(target.t), out[0], out[1], sol.tensions, out[2],
+                        target.angular_velocity, t, self._constants, out)
+        return _new_setpoint(t, out[0], out[1], sol.tensions, out[2],
                              bool(sol.feasible), self.method)
 
     def compute_gated(self, target: PlatformState, gate: SolvedGate) -> CableSetpoint:
@@ -234,14 +265,15 @@ class SetpointGenerator:
         afterwards (its tensions row is the setpoint's)."""
         out = np.empty(self._shape)
         tensions = rows[10]
+        t = float(target.t)
         setpoint_kernel(rows[1:7], rows[0], tensions, target.velocity,
-                        target.angular_velocity, self._constants, out)
-        return _new_setpoint(float(target.t), out[0], out[1], tensions, out[2], True,
-                             self.method)
+                        target.angular_velocity, t, self._constants, out)
+        return _new_setpoint(t, out[0], out[1], tensions, out[2], True, self.method)
 
     @property
     def constants(self) -> FloatArray:
-        """:func:`setpoint_kernel`'s constants (4, m), for a caller's kernel."""
+        """:func:`setpoint_kernel`'s constants and memory (6, m), for a caller's kernel
+        (which then updates the memory as every setpoint of this generator does)."""
         return self._constants
 
     def setpoint_from_rows(self, t: float, rows: FloatArray) -> CableSetpoint:
@@ -258,8 +290,8 @@ class SetpointGenerator:
         less per tick)."""
         out = np.empty(self._shape)
         setpoint_kernel(geo.structure_matrix, geo.lengths, sol.tensions, velocity,
-                        angular_velocity, self._constants, out)
-        return _new_setpoint(float(t), out[0], out[1], sol.tensions, out[2],
+                        angular_velocity, t, self._constants, out)
+        return _new_setpoint(t, out[0], out[1], sol.tensions, out[2],
                              bool(sol.feasible), self.method)
 
 

@@ -60,6 +60,7 @@ from bridge.supervisor import Supervisor
 from cdpr.robot import DEFAULT_ROBOT, Robot, load, parse, resolve_robot_path
 from cdpr.setpoint import SetpointGenerator
 from cdpr.tension import DEFAULT_METHOD
+from replays.plant_stats import SHAPER_LIMIT, StreamWatch
 from replays.recorder import METADATA_NAME, McapRecorder, RecordingError, iter_records
 from washout.messages import PlatformTarget, VehicleState
 from washout.pipeline import Washout
@@ -531,10 +532,13 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         The loop's summary (:meth:`bridge.loop.LoopStats.summary`) plus ``sim_s``,
         ``wall_s``, ``speed_up``, ``stage_us`` (mean per tick and stage), ``washout_us``
         (per washout stage, where reported), ``stage_p50_us`` (medians of both),
-        ``plant_tension_min_n``/``max_n``, ``cpu_s`` (main thread, whole process, other
-        threads: the recorder's writer), ``cpu_speed_up`` (simulated s per CPU s of the
-        process: the speed-up on one otherwise idle core; threads that release the GIL
-        can make the wall-clock speed-up of an idle multi-core machine higher) and
+        ``plant_tension_min_n``/``max_n``, ``plant_tension_error_n`` (rms, p99, max),
+        ``plant_slack_ticks``/``below_min_ticks``/``above_max_ticks``, ``cable_speed_max``,
+        ``cable_accel_max``, ``shaper_actions`` (:mod:`replays.plant_stats`), ``cpu_s``
+        (main thread, whole process, other threads: the recorder's writer),
+        ``cpu_speed_up`` (simulated s per CPU s of the process: the speed-up on one
+        otherwise idle core; threads that release the GIL can make the wall-clock
+        speed-up of an idle multi-core machine higher) and
         ``recorder`` statistics.
     """
     if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 20_000.0):
@@ -554,7 +558,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         loop = RealTimeLoop(source, decoder, Washout(robot, profile, algorithm),
                             SetpointGenerator(robot, method), rig, Supervisor(),
                             recorder=sink, rate_hz=rate_hz, clock=clock)
-        tension = _TensionWatch(rig)
+        tension = _TensionWatch(rig, robot, 1.0 / rate_hz)
         loop.rig = tension  # type: ignore[assignment]
         stats = run_schedule(loop, source, t0, t_end, rate_hz, speed, estops, recorder,
                              progress)
@@ -587,8 +591,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         "cpu_s": {"main": stats.main_cpu_s, "process": process_cpu,
                   "other_threads": max(process_cpu - stats.main_cpu_s, 0.0)},
         "cpu_speed_up": stats.sim_s / process_cpu if process_cpu > 0 else math.inf,
-        "plant_tension_min_n": tension.low if tension.count else None,
-        "plant_tension_max_n": tension.high if tension.count else None,
+        **tension.watch.summary(),
+        "shaper_actions": int(summary.get("limits", {}).get(SHAPER_LIMIT, 0)),
         "packets_left": source.remaining,
         "recorder": None if recorder is None else recorder.as_dict(),
     })
@@ -596,23 +600,24 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
 
 
 class _TensionWatch:
-    """The rig, with the range of the tensions it reports (plant tensions, N)."""
+    """The rig, watched: what it was sent against the tensions it reports
+    (:class:`replays.plant_stats.StreamWatch`: plant tension range and error, slack ticks,
+    cable speed and acceleration of the setpoint stream)."""
 
-    def __init__(self, rig: Any) -> None:
+    def __init__(self, rig: Any, robot: Robot, period: float) -> None:
         self.rig = rig
         self.url = rig.url
         self.takes_target = bool(getattr(rig, "takes_target", False))
-        self.low, self.high, self.count = math.inf, -math.inf, 0
+        self.watch = StreamWatch(robot.tension_min, robot.tension_max, period)
 
     def send(self, setpoint: Any, *args: Any, **kwargs: Any) -> None:
         self.rig.send(setpoint, *args, **kwargs)
+        self.watch.setpoint(setpoint.lengths, setpoint.tensions)
 
     def feedback(self) -> Any:
         state = self.rig.feedback()
         if state is not None and state.tensions is not None:
-            self.low = min(self.low, float(np.min(state.tensions)))
-            self.high = max(self.high, float(np.max(state.tensions)))
-            self.count += 1
+            self.watch.plant(state.tensions)
         return state
 
     def close(self) -> None:
@@ -762,6 +767,16 @@ def format_replay(summary: dict[str, Any]) -> str:
         lines.append(f"  plant     tensions {s['plant_tension_min_n']:.1f} .. "
                      f"{s['plant_tension_max_n']:.1f} N; setpoints {s['tension_min_n']:.1f} .. "
                      f"{s['tension_max_n']:.1f} N, {s['infeasible_setpoints']} infeasible")
+        err = s.get("plant_tension_error_n") or {}
+        if err.get("rms") is not None:
+            lines.append(f"  error     plant - setpoint tension RMS {err['rms']:.1f} N, p99 "
+                         f"{err['p99']:.1f} N, max {err['max']:.1f} N; "
+                         f"{s['plant_slack_ticks']} slack ticks, {s['plant_below_min_ticks']} "
+                         f"below / {s['plant_above_max_ticks']} above the limits")
+    if s.get("cable_speed_max") is not None:
+        lines.append(f"  cables    setpoint speed max {s['cable_speed_max']:.3f} m/s, "
+                     f"acceleration max {s['cable_accel_max']:.1f} m/s^2; shaper "
+                     f"{s.get('shaper_actions', 0)} actions")
     if s.get("washout_us"):
         lines.append("  washout   " + "  ".join(f"{k} {v:.0f}"
                                                  for k, v in s["washout_us"].items()) + " (us)")

@@ -6,8 +6,10 @@ folder:
 * ``pose.png``: commanded (``/washout/target``) against plant (``/rig/state``: the plant's
   true pose where recorded, ``true_position``/``true_rpy``, else the pose the rig reported)
   per axis, m and deg;
-* ``tensions.png``: cable tensions (plant and feed-forward setpoint) with the robot's
-  tension limits;
+* ``tensions.png``: the plant's tension envelope over the cables against the
+  setpoints', the limits and the planning bounds (the robot file's ``[tension] margin``),
+  the envelope of the tension error plant - setpoint, and one small panel per cable of
+  its error (:mod:`replays.plant_stats` has the definitions);
 * ``lengths.png``: commanded (compensated) cable lengths and the rig's encoder lengths;
 * ``cueing.png``: perceived specific force and angular velocity, vehicle against platform
   (:mod:`washout.evaluate`: otolith and canal models of :mod:`washout.vestibular`);
@@ -43,11 +45,10 @@ from mcap.records import Channel, Message, Metadata
 
 from cdpr.robot import Robot
 from cdpr.rotation import matrix_from_rpy
+from replays.plant_stats import SHAPER_LIMIT, SLACK_THRESHOLD_N, cable_rates, tension_error
 from replays.recorder import METADATA_NAME, RecordingError, iter_records
 from replays.replay import check_mcap, resolve_robot, target_from_json, vehicle_state_from_json
 
-SLACK_THRESHOLD_N = 1.0
-"""A plant tension at or below this (N) is a slack cable."""
 PLOTS = ("pose.png", "tensions.png", "lengths.png", "cueing.png", "timing.png")
 SUMMARY_FILE = "summary.json"
 MAX_PLOT_POINTS = 4000
@@ -202,6 +203,26 @@ def _cue_signals(states: Sequence[Any], targets: Sequence[Any], head: np.ndarray
             "platform": res["platform_perceived"]}
 
 
+def _period(meta: dict[str, str]) -> float | None:
+    """The recorded loop period, s (None when the metadata has no usable rate)."""
+    try:
+        rate = float(meta.get("rate_hz") or "nan")
+    except ValueError:
+        return None
+    return 1.0 / rate if math.isfinite(rate) and rate > 0.0 else None
+
+
+def _same_ticks(rig: _Series, setp: _Series) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (into ``rig``, into ``setp``) of the ticks with both a rig state and a
+    setpoint (the messages of one tick share their log time)."""
+    where = {ns: i for i, ns in enumerate(setp.ns)}
+    pairs = [(i, where[ns]) for i, ns in enumerate(rig.ns) if ns in where]
+    if not pairs:
+        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    a = np.array(pairs, dtype=int)
+    return a[:, 0], a[:, 1]
+
+
 def summarize(data: SessionData, robot: Robot, wall_s: float | None = None
               ) -> tuple[dict[str, Any], dict[str, Any]]:
     """The summary dict and the arrays the plots need."""
@@ -238,6 +259,13 @@ def summarize(data: SessionData, robot: Robot, wall_s: float | None = None
         "above_max_ticks": int(np.sum(np.any(plant_t > robot.tension_max + 1e-9, axis=1))),
         "infeasible_setpoints": sum(1 for m in setp.msgs if m.get("feasible") is False),
     })
+    period = _period(meta)
+    plant_at, sp_at = _same_ticks(rig, setp)
+    summary["plant_tension_error_n"] = tension_error(plant_t[plant_at], sp_t[sp_at])
+    lengths = setp.array("lengths", n) if setp.msgs else np.zeros((0, n))
+    speed, accel = cable_rates(lengths, period) if period is not None else (None, None)
+    summary["cable_speed_max"], summary["cable_accel_max"] = speed, accel
+    summary["tension_margin_n"] = robot.tension_margin
     compute = np.array([m.get("compute_s") or 0.0 for m in timing.msgs], dtype=float)
     summary["deadline_misses"] = sum(1 for m in timing.msgs if m.get("deadline_met") is False)
     summary["compute_us"] = None if not compute.size else {
@@ -247,6 +275,7 @@ def summarize(data: SessionData, robot: Robot, wall_s: float | None = None
     for m in targets.msgs:
         limits.update(str(x) for x in m.get("limited") or ())
     summary["limits"] = dict(limits.most_common())
+    summary["shaper_actions"] = int(limits.get(SHAPER_LIMIT, 0))
     target_objs = [target_from_json(m) for m in targets.msgs]
     state_objs = [vehicle_state_from_json(m) for m in s["/vehicle/state"].msgs]
     head = _head_offset(meta.get("profile"))
@@ -282,6 +311,104 @@ def _thin(series: _Series, points: int = MAX_PLOT_POINTS) -> _Series:
     """Every k-th message, k = ceil(N / points): plots of long sessions stay quick."""
     step = max(1, math.ceil(len(series.msgs) / points))
     return series if step == 1 else _Series(series.ns[::step], series.msgs[::step])
+
+
+def _tension_plot(plt: Any, arrays: dict[str, Any], robot: Robot, t0: float,
+                  colors: Any) -> None:
+    """``tensions.png``: (1) the plant's tension envelope over the cables (min .. max,
+    shaded) against the setpoints' (dotted), the limits (red) and the planning bounds
+    inside the margin (orange); (2) the envelope of the error plant - setpoint over the
+    cables with +-margin; (3) one small panel per cable of its error. Every tick is used
+    for the envelopes (min/max over each block of ticks, so a one-tick spike shows)."""
+    rig, setp = arrays["rig"], arrays["setpoints"]
+    n = robot.n_cables
+    lo, hi = float(np.min(robot.tension_min)), float(np.max(robot.tension_max))
+    margin = float(robot.tension_margin)
+    plant_t = rig.array("tensions", n) if rig.msgs else np.zeros((0, n))
+    sp_t = setp.array("tensions", n) if setp.msgs else np.zeros((0, n))
+    plant_at, sp_at = _same_ticks(rig, setp)
+    t_rig = rig.t() - t0 if rig.msgs else np.zeros(0)
+    err = plant_t[plant_at] - sp_t[sp_at]
+    t_err = t_rig[plant_at] if len(plant_at) else np.zeros(0)
+    cols = 4 if n > 4 else n
+    rows = math.ceil(n / cols)
+    fig = plt.figure(figsize=(11, 6.5 + 1.7 * rows))
+    grid = fig.add_gridspec(2 + rows, cols, height_ratios=[2.2, 1.6] + [1.0] * rows)
+    top = fig.add_subplot(grid[0, :])
+    mid = fig.add_subplot(grid[1, :], sharex=top)
+
+    def envelope(t: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(t, min, max) over the cables, then over blocks of ticks (at most
+        MAX_PLOT_POINTS points)."""
+        if not len(values):
+            return np.zeros(0), np.zeros(0), np.zeros(0)
+        low, high = np.nanmin(values, axis=1), np.nanmax(values, axis=1)
+        k = max(1, math.ceil(len(t) / MAX_PLOT_POINTS))
+        cut = len(t) // k * k
+        if k == 1 or cut == 0:
+            return t, low, high
+        return (t[:cut:k], low[:cut].reshape(-1, k).min(axis=1),
+                high[:cut].reshape(-1, k).max(axis=1))
+
+    if len(plant_t):
+        te, a, b = envelope(t_rig, plant_t)
+        top.fill_between(te, a, b, color="tab:blue", alpha=0.35, lw=0,
+                         label="plant, min .. max over the cables")
+        top.plot(te, a, color="tab:blue", lw=0.6)
+        top.plot(te, b, color="tab:blue", lw=0.6)
+    if len(sp_t):
+        ts, a, b = envelope(setp.t() - t0, sp_t)
+        top.plot(ts, a, ":", color="k", lw=1.0, label="setpoint min, max")
+        top.plot(ts, b, ":", color="k", lw=1.0)
+    top.axhline(lo, color="r", lw=1.2, label=f"limits {lo:g} .. {hi:g} N")
+    top.axhline(hi, color="r", lw=1.2)
+    if margin > 0.0:
+        top.axhline(lo + margin, color="tab:orange", lw=1.0, ls="--",
+                    label=f"planning bounds (margin {margin:g} N)")
+        top.axhline(hi - margin, color="tab:orange", lw=1.0, ls="--")
+    top.set_ylabel("tension [N]")
+    top.set_title("cable tensions: plant envelope against the setpoints and the limits")
+    top.grid(alpha=0.3)
+    top.legend(loc="upper right", fontsize=7, ncol=2)
+
+    if len(err):
+        te, a, b = envelope(t_err, err)
+        mid.fill_between(te, a, b, color="tab:purple", alpha=0.4, lw=0,
+                         label="plant - setpoint, min .. max over the cables")
+    if margin > 0.0:
+        mid.axhline(margin, color="tab:orange", lw=1.0, ls="--", label=f"+-margin {margin:g} N")
+        mid.axhline(-margin, color="tab:orange", lw=1.0, ls="--")
+    mid.axhline(0.0, color="k", lw=0.5)
+    mid.set_ylabel("error [N]")
+    mid.set_xlabel("time from the start [s]")
+    mid.grid(alpha=0.3)
+    if mid.get_legend_handles_labels()[0]:
+        mid.legend(loc="upper right", fontsize=7)
+
+    bound = float(np.nanmax(np.abs(err))) if err.size and np.isfinite(err).any() else 1.0
+    bound = max(bound, margin, 1.0) * 1.1
+    first = None
+    for i in range(n):
+        ax = fig.add_subplot(grid[2 + i // cols, i % cols], sharex=first, sharey=first)
+        first = first or ax
+        if len(err):
+            te, a, b = envelope(t_err, err[:, i:i + 1])
+            ax.fill_between(te, a, b, color=colors[i], lw=0.6)
+            e = err[:, i][np.isfinite(err[:, i])]
+            rms = float(np.sqrt(np.mean(e * e))) if e.size else math.nan
+            top_e = float(np.abs(e).max()) if e.size else math.nan
+            ax.set_title(f"cable {i + 1}: rms {rms:.1f}, max {top_e:.1f} N", fontsize=8)
+        if margin > 0.0:
+            ax.axhline(margin, color="tab:orange", lw=0.8, ls="--")
+            ax.axhline(-margin, color="tab:orange", lw=0.8, ls="--")
+        ax.axhline(0.0, color="k", lw=0.4)
+        ax.set_ylim(-bound, bound)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        if i % cols == 0:
+            ax.set_ylabel("error [N]", fontsize=8)
+        if i // cols == rows - 1:
+            ax.set_xlabel("time [s]", fontsize=8)
 
 
 def _plots(arrays: dict[str, Any], robot: Robot, out_dir: Path, period_s: float | None
@@ -327,10 +454,12 @@ def _plots(arrays: dict[str, Any], robot: Robot, out_dir: Path, period_s: float 
     axes[-1].set_xlabel("time from the start [s]")
     save(fig, "pose.png")
 
-    # tensions
-    fig, ax = plt.subplots(figsize=(10, 5))
+    # tensions: envelopes over the cables, then the error per cable (small multiples)
     colors = plt.cm.tab10(np.arange(n) % 10)
+    _tension_plot(plt, arrays, robot, t0, colors)
+    save(plt.gcf(), "tensions.png")
 
+    # cable colours of the per-cable plots below
     def per_cable(ax: Any, stream: Any, field: str, style: str, labelled: bool) -> None:
         """One line per cable of ``stream``'s ``field`` (a cable's colour in every plot)."""
         if not stream.msgs:
@@ -339,17 +468,6 @@ def _plots(arrays: dict[str, Any], robot: Robot, out_dir: Path, period_s: float 
         for i in range(n):
             ax.plot(stream.t() - t0, values[:, i], style, color=colors[i],
                     lw=1.0 if labelled else 0.8, label=f"cable {i + 1}" if labelled else None)
-
-    per_cable(ax, rig, "tensions", "-", True)
-    per_cable(ax, setp, "tensions", ":", False)
-    ax.axhline(float(np.min(robot.tension_min)), color="r", lw=1.0, label="tension limits")
-    ax.axhline(float(np.max(robot.tension_max)), color="r", lw=1.0)
-    ax.set_xlabel("time from the start [s]")
-    ax.set_ylabel("tension [N]")
-    ax.set_title("cable tensions: plant (solid), feed-forward setpoint (dotted)")
-    ax.grid(alpha=0.3)
-    legend(ax, loc="upper right", fontsize=7, ncol=3)
-    save(fig, "tensions.png")
 
     # lengths
     fig, ax = plt.subplots(figsize=(10, 5))
@@ -467,6 +585,14 @@ def _wall(s: dict[str, Any]) -> str:
     return f" simulated in {wall:.2f} s wall ({span / wall:.2f}x real time)"
 
 
+def _error_line(s: dict[str, Any]) -> str:
+    err = s.get("plant_tension_error_n") or {}
+    if err.get("rms") is None:
+        return "-"
+    return (f"plant - setpoint RMS {err['rms']:.1f} N, p99 {err['p99']:.1f} N, max "
+            f"{err['max']:.1f} N (margin {s.get('tension_margin_n') or 0:g} N)")
+
+
 def format_summary(summary: dict[str, Any]) -> str:
     """The printed table of a report summary (mm, deg, N for people)."""
     s = summary
@@ -487,6 +613,10 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("slack", f"{s.get('slack_events')} ticks with a tension <= "
                   f"{s.get('slack_threshold_n'):g} N; {s.get('below_min_ticks')} below the "
                   f"minimum, {s.get('above_max_ticks')} above the maximum"),
+        ("t. error", _error_line(s)),
+        ("cables", f"setpoint speed max {_fmt(s.get('cable_speed_max'), 1.0, '.3f', ' m/s')}, "
+                   f"acceleration max {_fmt(s.get('cable_accel_max'), 1.0, '.1f', ' m/s^2')}"
+                   f"; shaper {s.get('shaper_actions', 0)} actions"),
         ("deadlines", f"{s.get('deadline_misses')} misses; compute "
                       + ("-" if not s.get("compute_us") else
                          f"p50 {s['compute_us']['p50']:.0f} us, p99 "

@@ -136,6 +136,7 @@ def weak_robot() -> Robot:
     cueing is not, so the gate sends the limiter into its brake / back-off paths."""
     data = tomllib.loads((ROBOTS_DIR / "vrms8.toml").read_text())
     data["tension"]["max"] = 450.0
+    data["tension"].pop("margin", None)  # the gate's bound is 450 N (less 1 N)
     return parse(data, source="vrms8-weak")
 
 

@@ -41,12 +41,13 @@ TOL = 1e-9
 
 
 def admissible(robot: Robot, out) -> bool:
-    """Independent check of an output target: exact feasibility test on IK + wrench."""
+    """Independent check of an output target: exact feasibility test on IK + wrench, within
+    the planning bounds (the robot file's [tension] margin inside the limits)."""
     R = matrix_from_rpy(out.rpy)
     A = inverse_kinematics_rotation(robot, out.position, R).structure_matrix
     w = required_wrench(robot, R, out.acceleration, out.angular_velocity,
                         out.angular_acceleration)
-    return is_feasible(A, w, robot.tension_min, robot.tension_max)
+    return is_feasible(A, w, robot.planning_tension_min, robot.planning_tension_max)
 
 
 def target(pose, vel=None, acc=None, t=0.0):

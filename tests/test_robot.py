@@ -94,6 +94,10 @@ BAD_FIELDS = [
     ("tension.min", 2000.0, "tension", "min must be < max"),
     ("tension.min", -5.0, "tension.min", ">= 0"),
     ("tension.max", _DELETE, "tension.max", "missing"),
+    ("tension.margin", -1.0, "tension.margin", ">= 0"),
+    ("tension.margin", "60", "tension.margin", "must be a number"),
+    ("tension.margin", 500.0, "tension.margin", "2 margin < max - min"),
+    ("tension.margn", 5.0, "tension.margn", "unknown key"),
     ("cable.0.anchor", [1.0, 2.0], "cable[0].anchor", "3 numbers"),
     ("cable.3.attachment", [0.0, "a", 0.0], "cable[3].attachment", "numbers only"),
     ("cable.2.anchor", [0.0, math.inf, 0.0], "cable[2].anchor", "finite"),
@@ -122,6 +126,22 @@ def test_bad_field_is_named(path: str, value: Any, key: str, reason: str) -> Non
     assert message.startswith(f"bad.toml: {key}: "), message
     assert reason in message, message
     assert info.value.key == key
+
+
+def test_tension_margin_gives_the_planning_bounds(vrms8) -> None:
+    """hir8 has no margin (the planning bounds are the limits); vrms8 plans 60 N inside."""
+    hir8 = parse(_base())
+    assert hir8.tension_margin == 0.0
+    assert np.array_equal(hir8.planning_tension_min, hir8.tension_min)
+    data = copy.deepcopy(_base())
+    data["tension"]["margin"] = 25.0
+    robot = parse(data)
+    assert np.allclose(robot.planning_tension_min, robot.tension_min + 25.0)
+    assert np.allclose(robot.planning_tension_max, robot.tension_max - 25.0)
+    assert vrms8.tension_margin == 60.0
+    assert np.allclose(vrms8.planning_tension_min, 100.0)
+    assert np.allclose(vrms8.planning_tension_max, 740.0)
+    assert vrms8.with_mass(70.0).tension_margin == 60.0
 
 
 def test_too_few_cables_named() -> None:

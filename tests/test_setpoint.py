@@ -19,6 +19,7 @@ from washout.pipeline import Washout
 def test_setpoint_matches_the_reference_functions(vrms8) -> None:
     gen = SetpointGenerator(vrms8)
     rng = np.random.default_rng(5)
+    previous = None
     for k in range(20):
         pose = vrms8.home_pose + rng.uniform(-1, 1, 6) * [0.3, 0.3, 0.2, 0.3, 0.3, 0.1]
         v, w = rng.normal(size=3) * 0.3, rng.normal(size=3) * 0.3
@@ -31,8 +32,15 @@ def test_setpoint_matches_the_reference_functions(vrms8) -> None:
         assert np.all((sp.tensions >= 40.0) & (sp.tensions <= 800.0))
         assert np.allclose(sp.lengths, compensated_lengths(geo.lengths, sp.tensions,
                                                            vrms8.stiffness), atol=1e-14)
-        assert np.allclose(sp.velocities, cable_velocities(geo.structure_matrix,
-                                                           np.concatenate([v, w])))
+        # the rate of the compensated length: geometric rate and stretch rate, the tension
+        # rate by the backward difference over the 1 ms to the previous setpoint
+        stretch = 1.0 + sp.tensions / vrms8.stiffness
+        tau_dot = 0.0 if previous is None else (sp.tensions - previous) / 1e-3
+        l_dot = cable_velocities(geo.structure_matrix, np.concatenate([v, w]))
+        np.testing.assert_allclose(
+            sp.velocities, (l_dot - sp.lengths * tau_dot / vrms8.stiffness) / stretch,
+            rtol=1e-9, atol=1e-12)
+        previous = sp.tensions
         angles = motor_angles_from_lengths(sp.lengths, gen.home_lengths, 0.0,
                                            vrms8.drum_radius, vrms8.groove_pitch,
                                            vrms8.gear_ratio)
@@ -41,6 +49,36 @@ def test_setpoint_matches_the_reference_functions(vrms8) -> None:
                                          vrms8.drum_radius, vrms8.groove_pitch,
                                          vrms8.gear_ratio)
         assert np.allclose(back, sp.lengths, atol=1e-12)
+
+
+def test_velocities_are_the_rate_of_the_compensated_lengths(vrms8) -> None:
+    """Along a smooth motion the setpoint velocities are the derivative of the commanded
+    (compensated) lengths, stretch included: the central difference of the lengths agrees
+    to a small fraction of the stretch rate, which alone is far larger than that."""
+    gen = SetpointGenerator(vrms8)
+    dt, n = 1e-3, 400
+    t = np.arange(n) * dt
+    w = 2.0 * np.pi * 1.0
+    lengths, velocities, geometric = [], [], []
+    for tk in t:  # heave and roll at 1 Hz, 2 m/s^2 and 4 rad/s^2: the tensions swing
+        s, c = np.sin(w * tk), np.cos(w * tk)
+        z, zd, zdd = 0.05 * s, 0.05 * w * c, -0.05 * w * w * s
+        r, rd, rdd = 0.1 * s, 0.1 * w * c, -0.1 * w * w * s
+        pos = vrms8.home_position + np.array([0.0, 0.0, z])
+        sp = gen.compute(tk, pos, np.array([r, 0.0, 0.0]), np.array([0.0, 0.0, zd]),
+                         np.array([rd, 0.0, 0.0]), np.array([0.0, 0.0, zdd]),
+                         np.array([rdd, 0.0, 0.0]))
+        geo = inverse_kinematics(vrms8, np.concatenate([pos, [r, 0.0, 0.0]]))
+        lengths.append(sp.lengths)
+        velocities.append(sp.velocities)
+        geometric.append(cable_velocities(geo.structure_matrix, [0.0, 0.0, zd, rd, 0.0, 0.0]))
+    L, V, G = np.array(lengths), np.array(velocities), np.array(geometric)
+    numeric = (L[2:] - L[:-2]) / (2 * dt)
+    stretch_rate = np.abs(numeric - G[1:-1]).max()
+    assert stretch_rate > 5e-4  # m/s: what the geometric rate alone would miss
+    # the backward difference of the tension lags half a tick: compare at k - 1/2
+    mid = 0.5 * (V[2:] + V[1:-1])
+    assert np.abs((L[2:] - L[1:-1]) / dt - mid).max() < 0.05 * stretch_rate
 
 
 def test_home_is_zero_motor_angle_up_to_the_stretch(vrms8) -> None:
@@ -56,10 +94,10 @@ def test_infeasible_target_is_flagged_with_admissible_tensions(vrms8) -> None:
     sp = gen.compute(0.0, vrms8.home_position, vrms8.home_rpy, np.zeros(3), np.zeros(3),
                      np.array([0.0, 0.0, 60.0]), np.zeros(3))  # 6 g upwards: beyond 800 N
     assert not sp.feasible
-    assert np.all((sp.tensions >= 40.0) & (sp.tensions <= 800.0))
+    assert np.all((sp.tensions >= 100.0) & (sp.tensions <= 740.0))  # the planning bounds
     ref = distribute(inverse_kinematics(vrms8, vrms8.home_pose).structure_matrix,
                      required_wrench(vrms8, np.eye(3), [0.0, 0.0, 60.0]),
-                     vrms8.tension_min, vrms8.tension_max)
+                     vrms8.planning_tension_min, vrms8.planning_tension_max)
     assert sp.tensions == pytest.approx(ref.tensions, abs=1e-6)
 
 
@@ -188,3 +226,35 @@ def test_a_setpoint_method_other_than_the_gates_solves_its_own_tensions(
         worst = max(worst, float(np.abs(sp.tensions - reused).max()))
     if method == "lp":
         assert worst > 50.0  # the LP's tensions really are another answer
+
+
+def test_setpoint_tensions_keep_the_robot_files_margin(vrms8) -> None:
+    """Gate and distribution plan inside [min + margin, max - margin] (vrms8: 100 .. 740 N),
+    on the compiled tick and the object path alike, through a hard push that saturates."""
+    from bridge.fastpath import CompiledTick
+    from washout.messages import VehicleState
+
+    lo, hi = vrms8.planning_tension_min, vrms8.planning_tension_max
+    assert vrms8.tension_margin > 0.0
+    for compiled in (True, False):
+        washout = Washout(vrms8)
+        washout.prepare(1e-3)
+        gen = SetpointGenerator(vrms8)
+        fast = CompiledTick.of(washout, gen) if compiled else None
+        assert (fast is not None) == compiled
+        low, high = np.inf, -np.inf
+        for k in range(1500):
+            f = (-5.0 if k < 700 else 40.0, 3.0, 9.81 if k < 700 else -30.0)
+            state = VehicleState(t_recv=k / 1000, specific_force=np.array(f),
+                                 angular_velocity=np.array([0.0, 0.0, 0.2 if k < 700 else 6.0]),
+                                 seq=k)
+            answer = None if fast is None else fast.step(state, k / 1000, 1.0)
+            if answer is None:
+                sp = gen.compute_gated(washout.step(state, k / 1000), washout.limiter)
+            elif answer is True:
+                sp = fast.finish()[1]  # type: ignore[union-attr]
+            else:
+                sp = answer[1]
+            assert np.all(sp.tensions >= lo - 1e-6) and np.all(sp.tensions <= hi + 1e-6), k
+            low, high = min(low, sp.tensions.min()), max(high, sp.tensions.max())
+        assert high - low > 300.0, (low, high)  # the push swung the tensions

@@ -626,7 +626,9 @@ class SafetyLimiter:
         brake invariant takes over), in (0, 1].
     tension_margin : float
         The gate checks with the tension bounds shrunk by this much, N, so that its
-        certificate (a residual within 1e-6 ||w||) holds with exact arithmetic too.
+        certificate (a residual within 1e-6 ||w||) holds with exact arithmetic too; on
+        top of the robot file's ``[tension] margin`` (:attr:`cdpr.robot.Robot.
+        tension_margin`, the room the drives' tension error needs).
 
     Attributes
     ----------
@@ -683,8 +685,8 @@ class SafetyLimiter:
         self._out = np.zeros(_OUT_LEN)
         self._X = self._S[_X0:_X0 + 18]  # views of S's states, passed to the gate
         self._views = {o: self._S[o:o + 18] for o in (_CAND, _HCAND, _ALONG, _FALL)}
-        lo_t = np.asarray(robot.tension_min, dtype=float) + tension_margin
-        hi_t = np.asarray(robot.tension_max, dtype=float) - tension_margin
+        lo_t = np.asarray(robot.planning_tension_min, dtype=float) + tension_margin
+        hi_t = np.asarray(robot.planning_tension_max, dtype=float) - tension_margin
         self._gate = Gate(robot, lo_t, hi_t, method=feasibility_method)
         self._last_gate: tuple[CableGeometry, TensionSolution] | None = None
         self.last_rows: FloatArray | None = None
