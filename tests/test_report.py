@@ -20,6 +20,7 @@ from bridge.loop import LoopTiming
 from bridge.rigs.base import RigState
 from cdpr.robot import Robot
 from cdpr.rotation import matrix_from_rpy
+from replays.plant_stats import ERROR_BIN_N
 from replays.recorder import McapRecorder, RecordingError
 from replays.replay import replay_session
 from replays.report import (
@@ -33,7 +34,8 @@ from washout.messages import PlatformTarget
 
 DATA = Path(__file__).resolve().parent / "data"
 FIXTURE = DATA / "session_native.mcap"
-KEYS = ("duration_s", "wall_s", "tracking_rms_m", "tracking_max_m", "tracking_rms_rad",
+KEYS = ("plant_tension_error_n", "cable_speed_max", "cable_accel_max", "shaper_actions",
+        "duration_s", "wall_s", "tracking_rms_m", "tracking_max_m", "tracking_rms_rad",
         "tension_min_n", "tension_max_n", "slack_events", "deadline_misses", "limits",
         "cueing")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -77,9 +79,22 @@ def test_report_of_a_replay(session: tuple[Path, dict[str, Any]], tmp_path: Path
     cue = summary["cueing"]
     assert cue["axes"] == ["fx", "fy", "fz", "roll", "pitch", "yaw"]
     assert cue["n_samples"] == ticks and all(v >= 0.0 for v in cue["rms_error"].values())
+    # the report reads back what the replay's watch saw, tick by tick
+    err, watched = summary["plant_tension_error_n"], replay["plant_tension_error_n"]
+    assert err["rms"] == pytest.approx(watched["rms"], rel=1e-9)
+    assert err["max"] == pytest.approx(watched["max"], rel=1e-9)
+    assert err["p99"] <= watched["p99"] <= err["p99"] + ERROR_BIN_N + 1e-9
+    assert 0.0 < err["rms"] <= err["p99"] <= err["max"]
+    assert summary["cable_speed_max"] == pytest.approx(replay["cable_speed_max"], rel=1e-9)
+    assert summary["cable_accel_max"] == pytest.approx(replay["cable_accel_max"], rel=1e-9)
+    assert summary["shaper_actions"] == replay["shaper_actions"] == 0
+    # a replay runs the robot file recorded in the session: the fixture's predates the
+    # margin (replay --robot vrms8 takes the shipped one)
+    assert summary["tension_margin_n"] == 0.0
     table = format_summary(summary)
     assert f"{summary['tracking_rms_m'] * 1e3:.3f} mm" in table
     assert f"{summary['slack_events']} ticks" in table
+    assert f"RMS {err['rms']:.1f} N" in table
 
 
 def test_report_of_a_session_without_plant_or_targets(tmp_path: Path) -> None:
@@ -111,6 +126,41 @@ def _write(path: Path, robot: Robot, poses: np.ndarray, plant: np.ndarray,
             rec.record("/rig/state", t, state)
             rec.record("/loop/timing", t, LoopTiming(t, 2e-3 if k == 3 else 1e-4, 0.0,
                                                      k != 3, 0.01, (0.0,) * 5))
+
+
+def test_tension_error_cable_rates_and_shaper_on_known_values(tmp_path: Path,
+                                                             vrms8: Robot) -> None:
+    """Setpoints 300 N, the plant off by 0, +3, -4 N in turn on cable 0; lengths ramping
+    at 0.5 m/s, then at 1 m/s from tick 10 (a 500 m/s^2 step); 'cable-rate' on 3 ticks."""
+    from cdpr.setpoint import CableSetpoint
+
+    n = 20
+    path = tmp_path / "err.mcap"
+    lengths = 3.0 + np.cumsum(np.where(np.arange(n) < 10, 0.5e-3, 1e-3))
+    with McapRecorder(path, {"robot": vrms8.name, "rate_hz": "1000", "source": "live"},
+                      frame_transforms=False) as rec:
+        for k in range(n):
+            t = 5.0 + k * 1e-3
+            limited = ("cable-rate",) if k in (3, 4, 11) else ()
+            rec.record("/washout/target", t, PlatformTarget.from_pose(t, vrms8.home_pose,
+                                                                     limited=limited))
+            sp = np.full(8, 300.0)
+            rec.record("/cdpr/setpoint", t, CableSetpoint(t, np.full(8, lengths[k]),
+                                                          np.zeros(8), sp, np.zeros(8),
+                                                          True, "qp"))
+            plant = sp.copy()
+            plant[0] += (0.0, 3.0, -4.0)[k % 3]
+            rec.record("/rig/state", t, RigState(t, np.ones(8), plant, vrms8.home_position,
+                                                 np.zeros(3)))
+    s = session_report(path, tmp_path / "r")
+    e = np.array([(0.0, 3.0, -4.0)[k % 3] for k in range(n)] + [0.0] * (7 * n))
+    err = s["plant_tension_error_n"]
+    assert err["rms"] == pytest.approx(float(np.sqrt(np.mean(e * e))))
+    assert err["max"] == pytest.approx(4.0) and err["p99"] == pytest.approx(4.0)
+    assert s["cable_speed_max"] == pytest.approx(1.0, rel=1e-6)
+    assert s["cable_accel_max"] == pytest.approx(500.0, rel=1e-6)
+    assert s["shaper_actions"] == 3
+    _pngs(tmp_path / "r")
 
 
 def test_tracking_slack_limits_on_known_values(tmp_path: Path, vrms8: Robot) -> None:
