@@ -98,8 +98,10 @@ from replays.winch import (
     WINCH_DAMPING,
     WINCH_NATURAL_FREQUENCY,
     DoubleLoopWinch,
+    DriveUnit,
     ServoWinch,
     WinchModel,
+    check_drive_carries,
     make_drive,
 )
 
@@ -194,6 +196,9 @@ class CablePlant:
         if drive not in DRIVES:
             raise ValueError(f"drive: unknown drive {drive!r} (expected one of "
                              f"{', '.join(DRIVES)})")
+        if drive == "double-loop":
+            check_drive_carries(DriveUnit(), robot.name, float(np.max(robot.cable_max_speed)),
+                                float(np.max(robot.tension_max)))
         if not (dt > 0.0 and math.isfinite(dt)) or int(substeps) < 1:
             raise ValueError(f"dt, substeps: need dt > 0 and substeps >= 1, got {dt}, "
                              f"{substeps}")

@@ -216,6 +216,43 @@ def position_loop_margin(unit: DriveUnit, gains: DoubleLoopGains) -> tuple[float
     return float(s[i].imag), (phase + 180.0) % 360.0
 
 
+def no_load_cable_speed(unit: DriveUnit) -> float:
+    """The steady cable speed at full voltage and no load, m/s: K_s U_0 / (C_e + R_a B_m /
+    C_m), the steady state of seed 000 Eqs. (27)-(30) (0.71 m/s for Table 2)."""
+    return unit.screw_ratio * unit.voltage / (
+        unit.emf_constant + unit.resistance * unit.damping / unit.torque_constant)
+
+
+def stall_force(unit: DriveUnit) -> float:
+    """The cable force the drive holds at standstill and full voltage, N: C_m U_0 / (R_a
+    K_s), Eqs. (27)-(30) with w = 0 (6.5 kN for Table 2)."""
+    return unit.torque_constant * unit.voltage / (unit.resistance * unit.screw_ratio)
+
+
+def check_drive_carries(unit: DriveUnit, robot_name: str, max_speed: float,
+                        max_tension: float) -> None:
+    """Refuse, in one line, a drive that cannot carry the robot: its no-load cable speed
+    must reach the rig's cable ``max_speed`` (m/s, the setpoint stream's bound, which the
+    limiter plans up to) and its stall force the largest tension (N). Necessary, not
+    sufficient: near both limits at once the speed falls with the load."""
+    speed, force = no_load_cable_speed(unit), stall_force(unit)
+    if not math.isfinite(max_speed):
+        raise ValueError(
+            f"drive double-loop: {robot_name} declares no cable_defaults.max_speed, so its "
+            f"cables may be commanded faster than the {speed:.2f} m/s seed 000's motor and "
+            f"ball screw reach: declare it, or use --drive servo or robust-pid")
+    if speed < max_speed:
+        raise ValueError(
+            f"drive double-loop: seed 000's motor and ball screw reach {speed:.2f} m/s of "
+            f"cable speed, {robot_name}'s cables may be commanded {max_speed:g} m/s "
+            f"(cable_defaults.max_speed): use --drive servo or robust-pid")
+    if force < max_tension:
+        raise ValueError(
+            f"drive double-loop: seed 000's motor and ball screw hold {force:.0f} N at "
+            f"stall, {robot_name}'s cables carry up to {max_tension:g} N: use --drive "
+            f"servo or robust-pid")
+
+
 def integral_separation(e: float, eps1: float, eps2: float) -> float:
     """f(e) of seed 000 Eq. (39): 1 for |e| <= eps1, linear down to 0 at eps1 + eps2."""
     a = abs(e)

@@ -186,8 +186,8 @@ def test_robust_pid_plant_servos_on_the_ticks_target(vrms8: Robot) -> None:
         rig.close()
 
 
-def test_live_pybullet_rig_takes_the_drive_and_follows_the_clock(vrms8: Robot) -> None:
-    loop = build_loop(vrms8, "udp://127.0.0.1:0", "native", "pybullet", rate_hz=500.0,
+def test_live_pybullet_rig_takes_the_drive_and_follows_the_clock(hir8: Robot) -> None:
+    loop = build_loop(hir8, "udp://127.0.0.1:0", "native", "pybullet", rate_hz=500.0,
                       drive="double-loop")
     try:
         plant = loop.rig.plant  # type: ignore[attr-defined]
@@ -198,13 +198,13 @@ def test_live_pybullet_rig_takes_the_drive_and_follows_the_clock(vrms8: Robot) -
             loop.tick(k * 2e-3)
         assert plant.t == pytest.approx(0.1)
         assert loop.rig_state is not None and loop.rig_state.true_position is not None
-        np.testing.assert_allclose(loop.rig_state.true_position, vrms8.home_position,
+        np.testing.assert_allclose(loop.rig_state.true_position, hir8.home_position,
                                    atol=1e-4)
     finally:
         loop.listener.close()
         loop.rig.close()
     with pytest.raises(ValueError, match="drive"):
-        build_loop(vrms8, "udp://127.0.0.1:0", "native", "pybullet", drive="warp")
+        build_loop(hir8, "udp://127.0.0.1:0", "native", "pybullet", drive="warp")
 
 
 class Log:

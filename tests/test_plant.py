@@ -26,6 +26,13 @@ from replays.plant import (
 DRIVES = ("servo", "double-loop", "robust-pid")
 
 
+def robot_for(drive: str) -> Robot:
+    """The robot a drive is tested on: double-loop is seed 000's motor and ball screw,
+    refused on vrms8 (too slow for its cables: test_double_loop_is_refused_on_vrms8), so
+    it runs on hir8, the robot it was built for."""
+    return load("hir8") if drive == "double-loop" else load("vrms8")
+
+
 @pytest.fixture(scope="module")
 def robot() -> Robot:
     return load("vrms8")
@@ -55,7 +62,8 @@ def _home_setpoint(robot: Robot) -> CableSetpoint:
 
 
 @pytest.mark.parametrize("drive", DRIVES)
-def test_statics_hold_home_with_qp_tensions(robot: Robot, drive: str) -> None:
+def test_statics_hold_home_with_qp_tensions(drive: str) -> None:
+    robot = robot_for(drive)
     plant = CablePlant(robot, drive=drive, estimate_every=0)
     sp = _home_setpoint(robot)
     _, qp_tensions = static_tensions(robot, robot.home_pose)
@@ -114,7 +122,8 @@ def test_slack_cable_carries_no_tension(robot: Robot, plant: CablePlant) -> None
 
 
 @pytest.mark.parametrize("drive", ["servo", "double-loop"])
-def test_winch_step_response(robot: Robot, drive: str) -> None:
+def test_winch_step_response(drive: str) -> None:
+    robot = robot_for(drive)
     # one cable stepped 10 mm in the plant: the drive under the cable's real load
     plant = CablePlant(robot, drive=drive, estimate_every=0)
     sp = _home_setpoint(robot)
@@ -245,7 +254,8 @@ def test_displaced_platform_returns_home_damped(robot: Robot, plant: CablePlant)
 
 
 @pytest.mark.parametrize("drive", DRIVES)
-def test_home_drift_over_10_s(robot: Robot, drive: str) -> None:
+def test_home_drift_over_10_s(drive: str) -> None:
+    robot = robot_for(drive)
     # from a slightly disturbed start (1 mm, 0.05 deg off home), 10 s holding home
     sim = CablePlant(robot, drive=drive, estimate_every=0)
     try:
@@ -307,7 +317,8 @@ def test_robust_pid_target_from_forward_kinematics(robot: Robot) -> None:
 
 
 @pytest.mark.parametrize("drive", ["double-loop", "robust-pid"])
-def test_tracking_heave_each_drive(robot: Robot, drive: str) -> None:
+def test_tracking_heave_each_drive(drive: str) -> None:
+    robot = robot_for(drive)
     gen = SetpointGenerator(robot)
     sim = CablePlant(robot, drive=drive, estimate_every=0)
     w, amp = 2.0 * np.pi * 0.5, 0.05
@@ -329,7 +340,14 @@ def test_tracking_heave_each_drive(robot: Robot, drive: str) -> None:
     assert rms < 5e-3
 
 
-def test_double_loop_slack_cable_pushes_nothing(robot: Robot) -> None:
+def test_double_loop_is_refused_on_vrms8(robot: Robot) -> None:
+    # seed 000's drive reaches 0.71 m/s of cable speed; vrms8's stream allows 2 m/s
+    with pytest.raises(ValueError, match=r"double-loop: .*0\.71 m/s.*vrms8.*2 m/s"):
+        CablePlant(robot, drive="double-loop")
+
+
+def test_double_loop_slack_cable_pushes_nothing() -> None:
+    robot = load("hir8")
     sim = CablePlant(robot, drive="double-loop")
     try:
         sp = _home_setpoint(robot)
@@ -410,7 +428,8 @@ def test_estimate_matches_forward_kinematics_while_moving(robot: Robot) -> None:
 
 
 @pytest.mark.parametrize("drive", DRIVES)
-def test_bad_setpoint_is_held_not_applied(robot: Robot, drive: str) -> None:
+def test_bad_setpoint_is_held_not_applied(drive: str) -> None:
+    robot = robot_for(drive)
     sim = CablePlant(robot, drive=drive, substeps=2, estimate_every=0)
     try:
         sp = _home_setpoint(robot)

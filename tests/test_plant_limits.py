@@ -21,13 +21,16 @@ SEGMENTS = {"dirt": 34.0, "f1": 6.0, "synthetic": 10.0}
 """Start of each capture's 5 s segment, s."""
 FILES = {"dirt": "telemetry/dr2_noorinbee_descent.npz", "f1": "telemetry/f1_24_full_lap.bin"}
 
-CASES = [pytest.param(capture, drive, id=f"{capture}-{drive}",
-                      marks=[pytest.mark.xfail(strict=True, reason=(
-                          "double-loop on vrms8 (seed 000's drive, position loop ~19 rad/s) "
-                          "does not track the steel ropes to the ~0.1 mm a 40 N margin "
-                          "needs: slack on the DiRT stage"))]
-                      if (capture, drive) == ("dirt", "double-loop") else [])
-         for capture in SEGMENTS for drive in DRIVES]
+OFFERED = tuple(d for d in DRIVES if d != "double-loop")
+"""The drives the plant offers for vrms8: double-loop (seed 000's motor) is refused on it,
+too slow for its cables (test_double_loop_is_refused_for_vrms8)."""
+CASES = [pytest.param(capture, drive, id=f"{capture}-{drive}")
+         for capture in SEGMENTS for drive in OFFERED]
+
+
+def test_double_loop_is_refused_for_vrms8(vrms8: Robot) -> None:
+    with pytest.raises(ValueError, match=r"double-loop.*cable speed.*max_speed"):
+        run_one(vrms8, "synthetic", "double-loop", SEGMENTS["synthetic"], 1.0)
 
 
 @pytest.mark.parametrize(("capture", "drive"), CASES)

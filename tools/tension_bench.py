@@ -131,7 +131,16 @@ def main(argv: list[str] | None = None) -> int:
         rows = []
         for capture in args.capture.split(","):
             for drive in args.drive.split(","):
-                row = run_one(robot, capture, drive, args.start, args.seconds)
+                try:
+                    row = run_one(robot, capture, drive, args.start, args.seconds)
+                except ValueError as exc:  # a drive that cannot carry this robot
+                    if drive not in DRIVES:
+                        raise
+                    row = {"capture": capture, "drive": drive, "refused": str(exc)}
+                    if not args.json:
+                        print(f"{capture:<9} {drive:<11} refused: {exc}", flush=True)
+                    rows.append(row)
+                    continue
                 rows.append(row)
                 if not args.json:
                     print(format_row(row), flush=True)
