@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test lint demo bench clean
+.PHONY: install warmup test lint demo bench clean
 
 install: $(STAMP)
 
@@ -12,7 +12,11 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/cablesim warmup  # the kernel cache: the first live session starts warm
 	touch $(STAMP)
+
+warmup: $(STAMP)  # again after editing a kernel's source (live then starts warm)
+	$(BIN)/cablesim warmup
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -206,6 +206,23 @@ def cmd_stalls(args: argparse.Namespace) -> int:
     return run_from_args(args)
 
 
+def cmd_warmup(args: argparse.Namespace) -> int:
+    """``cablesim warmup``: compile every kernel a live tick can reach into the cache
+    (:func:`bridge.warmup.build_cache`; ``make install`` runs it)."""
+    from bridge.warmup import build_cache, cache_dir
+
+    robots = None if args.robot is None else [args.robot]
+    log = build_cache(robots)
+    if args.json:
+        emit_json({"compiled": len(log.kernels), "events": log.events,
+                   "seconds": log.seconds, "cache": str(cache_dir()), "kernels": log.kernels})
+    else:
+        what = (f"compiled {len(log.kernels)} kernels in {log.seconds:.0f} s"
+                if log.kernels else "every kernel was cached already")
+        print(f"cablesim warmup: {what} (cache {cache_dir()})")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from tools.demo import DemoError, run
 
@@ -398,6 +415,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-truncated", action="store_true",
                    help="replay a file whose writer was killed up to its last chunk")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+
+    p = add("warmup", cmd_warmup, "compile every kernel a live tick can reach into the "
+            "kernel cache (make install runs it): the first live session starts warm")
+    p.set_defaults(robot=None)  # every shipped robot
 
     p = add("demo", cmd_demo, "the embedded default: a synthetic drive over UDP through "
             "cablesim live into the pybullet plant, recorded to MCAP, with its report")

@@ -14,6 +14,11 @@ with the metadata record ``cablesim`` (:func:`session_metadata`). The file is fi
 after the rig has parked, also on SIGINT/SIGTERM; the summary gives the recorder's counts
 (``recording``: written, dropped, bytes, path). A ``--record`` path that cannot be written
 is refused before anything starts.
+
+Before it prints ``listening on``, every kernel a tick can reach is compiled or loaded
+from the kernel cache (:mod:`bridge.warmup`): no tick compiles. With a cold cache (the
+sources changed since ``make install`` / ``cablesim warmup``) that takes ~40 s here, and
+``live`` says so on stderr.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from bridge.loop import HOLD_POLICY, WAKE_GUARD, LoopStatus, RealTimeLoop, Recor
 from bridge.realtime import lock_memory, raise_zmq_io_threads, set_fifo_priority
 from bridge.rigs import open_rig
 from bridge.supervisor import Supervisor
+from bridge.warmup import compile_events, warm_up
 from cdpr.robot import Robot, resolve_robot_path
 from cdpr.setpoint import SetpointGenerator
 from washout.pipeline import Washout
@@ -157,6 +163,41 @@ def open_recorder(path: Path, robot: Robot, args: Any, decoder: str | None) -> A
                         period_s=1.0 / args.rate)
 
 
+def start_session(robot: Robot, args: Any, record_path: Path | None
+                  ) -> tuple[RealTimeLoop, Any, Any]:
+    """The loop of ``args`` (:func:`build_loop` and the loop options), its recorder and
+    control channel (None where not asked for), every kernel a tick can reach compiled or
+    loaded (:func:`bridge.warmup.warm_up`): ready to listen."""
+    loop = build_loop(robot, args.listen, args.format, args.rig, args.profile, args.algorithm,
+                      args.rate, args.method, args.feedback, args.allow_remote,
+                      args.allow_source, drive=getattr(args, "drive", None))
+    recorder = None
+    control = None
+    try:
+        if getattr(args, "object_path", False):
+            loop.use_compiled_tick(False)
+        if getattr(args, "wake_on_input", False):  # H4: tick as soon as a packet arrives
+            loop.enable_wake_on_input(getattr(args, "wake_min_spacing", 0.25),
+                                      guard=WAKE_GUARD if getattr(args, "wake_guard", None)
+                                      is None else args.wake_guard)
+        if args.control:
+            control = open_control(args.control)
+        if record_path is not None:
+            decoder = None if args.format == "auto" else loop.decoder.name
+            recorder = open_recorder(record_path, robot, args, decoder)
+            loop.recorder = recorder
+        warm_up(loop)  # every kernel a tick can reach, before the first tick
+    except BaseException:
+        loop.listener.close()
+        loop.rig.close()
+        if control is not None:
+            control.close()
+        if recorder is not None:
+            recorder.close(timeout=10.0)
+        raise
+    return loop, recorder, control
+
+
 def run_live(robot: Robot, args: Any) -> int:
     """The ``live`` subcommand (``args`` from :func:`bridge.cli.build_parser`)."""
     record = getattr(args, "record", None)
@@ -168,30 +209,12 @@ def run_live(robot: Robot, args: Any) -> int:
     if locked:
         lock_memory()
     io_priority = raise_zmq_io_threads()  # before the first socket (chrt -f too)
-    loop = build_loop(robot, args.listen, args.format, args.rig, args.profile, args.algorithm,
-                      args.rate, args.method, args.feedback, args.allow_remote,
-                      args.allow_source, drive=getattr(args, "drive", None))
-    if getattr(args, "object_path", False):
-        loop.use_compiled_tick(False)
-    if getattr(args, "wake_on_input", False):  # H4: tick as soon as a packet arrives
-        loop.enable_wake_on_input(getattr(args, "wake_min_spacing", 0.25),
-                                  guard=WAKE_GUARD if getattr(args, "wake_guard", None)
-                                  is None else args.wake_guard)
-    recorder = None
-    control = None
-    try:
-        if args.control:
-            control = open_control(args.control)
-        if record_path is not None:
-            decoder = None if args.format == "auto" else loop.decoder.name
-            recorder = open_recorder(record_path, robot, args, decoder)
-            loop.recorder = recorder
-    except BaseException:
-        loop.listener.close()
-        loop.rig.close()
-        if control is not None:
-            control.close()
-        raise
+    with compile_events() as compiled:  # what the start compiles (kernels not cached)
+        loop, recorder, control = start_session(robot, args, record_path)
+    if compiled.kernels:
+        sys.stderr.write(f"cablesim live: compiled {len(compiled.kernels)} kernels in "
+                         f"{compiled.seconds:.0f} s before listening (none cached for these "
+                         f"sources yet: `cablesim warmup` or `make install` caches them)\n")
     requests: list[str] = []
     finishing: list[bool] = []
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}

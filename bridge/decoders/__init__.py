@@ -180,6 +180,17 @@ class AutoDecoder:
         if prepare is not None:
             prepare()
 
+    def warm_up(self) -> None:
+        """Create every available protocol's decoder now (importing its module and
+        compiling or loading its kernels, :mod:`bridge.warmup`), not on its first
+        datagram: the native decoder's kernels cost a live tick ~6-10 s to compile (the
+        first ``make demo`` on a fresh clone), ~50 ms to load from the cache."""
+        for name in DECODERS:
+            try:
+                self.decoder_for(name)
+            except DecoderUnavailableError:
+                continue  # decode() names it if such a datagram ever comes
+
     def decoder_for(self, name: str) -> Decoder:
         """The per-protocol decoder instance (created on first use)."""
         if name not in self._decoders:
