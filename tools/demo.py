@@ -33,7 +33,12 @@ from cdpr.robot import DEFAULT_ROBOT, load
 from tools.ports import free_udp_port
 
 READY_LINE = "cablesim live: listening on"
-STARTUP_TIMEOUT_S = 180.0  # the first run on a machine compiles the kernels (~20-40 s)
+STARTUP_TIMEOUT_S = 600.0
+"""How long the demo waits for live's ``listening on`` line: live compiles every kernel
+before it (bridge/warmup.py) when the cache is cold (sources edited since ``make
+install``): ~40 s on an idle 2-core box, minutes on a loaded one."""
+SLOW_START_S = 10.0
+"""After this long without ``listening on`` the demo says why it waits."""
 PARK_ALLOWANCE_S = 4.0
 """Extra seconds the live session runs after the drive: the supervisor parks the cabin."""
 
@@ -74,6 +79,9 @@ def _start_live(robot: str, profile: str, port: int, mcap: Path, seconds: float,
     assert proc.stderr is not None
     reader = threading.Thread(target=_drain, args=(proc.stderr, lines, ready), daemon=True)
     reader.start()
+    if not ready.wait(SLOW_START_S):
+        print(f"  live     not listening after {SLOW_START_S:g} s: compiling the kernels (the "
+              f"cache is cold; `make warmup` builds it)...", flush=True)
     if not ready.wait(STARTUP_TIMEOUT_S) or proc.poll() is not None:
         proc.kill()
         proc.wait()
