@@ -35,6 +35,21 @@ then a scripted session through every path (every format, pause, signal loss, te
 e-stop and park, the sanitizer's spike and clamp, the limiter's brake and back-off, the
 recorder, the plant with every drive) makes zero numba compile events
 (:func:`compile_events`).
+
+Adding a kernel a tick can reach:
+
+* called by an object's method: call it once in that object's constructor with the
+  argument types the tick passes (as ``SafetyLimiter._warm_up`` does); nothing to register.
+  If only a rare path calls it, still call it there (on copies), not in the path.
+* an object the loop makes after it is built, or a new loop attribute: a ``warm_up()``
+  method on the part that makes it (and its attribute name in :data:`LOOP_PARTS`).
+* a module-level function a tick calls: ``@warmer`` on a function ``f(loop)`` in that
+  module that calls it (the module must be imported by the loop's construction, as every
+  module a tick calls is).
+* a new cueing algorithm, tension method or plant drive is in :func:`build_cache` through
+  ``washout.cueing.ALGORITHMS``, ``cdpr.tension.METHODS`` and ``replays.winch.DRIVES``.
+* a path only some input reaches: a segment in ``tests/test_warmup.py``'s ``SCRIPT`` and
+  its mode or limit name in that test's assertions.
 """
 
 from __future__ import annotations
@@ -137,14 +152,14 @@ def build_cache(robots: list[str] | None = None) -> CompileLog:
     from cdpr.tension import METHODS
     from replays.recorder import McapRecorder
     from replays.winch import DRIVES
+    from washout.cueing import ALGORITHMS
 
     with compile_events() as log:
         for name in robots or _shipped_robots():
             robot = load(name)
             rig = "pybullet" if robot.dof == 6 else "none"  # the plant is 6-DOF only
-            for algorithm in ("classical", "pose"):
-                drives = DRIVES if algorithm == "classical" and rig != "none" else (None,)
-                for drive in drives:
+            for k, algorithm in enumerate(ALGORITHMS):  # every drive once (the first)
+                for drive in DRIVES if k == 0 and rig != "none" else (None,):
                     loop = build_loop(robot, "udp://127.0.0.1:0", rig=rig,
                                       algorithm=algorithm, drive=drive)
                     try:

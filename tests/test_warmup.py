@@ -11,7 +11,8 @@ test_fastpath: hard cueing is infeasible there, so the limiter brakes and backs 
 by a sender thread with the scripted drive of test_supervisor (``script_ticks``): every
 wire format in turn, a pause, a signal loss, a teleport, a heading spin, violent input
 (sanitizer spikes and clamps, the limiter's feasibility paths), malformed datagrams, then
-an e-stop: park and stop. The plant's other drives each get a short session of their own.
+an e-stop: park and stop. The plant's other drives each get a short session of their own,
+and so does planar4 (3 DOF: no compiled gate, the limiter's and gate's Python paths).
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ SCRIPT = [("live", 1.0), ("pause", 0.7), ("live", 1.5), ("gap", 0.8), ("live", 1
 "violent": hard, alternating specific force and rotation with spikes and clamps)."""
 SHORT = [("live", 1.2), ("estop", 0.0)]
 """The session of the other drives."""
+PLANAR = [("live", 1.0), ("violent", 0.6), ("live", 0.4), ("estop", 0.0)]
+"""The session of planar4 (no compiled gate, no plant)."""
 
 
 def _violent(state: Any, k: int) -> Any:
@@ -99,30 +102,34 @@ def session_main() -> None:
     from bridge.encoders import FORMATS
     from bridge.live import start_session
     from bridge.warmup import compile_events
+    from cdpr.robot import load
     from replays.winch import DRIVES
     from tests.test_fastpath import weak_robot
 
-    robot = weak_robot()
     out = Path(sys.argv[1])
+    record = out / "session.mcap"
+    # name: robot, live's options, script, wire formats, recorded
+    plans: dict[str, tuple[Any, list[str], list[tuple[str, float]], tuple[str, ...], bool]] = {
+        drive: (weak_robot(), ["--rig", "pybullet", "--drive", drive], SHORT, ("native",),
+                False) for drive in DRIVES}
+    plans[DRIVES[0]] = (weak_robot(), ["--rig", "pybullet", "--drive", DRIVES[0], "--record",
+                                       str(record)], SCRIPT, FORMATS, True)
+    # a robot without the compiled gate (3 DOF): the limiter's Python path and its gate
+    plans["planar4"] = (load("planar4"), ["--rig", "none"], PLANAR, ("native",), False)
     loops = {}
     with compile_events() as startup:
-        for drive in DRIVES:
-            argv = ["live", "--listen", "udp://127.0.0.1:0", "--rig", "pybullet", "--drive",
-                    drive, "--quiet"]
-            if drive == DRIVES[0]:
-                argv += ["--record", str(out / "session.mcap")]
-            args = build_parser().parse_args(argv)
-            loops[drive] = start_session(robot, args, out / "session.mcap"
-                                         if drive == DRIVES[0] else None)
+        for name, (robot, options, *_rest, recorded) in plans.items():
+            args = build_parser().parse_args(["live", "--listen", "udp://127.0.0.1:0",
+                                              "--quiet", *options])
+            loops[name] = start_session(robot, args, record if recorded else None)
     result: dict[str, Any] = {"startup_kernels": len(startup.kernels), "sessions": {}}
     with compile_events() as during:
-        for drive, (loop, recorder, _) in loops.items():
-            script = SCRIPT if drive == DRIVES[0] else SHORT
+        for name, (loop, recorder, _) in loops.items():
+            script, formats = plans[name][2], plans[name][3]
             estop = threading.Event()
             start = time.monotonic() + 0.05
             sender = threading.Thread(target=_send, args=(
-                script, loop.listener.address, start, estop,
-                FORMATS if drive == DRIVES[0] else ("native",)), daemon=True)
+                script, loop.listener.address, start, estop, formats), daemon=True)
             sender.start()
             stats = loop.run(duration=sum(s for _, s in script) + 10.0,
                              estop_requested=lambda e=estop: "scripted e-stop"
@@ -132,7 +139,7 @@ def session_main() -> None:
             loop.rig.close()
             if recorder is not None:
                 recorder.close(timeout=60.0)
-            result["sessions"][drive] = {
+            result["sessions"][name] = {
                 "modes": [e.mode for e in loop.supervisor.events],
                 "limits": dict(stats.limits), "decode_errors": stats.decode_errors,
                 "protocols": dict(getattr(loop.decoder, "counts", {})),
@@ -163,7 +170,8 @@ def test_no_kernel_compiles_after_the_warm_up_of_live() -> None:
     assert set(servo["protocols"]) == {"native", "forza", "f1", "dirt", "beamng", "outsim"}
     assert servo["decode_errors"] > 0 and servo["compiled_ticks"] > 0
     assert servo["recorded"] > 1000
-    for drive, session in result["sessions"].items():
-        assert session["modes"][-2:] == ["parking", "stopped"], (drive, session["modes"])
+    for name, session in result["sessions"].items():
+        assert session["modes"][-2:] == ["parking", "stopped"], (name, session["modes"])
+    assert result["sessions"]["planar4"]["compiled_ticks"] == 0  # the object path
     assert result["session_kernels"] == [] and result["session_events"] == 0, \
         result["session_kernels"]
