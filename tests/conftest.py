@@ -31,23 +31,13 @@ def planar4() -> Robot:
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
-    """Compile the numba kernels (:mod:`cdpr.jit`) in this process before any test starts a
-    ``cablesim`` subprocess: the subprocesses then load the machine code from the cache in
-    milliseconds instead of each compiling it (seconds, inside the tests' time limits)."""
-    from bridge.fastpath import CompiledTick
-    from bridge.synthetic import synthetic_drive
-    from cdpr.setpoint import SetpointGenerator
-    from washout.pipeline import Washout
+    """Compile the numba kernels (:mod:`bridge.warmup`, as ``make install`` does) in this
+    process before any test starts a ``cablesim`` subprocess: the subprocesses then load
+    the machine code from the cache in milliseconds instead of each compiling it before it
+    listens (seconds, inside the tests' time limits). ~3 s of CPU with a warm cache."""
+    from bridge.warmup import build_cache
 
-    for name in ("vrms8", "planar4"):
-        robot = load(name)
-        washout = Washout(robot)
-        washout.prepare(1e-3)
-        setpoints = SetpointGenerator(robot)
-        for i, state in enumerate(synthetic_drive(0.1)):
-            target = washout.step(state, 1e-3 * (i + 1), 0.5 if i < 2 else 1.0)
-            setpoints.compute_gated(target, washout.limiter)
-        CompiledTick.of(washout, setpoints)  # the loop's compiled tick (where it applies)
+    build_cache(["vrms8", "planar4"])
 
 
 def shared_data(name: str) -> Path:
