@@ -175,3 +175,21 @@ def test_no_kernel_compiles_after_the_warm_up_of_live() -> None:
     assert result["sessions"]["planar4"]["compiled_ticks"] == 0  # the object path
     assert result["session_kernels"] == [] and result["session_events"] == 0, \
         result["session_kernels"]
+
+
+def test_warmup_command_finds_the_suites_cache_warm() -> None:
+    """``cablesim warmup`` (what ``make install`` runs) uses the cache the suite's conftest
+    filled (``bridge.warmup.build_cache``): nothing left to compile; a robot that does not
+    exist is one clear line."""
+    run = [sys.executable, "-m", "bridge", "warmup"]
+    proc = subprocess.run([*run, "--robot", "planar4", "--json"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["compiled"] == 0 and report["kernels"] == [], report
+    assert report["cache"] and Path(report["cache"]).is_dir()
+    assert any(Path(report["cache"]).rglob("*.nbi"))  # numba's index files
+    bad = subprocess.run([*run, "--robot", "no-such-robot"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300)
+    lines = bad.stderr.strip().splitlines()
+    assert bad.returncode == 2 and len(lines) == 1 and "no-such-robot" in lines[0], bad.stderr
