@@ -534,6 +534,14 @@ class McapRecorder:
             self._add(topic, log_ns, log_ns, dumps(msg))
             self.transforms += 1
 
+    def warm_up(self) -> None:
+        """Import the scene module and serialise the static frame entity now, before the
+        loop starts (:mod:`bridge.warmup`): done by the writer thread on the first scene,
+        the import held the GIL ~40 ms (180 ms seen in a loaded demo) in the loop's
+        first ticks."""
+        if self.robot is not None:
+            self._frame_fragment(0)
+
     def _frame_fragment(self, log_ns: int) -> Any:
         """The static ``frame`` entity, serialised once; only its timestamp changes."""
         from replays.scene import frame_entity, stamp

@@ -1,7 +1,7 @@
 """No compilation inside the loop (issue 14): from an EMPTY kernel cache, what ``live`` does
 before it prints ``listening on`` (:func:`bridge.live.start_session`, which warms every
 loop part, :mod:`bridge.warmup`), then a real-time session through every path a tick can
-take makes zero numba compile events.
+take makes zero numba compile events (and imports no module).
 
 The session runs in a subprocess whose numba cache is a new empty folder (the suite's own
 conftest has compiled everything into the usual cache; that must not hide anything here).
@@ -123,6 +123,10 @@ def session_main() -> None:
                                               "--quiet", *options])
             loops[name] = start_session(robot, args, record if recorded else None)
     result: dict[str, Any] = {"startup_kernels": len(startup.kernels), "sessions": {}}
+    import bridge.encoders  # noqa: F401 - the sender's, imported before the count
+    import tests.test_supervisor  # noqa: F401
+
+    modules = set(sys.modules)
     with compile_events() as during:
         for name, (loop, recorder, _) in loops.items():
             script, formats = plans[name][2], plans[name][3]
@@ -145,6 +149,7 @@ def session_main() -> None:
                 "protocols": dict(getattr(loop.decoder, "counts", {})),
                 "compiled_ticks": stats.compiled_ticks, "ticks": stats.ticks,
                 "recorded": None if recorder is None else recorder.as_dict()["written"]}
+    result["session_imports"] = sorted(set(sys.modules) - modules)
     result["session_kernels"] = during.kernels
     result["session_events"] = during.events
     print(json.dumps(result))
@@ -175,6 +180,7 @@ def test_no_kernel_compiles_after_the_warm_up_of_live() -> None:
     assert result["sessions"]["planar4"]["compiled_ticks"] == 0  # the object path
     assert result["session_kernels"] == [] and result["session_events"] == 0, \
         result["session_kernels"]
+    assert result["session_imports"] == []  # nor a lazy import (the recorder's scene was)
 
 
 def test_warmup_command_finds_the_suites_cache_warm() -> None:
