@@ -160,8 +160,11 @@ def build_cache(robots: list[str] | None = None) -> CompileLog:
             rig = "pybullet" if robot.dof == 6 else "none"  # the plant is 6-DOF only
             for k, algorithm in enumerate(ALGORITHMS):  # every drive once (the first)
                 for drive in DRIVES if k == 0 and rig != "none" else (None,):
-                    loop = build_loop(robot, "udp://127.0.0.1:0", rig=rig,
-                                      algorithm=algorithm, drive=drive)
+                    try:
+                        loop = build_loop(robot, "udp://127.0.0.1:0", rig=rig,
+                                          algorithm=algorithm, drive=drive)
+                    except ValueError:  # a drive that cannot carry this robot (refused)
+                        continue
                     try:
                         with tempfile.TemporaryDirectory() as folder:
                             loop.recorder = McapRecorder(Path(folder) / "warmup.mcap",
