@@ -46,7 +46,7 @@ _CABLE_KEYS = {
 }
 _TOP_KEYS = {"name", "dof", "gravity", "platform", "tension", "cable_defaults", "cable",
              "workspace", "home", "notes"}
-_PLATFORM_KEYS = {"mass", "com", "inertia", "mass_range", "size"}
+_PLATFORM_KEYS = {"mass", "com", "inertia", "mass_range", "size", "com_range"}
 _WORKSPACE_KEYS_6 = {"x", "y", "z", "roll_deg", "pitch_deg", "yaw_deg", "max_velocity",
                      "max_acceleration", "max_jerk", "max_angular_acceleration"}
 _WORKSPACE_KEYS_3 = {"x", "y", "yaw_deg", "max_velocity", "max_acceleration", "max_jerk",
@@ -113,6 +113,9 @@ class Robot:
     # m/s^2 of the commanded lengths; inf = not declared (no limit)
     cable_max_speed: FloatArray = field(default_factory=lambda: np.zeros(0))
     cable_max_acceleration: FloatArray = field(default_factory=lambda: np.zeros(0))
+    # how far (m, per axis) a payload's com may lie from ``com`` (platform.com_range;
+    # inf = not declared): a payload estimate beyond it keeps the cabin parked
+    com_range: float = math.inf
 
     @property
     def n_cables(self) -> int:
@@ -188,6 +191,18 @@ class Robot:
 
         scale = mass / self.mass
         return replace(self, mass=float(mass), inertia=self.inertia * scale)
+
+    def with_payload(self, mass: float, com: Any = None) -> Robot:
+        """:meth:`with_mass`, and the centre of mass ``com`` (3,) in F_p, m (None: the
+        file's): the platform with another payload (seed 001 paper 3, Eq. (34))."""
+        robot = self.with_mass(mass)
+        if com is None:
+            return robot
+        from dataclasses import replace
+
+        c = np.array(com, dtype=float).reshape(3)
+        c.setflags(write=False)
+        return replace(robot, com=c)
 
 
 # --------------------------------------------------------------------------- loading
@@ -365,6 +380,12 @@ def parse(data: dict[str, Any], source: str = "<robot>") -> Robot:
         if dim == 2:
             size = np.append(size, 0.0)
 
+    com_range = v.number(platform, "com_range", "platform.com_range", default=math.inf,
+                         allow_inf=True)
+    if not com_range > 0.0:
+        v.fail("platform.com_range", f"must be > 0 m (the com's bound, per axis), got "
+               f"{com_range}")
+
     notes = data.get("notes", "")
     if not isinstance(notes, str):
         v.fail("notes", "must be a string")
@@ -397,6 +418,7 @@ def parse(data: dict[str, Any], source: str = "<robot>") -> Robot:
         wrench_rows=(0, 1, 2, 3, 4, 5) if dof == 6 else (0, 1, 5),
         cable_max_speed=np.array(cols["max_speed"]),
         cable_max_acceleration=np.array(cols["max_acceleration"]),
+        com_range=com_range,
     )
 
 
