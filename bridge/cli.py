@@ -164,7 +164,12 @@ def cmd_live(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise CliError(f"--duration must be a positive number of seconds, got {args.duration}")
-    return run_live(_robot(args), args)
+    robot = _robot(args)
+    plant = check_payload_args(robot, args)
+    if plant is not robot and not args.rig.startswith("pybullet"):
+        raise CliError(f"--plant-mass/--plant-com need --rig pybullet, not {args.rig!r}")
+    args.plant_robot = plant
+    return run_live(robot, args)
 
 
 def cmd_send(args: argparse.Namespace) -> int:
@@ -212,7 +217,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.seconds) and 2.0 <= args.seconds <= 600.0):
         raise CliError(f"--seconds must be within 2-600 s, got {args.seconds}")
     try:
-        return run(args.robot, seconds=args.seconds, out_dir=args.out, profile=args.profile)
+        check_payload_args(load(args.robot), args)
+        return run(args.robot, seconds=args.seconds, out_dir=args.out, profile=args.profile,
+                   plant_mass=args.plant_mass, plant_com=args.plant_com)
     except DemoError as exc:
         print(f"cablesim demo: {exc}", file=sys.stderr)
         return 2
@@ -242,6 +249,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from replays.report import format_summary, json_ready, session_report
 
     speed = parse_speed(args.speed)
+    if args.plant_mass is not None or args.plant_com is not None:
+        from cdpr.payload import plant_robot
+
+        try:  # the values now; the recorded robot is resolved by the replay
+            plant_robot(load(args.robot or DEFAULT_ROBOT), args.plant_mass, args.plant_com)
+        except ValueError as exc:
+            raise CliError(str(exc)) from exc
     out = args.out
     if out is None and args.report:
         out = str(Path(args.report) / "replay.mcap")
@@ -255,13 +269,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
                                  algorithm=args.algorithm, source=args.source, speed=speed,
                                  rate_hz=args.rate, drive=args.drive,
                                  allow_truncated=args.allow_truncated, progress=progress,
-                                 gui=args.gui)
+                                 gui=args.gui, plant_mass=args.plant_mass,
+                                 plant_com=args.plant_com)
         if progress is not None:
             sys.stderr.write("\n")
         report = None
         if args.report:
             report = session_report(out, args.report, robot=args.robot,
-                                    wall_s=summary["wall_s"])
+                                    wall_s=summary["wall_s"],
+                                    extra={k: v for k, v in summary.items()
+                                           if k.startswith("payload_")})
     except (RecordingError, DecoderUnavailableError) as exc:
         raise CliError(str(exc)) from exc
     summary["report"] = report
@@ -276,6 +293,30 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- parser
+
+
+def add_plant_payload(p: argparse.ArgumentParser) -> None:
+    """``--plant-mass`` / ``--plant-com``: the plant's true payload (the bridge is not
+    told; it estimates it, :mod:`bridge.payload`)."""
+    p.add_argument("--plant-mass", type=float, metavar="KG", help="the pybullet plant's "
+                   "true platform mass with payload, kg (default: the robot file's)")
+    p.add_argument("--plant-com", metavar="X,Y,Z", help="the plant's true centre of mass, "
+                   "platform frame, m (default: the robot file's)")
+
+
+def check_payload_args(robot: Robot, args: argparse.Namespace) -> Robot:
+    """The plant's robot of ``--plant-mass/--plant-com`` (CliError on bad values), and a
+    valid ``--payload``."""
+    from cdpr.payload import plant_robot
+
+    payload = getattr(args, "payload", None)
+    if payload is not None and not (math.isfinite(payload) and payload > 0.0):
+        raise CliError(f"--payload must be a positive mass in kg, got {payload}")
+    try:
+        return plant_robot(robot, getattr(args, "plant_mass", None),
+                           getattr(args, "plant_com", None))
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -335,6 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tension distribution")
     p.add_argument("--rate", type=float, default=1000.0, help="loop rate, Hz")
     p.add_argument("--duration", type=float, help="stop cleanly (park first) after S seconds")
+    add_plant_payload(p)
+    p.add_argument("--payload", type=float, metavar="KG", help="the payload mass to use "
+                   "(kg), instead of estimating it from the rig's load cells")
     p.add_argument("--record", metavar="FILE.mcap", help="record the session to this MCAP "
                    "file (finished on --duration, SIGINT or SIGTERM)")
     p.add_argument("--wake-on-input", action="store_true", help="start a tick as soon as "
@@ -392,6 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="watch the plant in pybullet's window (with --speed 1)")
     p.add_argument("--drive", choices=DRIVES,
                    help="drive model of the plant's winches (default servo; replays.winch)")
+    add_plant_payload(p)
     p.add_argument("--out", metavar="OUT.mcap", help="record the replay to this MCAP file")
     p.add_argument("--report", metavar="DIR", help="write plots, summary.json and a table "
                    "of the replay into DIR")
@@ -404,6 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=20.0, help="length of the drive, s")
     p.add_argument("--profile", default="default", help="washout profile name or .toml")
     p.add_argument("--out", default="out", help="folder for the files it writes")
+    add_plant_payload(p)
 
     p = add("bench", cmd_bench, "end-to-end latency benchmark: stand-in game -> cablesim "
             "live -> rig-side subscriber on loopback, per scenario, with the UDP floor")

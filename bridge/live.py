@@ -40,12 +40,15 @@ def build_loop(robot: Robot, listen: str, fmt: str = "auto", rig: str = "none",
                profile: str = "default", algorithm: str = "classical",
                rate_hz: float = 1000.0, method: str = "qp", feedback: str | None = None,
                allow_remote: bool = False, allow_sources: list[str] | None = None,
-               recorder: Recorder | None = None, drive: str | None = None) -> RealTimeLoop:
+               recorder: Recorder | None = None, drive: str | None = None,
+               plant: Robot | None = None, payload_kg: float | None = None) -> RealTimeLoop:
     """Everything a live session needs, wired (raises ValueError / OSError on bad input).
 
     The rig gets the robot (the ``pybullet`` plant simulates it) and the loop period as
     its time step (and ``drive``, its winch drive model); ``recorder`` takes every
-    tick's objects (None: nothing recorded)."""
+    tick's objects (None: nothing recorded). ``plant``: the plant's true platform
+    (``--plant-mass/--plant-com``; the bridge is not told); ``payload_kg``: ``--payload``
+    (else the payload is estimated in the soft start, :mod:`bridge.payload`)."""
     from bridge.listeners import open_listener
 
     options: dict[str, Any] = {"latest_only": True}
@@ -61,9 +64,10 @@ def build_loop(robot: Robot, listen: str, fmt: str = "auto", rig: str = "none",
         decoder = make_decoder(fmt)
         washout = Washout(robot, profile, algorithm)
         setpoints = SetpointGenerator(robot, method)
-        driver = open_rig(rig, feedback, robot=robot, dt=1.0 / rate_hz, drive=drive)
+        driver = open_rig(rig, feedback, robot=plant or robot, dt=1.0 / rate_hz,
+                          drive=drive)
         return RealTimeLoop(listener, decoder, washout, setpoints, driver, Supervisor(),
-                            recorder=recorder, rate_hz=rate_hz)
+                            recorder=recorder, rate_hz=rate_hz, payload_kg=payload_kg)
     except Exception:
         listener.close()
         if driver is not None:
@@ -170,7 +174,9 @@ def run_live(robot: Robot, args: Any) -> int:
     io_priority = raise_zmq_io_threads()  # before the first socket (chrt -f too)
     loop = build_loop(robot, args.listen, args.format, args.rig, args.profile, args.algorithm,
                       args.rate, args.method, args.feedback, args.allow_remote,
-                      args.allow_source, drive=getattr(args, "drive", None))
+                      args.allow_source, drive=getattr(args, "drive", None),
+                      plant=getattr(args, "plant_robot", None),
+                      payload_kg=getattr(args, "payload", None))
     if getattr(args, "object_path", False):
         loop.use_compiled_tick(False)
     if getattr(args, "wake_on_input", False):  # H4: tick as soon as a packet arrives
@@ -213,6 +219,8 @@ def run_live(robot: Robot, args: Any) -> int:
     def status(s: LoopStatus) -> None:
         if not args.quiet:
             extra = "" if recorder is None else f"  rec dropped {recorder.dropped}"
+            if loop.payload is not None:
+                extra += f"  {loop.payload.status()}"
             sys.stderr.write(s.line() + extra + "\n")
             sys.stderr.flush()
 
@@ -242,6 +250,8 @@ def run_live(robot: Robot, args: Any) -> int:
     summary["listen"] = args.listen
     summary["rig"] = args.rig
     summary["final_mode"] = loop.supervisor.mode.value
+    if loop.payload is not None:
+        summary.update(loop.payload.summary())
     summary["realtime"] = {"fifo_priority": priority, "memory_locked": locked,
                            "zmq_io_priority": io_priority}
     if hasattr(loop.listener, "stats"):
@@ -273,6 +283,11 @@ def print_summary(s: dict[str, Any]) -> None:
         print(f"  rig       tensions {s['tension_min_n']:.0f}-{s['tension_max_n']:.0f} N, "
               f"{s['infeasible_setpoints']} infeasible setpoints, {s['outside_box']} targets "
               f"outside the box, final state {s['final_mode']}")
+    if s.get("payload_kg") is not None:
+        sigma = s.get("payload_sigma_kg")
+        com = ", ".join(f"{c * 100:+.1f}" for c in s["payload_com_m"])
+        print(f"  payload   {s['payload_kg']:.1f} kg" + (f" +- {sigma:.2f}" if sigma else "")
+              + f", com ({com}) cm, {s['payload_source']}")
     limits = ", ".join(f"{k} {v}" for k, v in sorted(s["limits"].items(), key=lambda kv: -kv[1]))
     print(f"  limits    {limits or 'none'} (ticks)")
     for e in s["events"]:

@@ -97,6 +97,7 @@ import numpy as np
 
 from bridge.decoders.base import DecodeError, Decoder
 from bridge.fastpath import CompiledTick, shape_setpoint
+from bridge.payload import PayloadMonitor
 from bridge.rigs.base import RigDriver, RigState
 from bridge.supervisor import Event, Supervisor
 from cdpr.setpoint import CableSetpoint, SetpointGenerator
@@ -391,7 +392,8 @@ class RealTimeLoop:
                  spin_s: float = 2e-4, clock: Callable[[], float] = time.monotonic, *,
                  wake_on_input: bool = False, wake_min_spacing: float = 0.25,
                  dt_quantum_s: float | None = None, busy_poll_s: float = 0.0,
-                 compiled_tick: bool = True) -> None:
+                 compiled_tick: bool = True, payload: bool = True,
+                 payload_kg: float | None = None) -> None:
         if not (math.isfinite(busy_poll_s) and 0.0 <= busy_poll_s <= 1.0):
             raise ValueError(f"busy_poll_s must be within 0-1 s, got {busy_poll_s}")
         self.busy_poll_s = float(busy_poll_s)
@@ -445,6 +447,13 @@ class RealTimeLoop:
         self.setpoint: CableSetpoint | None = None
         self.rig_state: RigState | None = None
         self._events_seen = 0
+        # the payload estimate of the soft start (bridge.payload); payload_kg: --payload
+        gate = getattr(washout.limiter, "_gate", None)
+        self.payload: PayloadMonitor | None = None
+        if (payload or payload_kg is not None) and gate is not None:
+            self.payload = PayloadMonitor(washout.robot, [setpoints, washout,
+                                                          washout.limiter], gate,
+                                          override=payload_kg)
         lo, hi = washout.robot.workspace.lower, washout.robot.workspace.upper
         self._lo, self._hi = lo, hi
         self._home = washout.robot.home_pose
@@ -565,6 +574,9 @@ class RealTimeLoop:
         if not built:
             target, setpoint = compiled.finish()  # type: ignore[union-attr]
         supervisor.settle()
+        monitor = self.payload
+        if monitor is not None and not monitor.done:
+            monitor.observe(t, supervisor, gain, feedback, target)
         if self._prepare_input is not None:
             self._prepare_input()
         if answer is True:

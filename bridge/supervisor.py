@@ -151,6 +151,17 @@ class Supervisor:
             return
         self._go(t, Mode.PARKING, reason, self._ramp.value(t), 0.0, self.config.park_s)
 
+    def hold(self, t: float, reason: str) -> None:
+        """Keep the cabin parked at home for the rest of the session (the gain ramps to 0
+        in ``park_s`` and stays there; packets start nothing), with one event naming
+        ``reason`` (a payload out of range, :mod:`bridge.payload`). An e-stop still parks
+        and stops."""
+        self.settle()
+        if self.held is not None or self.mode in (Mode.PARKING, Mode.STOPPED):
+            return
+        self.held = reason
+        self._go(t, Mode.STARTING, reason, self._ramp.value(t), 0.0, self.config.park_s)
+
     @property
     def stopped(self) -> bool:
         """True once parked after an e-stop: the loop may exit."""
@@ -208,6 +219,8 @@ class Supervisor:
             return gain
         if mode is _STOPPED:
             return 0.0
+        if self.held is not None:
+            return gain  # parked by hold(): nothing starts the cue again
 
         if not alive:
             if mode is not _SIGNAL_LOST:
@@ -300,6 +313,7 @@ class Supervisor:
         # (NaN compares False: begin() then does it all)
         ramps = (cfg.teleport_fade_s, cfg.pause_fade_s, cfg.soft_start_s)
         self._shortest_ramp = min(ramps) if all(d > 0.0 for d in ramps) else math.nan
+        self.held: str | None = None  # hold()'s reason: the cabin stays parked
         self._seen_state: VehicleState | None = None
         self._seen_key: tuple[float, int | None] | None = None
         self._params = np.array([cfg.teleport_distance_m, cfg.teleport_speed_margin,

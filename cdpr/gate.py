@@ -253,6 +253,18 @@ class Gate:
             self.kinematics_share = _share(G, home, self.W)
         self.reset()
 
+    def set_payload(self, robot: Robot) -> None:
+        """Use ``robot``'s mass, com and inertia (a payload estimate, :mod:`cdpr.payload`)
+        from now on: the wrench constants are rewritten in place in G (and the generic
+        path's), so the compiled kernels that hold G see them with no recompilation."""
+        C = self._wm.constants
+        C[0] = robot.mass
+        C[1:4] = np.asarray(robot.com, dtype=float).reshape(3)
+        C[4:13] = np.asarray(robot.inertia, dtype=float).reshape(9)
+        self._wm.m = robot.mass
+        self.G[:WRENCH_CONSTANTS] = C
+        self.robot = robot
+
     def reset(self) -> None:
         """Forget the previous tensions (the continuity term)."""
         self._dist.reset()

@@ -209,23 +209,88 @@ def estimate_payload(robot: Robot, positions: ArrayLike, rpy: ArrayLike,
                            residual_rms=math.sqrt(sigma2), samples=K, z_observable=z_obs)
 
 
-def payload_problem(robot: Robot, estimate: PayloadEstimate) -> str | None:
+def payload_problem(robot: Robot, estimate: PayloadEstimate, k_sigma: float = 2.0
+                    ) -> str | None:
     """Why an estimate may not be used (one line), or None: the mass outside the robot's
     ``mass_range`` or the com further than ``platform.com_range`` (m, per axis) from the
-    file's com."""
+    file's com, each by more than ``k_sigma`` standard errors (a payload at the range's
+    end is not refused for its estimate's noise)."""
     lo, hi = robot.mass_range
-    m = estimate.mass
-    if not math.isfinite(m) or m > hi:
+    m, dm = estimate.mass, k_sigma * estimate.mass_sigma
+    if not math.isfinite(m) or m - dm > hi:
         return f"payload out of range: {m:.0f} kg > {hi:.0f} kg"
-    if m < lo:
+    if m + dm < lo:
         return f"payload out of range: {m:.0f} kg < {lo:.0f} kg"
     bound = float(getattr(robot, "com_range", math.inf))
     offset = np.asarray(estimate.com, dtype=float) - np.asarray(robot.com, dtype=float)
     if not np.all(np.isfinite(offset)):
         return "payload out of range: com not finite"
-    worst = int(np.argmax(np.abs(offset)))
-    if abs(offset[worst]) > bound:
+    excess = np.abs(offset) - k_sigma * np.asarray(estimate.com_sigma, dtype=float)
+    worst = int(np.argmax(excess))
+    if excess[worst] > bound:
         axis = "xyz"[worst]
         return (f"payload out of range: com {axis} offset {offset[worst] * 100:+.1f} cm, "
                 f"beyond +-{bound * 100:.1f} cm")
     return None
+
+
+PLANT_MASS_MAX_KG = 1000.0
+"""The largest ``--plant-mass`` accepted (a payload out of the robot's range is a use of
+the flag: the bridge must then refuse it, so the flag is not bounded by mass_range)."""
+
+
+def plant_robot(robot: Robot, mass: float | None = None, com: str | None = None) -> Robot:
+    """The plant's true platform: ``robot`` with ``--plant-mass KG`` and ``--plant-com
+    X,Y,Z`` (F_p, m; None: the file's), inertia scaled with the mass.
+
+    Raises
+    ------
+    ValueError
+        One line naming the flag and the reason.
+    """
+    if mass is None and com is None:
+        return robot
+    m = robot.mass if mass is None else mass
+    if not (math.isfinite(m) and 0.0 < m <= PLANT_MASS_MAX_KG):
+        raise ValueError(f"--plant-mass must be within 0-{PLANT_MASS_MAX_KG:g} kg, got {m}")
+    c = None
+    if com is not None:
+        try:
+            values = [float(v) for v in com.replace(" ", "").split(",")]
+        except ValueError:
+            raise ValueError(f"--plant-com must be X,Y,Z in m (platform frame), got "
+                             f"{com!r}") from None
+        if len(values) != 3 or not all(math.isfinite(v) and abs(v) <= 2.0 for v in values):
+            raise ValueError(f"--plant-com must be 3 finite numbers within +-2 m (X,Y,Z, "
+                             f"platform frame), got {com!r}")
+        c = np.array(values)
+    return robot.with_payload(m, c)
+
+
+def motion_from_poses(t: ArrayLike, positions: ArrayLike, rpy: ArrayLike
+                      ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The platform's motion at the interior samples of a measured pose series, for the
+    dynamic terms of :func:`estimate_payload`: acceleration (K-2, 3), m/s^2, angular
+    velocity and acceleration (K-2, 3 each), rad/s and rad/s^2, by central differences
+    on the (possibly uneven) times ``t`` (K,), s.
+
+    The angular terms are the roll/pitch/yaw rates and their derivatives, i.e. E = I of
+    seed 001 paper 3 Eq. (6): exact at a level pose, first order near it (the soft start
+    at home). A central second difference of step h attenuates a sinusoid of angular
+    frequency w by (2 - 2 cos(w h)) / (w h)^2: 0.985 for the plant's 6.7 Hz bounce sampled
+    at 100 Hz."""
+    tt = np.asarray(t, dtype=float).reshape(-1)
+    x = np.concatenate([np.asarray(positions, dtype=float).reshape(-1, 3),
+                        np.unwrap(np.asarray(rpy, dtype=float).reshape(-1, 3), axis=0)], axis=1)
+    if tt.size < 3 or x.shape[0] != tt.size:
+        raise ValueError(f"payload: need >= 3 poses with times, got {tt.size} times and "
+                         f"{x.shape[0]} poses")
+    h1 = (tt[1:-1] - tt[:-2])[:, None]
+    h2 = (tt[2:] - tt[1:-1])[:, None]
+    if np.any(h1 <= 0.0) or np.any(h2 <= 0.0):
+        raise ValueError("payload: pose times must increase")
+    d1 = (x[1:-1] - x[:-2]) / h1
+    d2 = (x[2:] - x[1:-1]) / h2
+    acc = 2.0 * (d2 - d1) / (h1 + h2)
+    vel = (x[2:] - x[:-2]) / (h1 + h2)
+    return acc[:, :3], vel[:, 3:], acc[:, 3:]

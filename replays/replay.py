@@ -57,6 +57,7 @@ from mcap.records import Channel, Message, Metadata
 from bridge.decoders import make_decoder
 from bridge.loop import HOLD_POLICY, STAGES, LoopTiming, RealTimeLoop
 from bridge.supervisor import Supervisor
+from cdpr.payload import plant_robot
 from cdpr.robot import DEFAULT_ROBOT, Robot, load, parse, resolve_robot_path
 from cdpr.setpoint import SetpointGenerator
 from cdpr.tension import DEFAULT_METHOD
@@ -498,8 +499,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
                 metadata: dict[str, str] | None = None, record_raw: bool = True,
                 record_topics: Collection[str] | None = None,
                 drive: str | None = None, progress: ProgressCallback | None = None,
-                clock: Callable[[], float] = time.thread_time, gui: bool = False
-                ) -> dict[str, Any]:
+                clock: Callable[[], float] = time.thread_time, gui: bool = False,
+                plant: Robot | None = None) -> dict[str, Any]:
     """The live pipeline on packets, into the pybullet plant, on the simulated clock.
 
     The core of :func:`replay_session` (and of the test fixtures' generator).
@@ -521,6 +522,9 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         Record only these topics (default all).
     gui : bool
         Open pybullet's window on the plant.
+    plant : Robot, optional
+        The plant's true platform (``--plant-mass/--plant-com``; default ``robot``): the
+        bridge is not told and estimates the payload (:mod:`bridge.payload`).
     clock : callable
         The loop's clock for its stage times (default the main thread's CPU time; pass
         ``time.perf_counter`` for wall time).
@@ -542,7 +546,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
     if not (speed > 0.0):
         raise ValueError(f"--speed must be positive (or max), got {speed}")
     source = ReplaySource(packets)
-    rig = _make_rig(robot, rate_hz, drive, gui)
+    rig = _make_rig(plant or robot, rate_hz, drive, gui)
     recorder: McapRecorder | None = None
     cpu_start = time.process_time()
     try:
@@ -590,6 +594,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         "plant_tension_min_n": tension.low if tension.count else None,
         "plant_tension_max_n": tension.high if tension.count else None,
         "packets_left": source.remaining,
+        **({} if loop.payload is None else loop.payload.summary()),
         "recorder": None if recorder is None else recorder.as_dict(),
     })
     return summary
@@ -635,9 +640,13 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
                    speed: float = math.inf, rate_hz: float | None = None,
                    drive: str | None = None, method: str | None = None,
                    allow_truncated: bool = False,
-                   progress: ProgressCallback | None = None, gui: bool = False
+                   progress: ProgressCallback | None = None, gui: bool = False,
+                   plant_mass: float | None = None, plant_com: str | None = None
                    ) -> dict[str, Any]:
     """Replay a session file through the live pipeline into the pybullet plant.
+
+    ``plant_mass`` (kg) / ``plant_com`` (``"X,Y,Z"``, m, F_p): the plant's true payload
+    (:func:`cdpr.payload.plant_robot`); the bridge estimates it (:mod:`bridge.payload`).
 
     Parameters
     ----------
@@ -713,7 +722,8 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
                           t_end=t_end, profile=profile, algorithm=algorithm,
                           method=method, rate_hz=rate, speed=speed, estops=session.estops,
                           out=out, metadata=metadata, record_raw=source == "raw",
-                          drive=drive, progress=progress, gui=gui)
+                          drive=drive, progress=progress, gui=gui,
+                          plant=plant_robot(robot_obj, plant_mass, plant_com))
     summary.update({"input": str(p), "out": None if out is None else str(out),
                     "source": source, "robot": robot_obj.name, "profile": str(profile),
                     "algorithm": algorithm, "method": method, "format": fmt,

@@ -404,8 +404,8 @@ def _plots(arrays: dict[str, Any], robot: Robot, out_dir: Path, period_s: float 
 
 
 def session_report(path: str | Path, out_dir: str | Path, robot: str | Path | Robot | None
-                   = None, *, wall_s: float | None = None, allow_truncated: bool = False
-                   ) -> dict[str, Any]:
+                   = None, *, wall_s: float | None = None, allow_truncated: bool = False,
+                   extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Plots and ``summary.json`` of a session file into ``out_dir``; returns the summary.
 
     Parameters
@@ -420,6 +420,10 @@ def session_report(path: str | Path, out_dir: str | Path, robot: str | Path | Ro
         Wall time the replay took, s (``summary["wall_s"]``; None when unknown).
     allow_truncated : bool
         Report a file whose writer was killed, up to its last complete chunk.
+    extra : dict, optional
+        Keys the session knew and the file does not hold as such, written into
+        ``summary.json`` too (the payload estimate: ``payload_kg``, ``payload_com_m``,
+        ``payload_sigma_kg``, ``payload_source``).
 
     Returns
     -------
@@ -447,6 +451,8 @@ def session_report(path: str | Path, out_dir: str | Path, robot: str | Path | Ro
     except ValueError:
         period = None
     summary["plots"] = [str(p) for p in _plots(arrays, robot_obj, out, period)]
+    if extra:
+        summary.update(extra)
     summary = json_ready(summary)
     summary_path = out / SUMMARY_FILE
     summary["summary_file"] = str(summary_path)

@@ -62,11 +62,12 @@ def _drain(stream: IO[str], lines: list[str], ready: threading.Event) -> None:
 
 
 def _start_live(robot: str, profile: str, port: int, mcap: Path, seconds: float,
-                rate_hz: float) -> tuple[subprocess.Popen[str], list[str], threading.Thread]:
+                rate_hz: float, plant: list[str] | None = None
+                ) -> tuple[subprocess.Popen[str], list[str], threading.Thread]:
     cmd = _cablesim("live", "--listen", f"udp://127.0.0.1:{port}", "--rig", "pybullet",
                     "--record", str(mcap), "--robot", robot, "--profile", profile,
                     "--rate", f"{rate_hz:g}", "--duration", f"{seconds + PARK_ALLOWANCE_S:g}",
-                    "--json", "--quiet")
+                    "--json", "--quiet", *(plant or []))
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     lines: list[str] = []
@@ -90,8 +91,11 @@ def _last_json(text: str, what: str, stderr: str) -> dict[str, Any]:
 
 
 def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | Path = "out",
-        profile: str = "default", rate_hz: float = 1000.0) -> int:
-    """Run the demo; returns the exit code (see the module docstring)."""
+        profile: str = "default", rate_hz: float = 1000.0, plant_mass: float | None = None,
+        plant_com: str | None = None) -> int:
+    """Run the demo; returns the exit code (see the module docstring). ``plant_mass``
+    (kg) / ``plant_com`` (``X,Y,Z``, m): the plant's true payload (``live --plant-mass``,
+    ``--plant-com``); the bridge estimates it."""
     from replays.report import format_summary, session_report
 
     robot = load(robot_name)
@@ -104,7 +108,10 @@ def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | P
     print(f"cablesim demo on {robot.name}: a synthetic {seconds:g} s drive at 60 Hz over UDP "
           f"-> cablesim live ({rate_hz:g} Hz loop, washout '{profile}', pybullet plant) "
           f"-> {mcap}", flush=True)
-    live, live_err, reader = _start_live(robot_name, profile, port, mcap, seconds, rate_hz)
+    plant = ([] if plant_mass is None else ["--plant-mass", f"{plant_mass:g}"]) + \
+        ([] if plant_com is None else ["--plant-com", plant_com])
+    live, live_err, reader = _start_live(robot_name, profile, port, mcap, seconds, rate_hz,
+                                         plant)
     try:
         send = subprocess.run(
             _cablesim("send", "--to", f"udp://127.0.0.1:{port}", "--duration", f"{seconds:g}",
@@ -128,7 +135,9 @@ def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | P
           f"compute p50 {session['compute_us']['p50']:.0f} us, p99 "
           f"{session['compute_us']['p99']:.0f} us", flush=True)
     print(f"  report   reading {mcap} ...", flush=True)
-    summary = session_report(mcap, report_dir, robot=robot)
+    summary = session_report(mcap, report_dir, robot=robot,
+                             extra={k: v for k, v in session.items()
+                                    if k.startswith("payload_")})
     print(format_summary(summary))
     elapsed = time.monotonic() - started
     print(f"  recorded {mcap} ({mcap.stat().st_size / 1e6:.1f} MB); the demo took "
