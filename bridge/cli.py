@@ -301,7 +301,8 @@ def add_plant_payload(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant-mass", type=float, metavar="KG", help="the pybullet plant's "
                    "true platform mass with payload, kg (default: the robot file's)")
     p.add_argument("--plant-com", metavar="X,Y,Z", help="the plant's true centre of mass, "
-                   "platform frame, m (default: the robot file's)")
+                   "platform frame, m (default: the robot file's; write "
+                   "--plant-com=-0.03,0,0.55 for a leading minus)")
 
 
 def check_payload_args(robot: Robot, args: argparse.Namespace) -> Robot:

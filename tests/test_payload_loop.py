@@ -139,3 +139,16 @@ def test_replay_and_demo_refuse_bad_plant_flags() -> None:
     assert out.returncode == 2 and "--plant-mass must be within" in out.stderr
     out = run_cli("demo", "--plant-com", "0,0,9")
     assert out.returncode == 2 and "--plant-com must be 3 finite" in out.stderr
+
+
+def test_replay_report_summary_json_has_the_payload(tmp_path) -> None:
+    out = run_cli("replay", "tests/data/session_native.mcap", "--plant-mass", "80",
+                  "--plant-com=-0.03,0.02,0.55", "--report", str(tmp_path), "--json",
+                  "--quiet", timeout=300.0)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert abs(summary["payload_kg"] - 80.0) < 1.5
+    assert abs(summary["payload_com_m"][1] - 0.02) < 0.01
+    assert 0.0 < summary["payload_sigma_kg"] < 1.5
+    printed = json.loads(out.stdout.strip().splitlines()[-1])
+    assert printed["payload_kg"] == summary["payload_kg"]

@@ -109,7 +109,7 @@ def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | P
           f"-> cablesim live ({rate_hz:g} Hz loop, washout '{profile}', pybullet plant) "
           f"-> {mcap}", flush=True)
     plant = ([] if plant_mass is None else ["--plant-mass", f"{plant_mass:g}"]) + \
-        ([] if plant_com is None else ["--plant-com", plant_com])
+        ([] if plant_com is None else [f"--plant-com={plant_com}"])
     live, live_err, reader = _start_live(robot_name, profile, port, mcap, seconds, rate_hz,
                                          plant)
     try:
