@@ -575,7 +575,7 @@ class RealTimeLoop:
             target, setpoint = compiled.finish()  # type: ignore[union-attr]
         supervisor.settle()
         monitor = self.payload
-        if monitor is not None and not monitor.done:
+        if monitor is not None:  # after the send (a re-estimate watches every tick)
             monitor.observe(t, supervisor, gain, feedback, target)
         if self._prepare_input is not None:
             self._prepare_input()

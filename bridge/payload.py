@@ -22,6 +22,12 @@ the terms removed a 300 ms window gives the mass to ~1 kg), and then:
   nominal payload is kept, and an event says so;
 * ``override`` (``live --payload KG``): that mass (the file's com) is used at once.
 
+Re-estimate: after an estimate in use, each time the cabin is parked at home again (the
+gain back at most :data:`GAIN_MAX` in ``starting``, ``signal-lost`` or ``paused``, after
+the cue had run) the window is taken again and the new estimate replaces the old one
+(or holds the cabin parked, if out of range): a new player in a pause is weighed before
+the cue resumes. A window cut short by the cue keeps the estimate in use.
+
 Every decision is one :class:`bridge.supervisor.Event` (recorded on ``/events``), and
 :meth:`summary` gives ``payload_kg``, ``payload_com_m``, ``payload_sigma_kg`` and
 ``payload_source`` for the session summary.
@@ -45,6 +51,8 @@ from cdpr.robot import Robot
 GAIN_MAX = 0.02
 """Samples are taken while the cue's gain is at most this (the cabin at home)."""
 ESTIMATING_MODES = ("starting", "signal-lost")
+PARKED_MODES = ("starting", "signal-lost", "paused")
+"""Where a re-estimate starts (the cabin parked at home)."""
 
 
 class PayloadMonitor:
@@ -86,6 +94,8 @@ class PayloadMonitor:
         self.sigma_kg: float | None = None
         self.problem: str | None = None
         self._announce: str | None = None  # an event for the first observe()
+        self._away = False  # the cue ran since the estimate in use (re-estimate armed)
+        self._again = False  # this window is a re-estimate
         if override is not None:
             self._use(robot.with_payload(float(override)), "override")
             self._announce = (f"payload {self.mass:.1f} kg from --payload (not estimated), "
@@ -111,17 +121,31 @@ class PayloadMonitor:
             self._announce = None
             self.done = True
         if self.done:
+            if self.source != "estimate" or self.problem is not None:
+                return
+            if gain > GAIN_MAX:
+                self._away = True
+            elif self._away and supervisor.mode.value in PARKED_MODES:
+                self._away, self._again, self.done = False, True, False
+                self._n = self._seen = 0
+                self._last_pos = None
             return
         self._ticks += 1
         tensions = None if feedback is None else getattr(feedback, "tensions", None)
         if tensions is None or np.size(tensions) != self.robot.n_cables:
+            if self._again:
+                return
             if self._seen == 0 and self._ticks >= self.no_feedback_ticks:
                 self._finish(t, supervisor, "no rig feedback (tensions): nominal payload "
                              f"{self.robot.mass:.1f} kg kept", "nominal (no feedback)")
             return
-        if supervisor.mode.value not in ESTIMATING_MODES or gain > GAIN_MAX:
+        modes = PARKED_MODES if self._again else ESTIMATING_MODES
+        if supervisor.mode.value not in modes or gain > GAIN_MAX:
             if self._n >= 8:
                 self._estimate(t, supervisor)
+            elif self._again:
+                self.done = True
+                self._away = gain > GAIN_MAX
             else:
                 self._finish(t, supervisor, "payload not estimated (the cue started "
                              f"before the window): nominal {self.robot.mass:.1f} kg kept",
@@ -151,6 +175,12 @@ class PayloadMonitor:
             est = estimate_payload(self.robot, self._pos[1:n - 1], self._rpy[1:n - 1],
                                    self._tau[1:n - 1], acc, omega, alpha)
         except (ValueError, np.linalg.LinAlgError) as exc:
+            if self._again:
+                self.done = True
+                supervisor.events.append(Event(
+                    t, supervisor.mode.value, supervisor.mode.value,
+                    f"payload not estimated again ({exc}): {self.mass:.1f} kg kept"))
+                return
             self._finish(t, supervisor, f"payload not estimated ({exc}): nominal "
                          f"{self.robot.mass:.1f} kg kept", "nominal (failed)")
             return
@@ -160,7 +190,7 @@ class PayloadMonitor:
         text = (f"payload estimate {est.mass:.1f} +- {est.mass_sigma:.2f} kg, com "
                 f"({c[0]:+.1f}, {c[1]:+.1f}, {c[2]:+.1f}) +- ({s[0]:.2f}, {s[1]:.2f}, "
                 f"{s[2]:.2f}) cm{'' if est.z_observable else ' (z from the file)'}, "
-                f"{n} samples")
+                f"{n} samples{' (again, parked at home)' if self._again else ''}")
         problem = payload_problem(self.robot, est)
         if problem is not None:
             self.problem = problem

@@ -14,6 +14,7 @@ from numba.core import event
 
 from bridge.fastpath import CompiledTick
 from bridge.payload import PayloadMonitor
+from bridge.supervisor import Mode, Supervisor
 from cdpr.payload import plant_robot
 from cdpr.robot import load
 from cdpr.setpoint import SetpointGenerator
@@ -152,3 +153,42 @@ def test_replay_report_summary_json_has_the_payload(tmp_path) -> None:
     assert 0.0 < summary["payload_sigma_kg"] < 1.5
     printed = json.loads(out.stdout.strip().splitlines()[-1])
     assert printed["payload_kg"] == summary["payload_kg"]
+
+
+def test_re_estimate_when_parked_at_home_after_the_cue_ran() -> None:
+    """A new player in a pause: the monitor weighs again before the cue resumes (real
+    plant states: one plant at 100 kg, then another at 130 kg)."""
+    from replays.plant import CablePlant
+
+    washout = Washout(ROBOT)
+    setpoints = SetpointGenerator(ROBOT)
+    gate = washout.limiter._gate
+    monitor = PayloadMonitor(ROBOT, [setpoints, washout, washout.limiter], gate)
+    supervisor = Supervisor()
+    zero = np.zeros(3)
+    home = setpoints.compute(0.0, ROBOT.home_position, ROBOT.home_rpy, zero, zero, zero, zero)
+
+    def feed(plant: CablePlant, ticks: int, gain: float, t0: float) -> float:
+        t = t0
+        for _ in range(ticks):
+            plant.step(home)
+            t += 1e-3
+            monitor.observe(t, supervisor, gain, plant.state(), None)
+        return t
+
+    first = CablePlant(ROBOT.with_payload(100.0, [-0.02, 0.01, 0.55]))
+    t = feed(first, 400, 0.0, 0.0)  # starting, at home
+    assert monitor.done and abs(monitor.mass - 100.0) < 1.5
+    supervisor.mode = Mode.RUNNING
+    t = feed(first, 50, 1.0, t)  # the cue runs: nothing taken
+    assert monitor.done and abs(monitor.mass - 100.0) < 1.5
+    supervisor.mode = Mode.PAUSED
+    second = CablePlant(ROBOT.with_payload(130.0, [-0.03, -0.02, 0.55]))
+    feed(second, 400, 0.0, t)
+    assert monitor.done and abs(monitor.mass - 130.0) < 1.5
+    assert abs(monitor.com[1] + 0.02) < 0.01
+    assert gate.G[0] == monitor.mass and setpoints.robot.mass == monitor.mass
+    again = [e.reason for e in supervisor.events if "again" in e.reason]
+    assert len(again) == 1 and again[0].endswith("in use")
+    first.close()
+    second.close()
