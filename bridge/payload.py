@@ -43,10 +43,12 @@ from bridge.supervisor import Event, Supervisor
 from cdpr.payload import (
     PayloadEstimate,
     estimate_payload,
+    measured_wrenches,
     motion_from_poses,
     payload_problem,
 )
 from cdpr.robot import Robot
+from cdpr.rotation import matrix_from_rpy
 
 GAIN_MAX = 0.02
 """Samples are taken while the cue's gain is at most this (the cabin at home)."""
@@ -81,6 +83,7 @@ class PayloadMonitor:
         self._rpy = np.zeros((window, 3))
         self._tau = np.zeros((window, m))
         self._t = np.zeros(window)
+        self._w = np.zeros((window, 6))
         self._last_pos: Any = None
         self._since = 0
         self._n = 0
@@ -164,6 +167,10 @@ class PayloadMonitor:
         self._pos[k] = position
         self._rpy[k] = feedback.rpy
         self._tau[k] = tensions
+        # A(x) tau now (~20 us after this tick's send), not all in the estimate's tick
+        self._w[k] = measured_wrenches(self.robot, self._pos[k:k + 1],
+                                       matrix_from_rpy(self._rpy[k])[None],
+                                       self._tau[k:k + 1])[0]
         self._n = k + 1
         if self._n == self.window:
             self._estimate(t, supervisor)
@@ -173,7 +180,8 @@ class PayloadMonitor:
         try:
             acc, omega, alpha = motion_from_poses(self._t[:n], self._pos[:n], self._rpy[:n])
             est = estimate_payload(self.robot, self._pos[1:n - 1], self._rpy[1:n - 1],
-                                   self._tau[1:n - 1], acc, omega, alpha)
+                                   self._tau[1:n - 1], acc, omega, alpha,
+                                   wrenches=self._w[1:n - 1])
         except (ValueError, np.linalg.LinAlgError) as exc:
             if self._again:
                 self.done = True

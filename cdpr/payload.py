@@ -131,7 +131,8 @@ def estimate_payload(robot: Robot, positions: ArrayLike, rpy: ArrayLike,
                      tensions: ArrayLike, acceleration: ArrayLike | None = None,
                      angular_velocity: ArrayLike | None = None,
                      angular_acceleration: ArrayLike | None = None,
-                     z_threshold: float = Z_THRESHOLD) -> PayloadEstimate:
+                     z_threshold: float = Z_THRESHOLD,
+                     wrenches: ArrayLike | None = None) -> PayloadEstimate:
     """Least-squares payload (m, c_p) of a window of K samples (module docstring).
 
     Parameters
@@ -143,6 +144,9 @@ def estimate_payload(robot: Robot, positions: ArrayLike, rpy: ArrayLike,
     acceleration, angular_velocity, angular_acceleration : (K, 3) each, optional: the
         platform's motion (base frame; None where it holds still).
     z_threshold : see :data:`Z_THRESHOLD`.
+    wrenches : (K, 6), optional: :func:`measured_wrenches` of the same samples, computed
+        already (the loop does it as the samples come, ~20 us each, so that the estimate's
+        tick does not pay ~0.6 ms of IK).
 
     Raises
     ------
@@ -162,7 +166,8 @@ def estimate_payload(robot: Robot, positions: ArrayLike, rpy: ArrayLike,
             np.all(np.isfinite(T))):
         raise ValueError("payload: poses and tensions must be finite")
     R = np.stack([matrix_from_rpy(r) for r in angles])
-    y = measured_wrenches(robot, P, R, T)  # (K, 6)
+    y = measured_wrenches(robot, P, R, T) if wrenches is None else \
+        np.asarray(wrenches, dtype=float).reshape(K, 6)
     phi = regressor(robot, R, acceleration, angular_velocity, angular_acceleration)
     # is z_g observable? the z column against the mass column
     cols = phi.reshape(-1, 4)
