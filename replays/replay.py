@@ -57,6 +57,7 @@ from mcap.records import Channel, Message, Metadata
 from bridge.decoders import make_decoder
 from bridge.loop import HOLD_POLICY, STAGES, LoopTiming, RealTimeLoop
 from bridge.supervisor import Supervisor
+from cdpr.payload import plant_robot
 from cdpr.robot import DEFAULT_ROBOT, Robot, load, parse, resolve_robot_path
 from cdpr.setpoint import SetpointGenerator
 from cdpr.tension import DEFAULT_METHOD
@@ -500,7 +501,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
                 record_topics: Collection[str] | None = None,
                 drive: str | None = None, progress: ProgressCallback | None = None,
                 clock: Callable[[], float] = time.thread_time, gui: bool = False,
-                preview: Any = None, viewer: Any = None) -> dict[str, Any]:
+                preview: Any = None, viewer: Any = None,
+                plant: Robot | None = None) -> dict[str, Any]:
     """The live pipeline on packets, into the pybullet plant, on the simulated clock.
 
     The core of :func:`replay_session` (and of the test fixtures' generator).
@@ -525,6 +527,9 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
     viewer : replays.viewer.FoxgloveViewer, optional
         Serve the replay live to Foxglove (fed by the recorder's writer thread; without
         ``out`` by a :class:`replays.viewer.ViewerSink`).
+    plant : Robot, optional
+        The plant's true platform (``--plant-mass/--plant-com``; default ``robot``): the
+        bridge is not told and estimates the payload (:mod:`bridge.payload`).
     clock : callable
         The loop's clock for its stage times (default the main thread's CPU time; pass
         ``time.perf_counter`` for wall time).
@@ -549,7 +554,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
     if not (speed > 0.0):
         raise ValueError(f"--speed must be positive (or max), got {speed}")
     source = ReplaySource(packets)
-    rig = _make_rig(robot, rate_hz, drive, gui)
+    rig = _make_rig(plant or robot, rate_hz, drive, gui)
     recorder: McapRecorder | None = None
     viewer_sink: Any = None
     cpu_start = time.process_time()
@@ -612,6 +617,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
         **tension.watch.summary(),
         "shaper_actions": int(summary.get("limits", {}).get(SHAPER_LIMIT, 0)),
         "packets_left": source.remaining,
+        **({} if loop.payload is None else loop.payload.summary()),
         "recorder": None if recorder is None else recorder.as_dict(),
     })
     return summary
@@ -681,8 +687,13 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
                    drive: str | None = None, method: str | None = None,
                    allow_truncated: bool = False,
                    progress: ProgressCallback | None = None, gui: bool = False,
-                   preview: bool = False, viewer: Any = None) -> dict[str, Any]:
+                   preview: bool = False, viewer: Any = None,
+                   plant_mass: float | None = None, plant_com: str | None = None
+                   ) -> dict[str, Any]:
     """Replay a session file through the live pipeline into the pybullet plant.
+
+    ``plant_mass`` (kg) / ``plant_com`` (``"X,Y,Z"``, m, F_p): the plant's true payload
+    (:func:`cdpr.payload.plant_robot`); the bridge estimates it (:mod:`bridge.payload`).
 
     Parameters
     ----------
@@ -768,7 +779,8 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
                           method=method, rate_hz=rate, speed=speed, estops=session.estops,
                           out=out, metadata=metadata, record_raw=source == "raw",
                           drive=drive, progress=progress, gui=gui,
-                          preview=_preview(packets, fmt) if preview else None, viewer=viewer)
+                          preview=_preview(packets, fmt) if preview else None, viewer=viewer,
+                          plant=plant_robot(robot_obj, plant_mass, plant_com))
     summary.update({"input": str(p), "out": None if out is None else str(out),
                     "source": source, "robot": robot_obj.name, "profile": str(profile),
                     "algorithm": algorithm, "method": method, "format": fmt,

@@ -257,4 +257,6 @@ def test_setpoint_tensions_keep_the_robot_files_margin(vrms8) -> None:
                 sp = answer[1]
             assert np.all(sp.tensions >= lo - 1e-6) and np.all(sp.tensions <= hi + 1e-6), k
             low, high = min(low, sp.tensions.min()), max(high, sp.tensions.max())
-        assert high - low > 300.0, (low, high)  # the push swung the tensions
+        # the push swung the tensions (~280 N since the limiter plans within the cable rate
+        # limits and the box is +-20 deg; 300+ before)
+        assert high - low > 250.0, (low, high)

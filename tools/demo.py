@@ -100,10 +100,12 @@ def _last_json(text: str, what: str, stderr: str) -> dict[str, Any]:
 
 def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | Path = "out",
         profile: str = "default", rate_hz: float = 1000.0, algorithm: str = "classical",
-        foxglove: str | None = None, foxglove_rates: dict[str, float] | None = None) -> int:
+        foxglove: str | None = None, foxglove_rates: dict[str, float] | None = None,
+        plant_mass: float | None = None, plant_com: str | None = None) -> int:
     """Run the demo; returns the exit code (see the module docstring). ``foxglove``:
     ``live --foxglove [HOST:]PORT`` (watch it live; ``foxglove_rates``: ``rate_hz``,
-    ``scene_rate_hz``)."""
+    ``scene_rate_hz``). ``plant_mass`` (kg) / ``plant_com`` (``X,Y,Z``, m): the plant's
+    true payload (``live --plant-mass``, ``--plant-com``); the bridge estimates it."""
     from replays.report import format_summary, session_report
 
     robot = load(robot_name)
@@ -116,10 +118,12 @@ def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | P
     print(f"cablesim demo on {robot.name}: a synthetic {seconds:g} s drive at 60 Hz over UDP "
           f"-> cablesim live ({rate_hz:g} Hz loop, {algorithm} cueing '{profile}', pybullet "
           f"plant) -> {mcap}", flush=True)
-    extra: tuple[str, ...] = ()
+    extra: tuple[str, ...] = tuple(
+        ([] if plant_mass is None else ["--plant-mass", f"{plant_mass:g}"])
+        + ([] if plant_com is None else [f"--plant-com={plant_com}"]))
     if foxglove:
         rates = foxglove_rates or {}
-        extra = ("--foxglove", foxglove)
+        extra += ("--foxglove", foxglove)
         if "rate_hz" in rates:
             extra += ("--foxglove-rate", f"{rates['rate_hz']:g}")
         if "scene_rate_hz" in rates:
@@ -158,7 +162,9 @@ def run(robot_name: str = DEFAULT_ROBOT, seconds: float = 20.0, out_dir: str | P
         print(f"  viewer   {v['sent']} messages to {v['clients']} Foxglove client(s) at "
               f"{v['url']}", flush=True)
     print(f"  report   reading {mcap} ...", flush=True)
-    summary = session_report(mcap, report_dir, robot=robot)
+    summary = session_report(mcap, report_dir, robot=robot,
+                             extra={k: v for k, v in session.items()
+                                    if k.startswith("payload_")})
     print(format_summary(summary))
     elapsed = time.monotonic() - started
     print(f"  recorded {mcap} ({mcap.stat().st_size / 1e6:.1f} MB); the demo took "
