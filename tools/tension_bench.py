@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import struct
 import sys
 from pathlib import Path
 from typing import Any
@@ -36,20 +35,6 @@ from replays.replay import ReplayPacket, VehicleStateDecoder, run_packets
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "telemetry"
 CAPTURES = ("dirt", "f1", "synthetic")
-
-
-def f1_packets(path: Path) -> list[tuple[float, bytes]]:
-    """(t s, datagram) of the shared F1 capture (``<I count``, then ``<f t, <I length``,
-    bytes per packet)."""
-    data = path.read_bytes()
-    (count,) = struct.unpack_from("<I", data, 0)
-    offset, out = 4, []
-    for _ in range(count):
-        t, length = struct.unpack_from("<fI", data, offset)
-        offset += 8
-        out.append((float(t), data[offset:offset + length]))
-        offset += length
-    return out
 
 
 def capture_packets(name: str, start: float, seconds: float
@@ -64,8 +49,9 @@ def capture_packets(name: str, start: float, seconds: float
         decoder: Any = VehicleStateDecoder()
     elif name == "f1":
         from bridge.decoders import make_decoder
+        from bridge.send import read_capture
 
-        items = list(f1_packets(SHARED / "f1_24_full_lap.bin"))
+        items = list(read_capture(SHARED / "f1_24_full_lap.bin"))
         decoder = make_decoder("f1")
     elif name == "synthetic":
         from bridge.synthetic import synthetic_drive
