@@ -209,6 +209,24 @@ def test_rotation_angle_is_the_angle_between(rpy: list[float], axis: list[float]
     assert got[0] == pytest.approx(theta, abs=1e-9)
 
 
+def _first_chunk_records(data: bytes) -> tuple[int, int]:
+    """(offset, length) of the compressed records of the file's first MCAP Chunk record
+    (opcode 0x06): the MCAP record layout, magic then opcode u8, length u64, body."""
+    import struct
+
+    offset = 8  # the magic
+    while offset + 9 <= len(data):
+        opcode, length = data[offset], struct.unpack_from("<Q", data, offset + 1)[0]
+        body = offset + 9
+        if opcode == 0x06:  # start, end, uncompressed size u64 x3, crc u32, compression
+            (name_len,) = struct.unpack_from("<I", data, body + 28)
+            records = body + 32 + name_len
+            (records_len,) = struct.unpack_from("<Q", data, records)
+            return records + 8, int(records_len)
+        offset = body + length
+    raise AssertionError("no chunk in the session file")
+
+
 def test_unreadable_sessions_name_the_file(session: tuple[Path, dict[str, Any]],
                                            tmp_path: Path) -> None:
     path, _ = session
@@ -222,7 +240,9 @@ def test_unreadable_sessions_name_the_file(session: tuple[Path, dict[str, Any]],
     partial = session_report(cut, tmp_path / "r", allow_truncated=True)
     assert 0.0 < partial["duration_s"] < 3.5
     bad = bytearray(data)
-    bad[len(bad) // 3: len(bad) // 3 + 64] = bytes(64)
+    start, length = _first_chunk_records(data)  # inside compressed records, wherever the
+    middle = start + length // 2  # chunks fall (an offset by file size could miss them all)
+    bad[middle: middle + 64] = bytes(64)
     corrupt = tmp_path / "corrupt.mcap"
     corrupt.write_bytes(bytes(bad))
     with pytest.raises(RecordingError, match=r"corrupt\.mcap"):
