@@ -148,53 +148,53 @@ def pair_spec(name: str, sign: float, head_height: float, w: dict[str, float],
                        np.array([limits["jerk"], limits["angular_jerk"]]))
 
 
-def heave_spec(w: dict[str, float], box: tuple[float, float], limits: dict[str, float]
-               ) -> ChannelSpec:
-    """The z channel: p, v, a and the otolith on ``a - r_f``."""
-    Ao, Bo, Co = _ss(otolith())
-    A = _block(_CHAIN, Ao)
+def _single_axis_spec(name: str, sensor: tuple[FloatArray, FloatArray, FloatArray],
+                      driven: int, cue: str, costs: tuple[str, str, str], jerk: str,
+                      box: tuple[float, float], bands: tuple[float, float, float],
+                      w: dict[str, float], output: int) -> ChannelSpec:
+    """One axis without tilt: the chain x, x_dot, x_ddot (jerk input) and the vestibular
+    ``sensor`` (A, B, C) on state ``driven`` minus the vehicle's cue, weighted ``w[cue]``;
+    ``costs`` weight the chain's states, ``bands`` are (box is the first) the velocity,
+    acceleration and jerk limits."""
+    As, Bs, Cs = sensor
+    k = As.shape[0]
+    A = _block(_CHAIN, As)
     n = A.shape[0]
-    A[3:5, 2] += Bo
+    A[3:3 + k, driven] += Bs
     B = np.zeros((n, 1))
     B[2, 0] = 1.0
     E = np.zeros((n, 1))
-    E[3:5, 0] = -Bo
+    E[3:3 + k, 0] = -Bs
     Q = np.zeros((n, n))
-    Q[3:5, 3:5] = w["force"] * np.outer(Co, Co)
-    for i, key in enumerate(("position", "velocity", "acceleration")):
+    Q[3:3 + k, 3:3 + k] = w[cue] * np.outer(Cs, Cs)
+    for i, key in enumerate(costs):
         Q[i, i] += w[key]
     lower = np.full(n, -np.inf)
     upper = np.full(n, np.inf)
     lower[0], upper[0] = box
-    lower[1], upper[1] = -limits["velocity"], limits["velocity"]
-    lower[2], upper[2] = -limits["acceleration"], limits["acceleration"]
-    return ChannelSpec("z", A, B, E, Q, np.array([w["jerk"]]), lower, upper, (1, 2),
-                       ((0, 1, 2),), (2,), -1, 0.0, 0.0, np.array([limits["jerk"]]))
+    velocity, acceleration, jerk_limit = bands
+    lower[1], upper[1] = -velocity, velocity
+    lower[2], upper[2] = -acceleration, acceleration
+    return ChannelSpec(name, A, B, E, Q, np.array([w[jerk]]), lower, upper, (1, 2),
+                       ((0, 1, 2),), (output,), -1, 0.0, 0.0, np.array([jerk_limit]))
+
+
+def heave_spec(w: dict[str, float], box: tuple[float, float], limits: dict[str, float]
+               ) -> ChannelSpec:
+    """The z channel: p, v, a and the otolith on ``a - r_f``."""
+    return _single_axis_spec("z", _ss(otolith()), 2, "force",
+                             ("position", "velocity", "acceleration"), "jerk", box,
+                             (limits["velocity"], limits["acceleration"], limits["jerk"]),
+                             w, 2)
 
 
 def yaw_spec(w: dict[str, float], box: tuple[float, float], limits: dict[str, float]
              ) -> ChannelSpec:
     """The yaw channel: angle, rate, acceleration and the canal on ``rate - r_w``."""
-    Ac, Bc, Cc = _ss(semicircular_canal())
-    A = _block(_CHAIN, Ac)
-    n = A.shape[0]
-    A[3:6, 1] += Bc
-    B = np.zeros((n, 1))
-    B[2, 0] = 1.0
-    E = np.zeros((n, 1))
-    E[3:6, 0] = -Bc
-    Q = np.zeros((n, n))
-    Q[3:6, 3:6] = w["rotation"] * np.outer(Cc, Cc)
-    for i, key in enumerate(("tilt", "tilt_rate", "tilt_acceleration")):
-        Q[i, i] += w[key]
-    lower = np.full(n, -np.inf)
-    upper = np.full(n, np.inf)
-    lower[0], upper[0] = box
-    lower[1], upper[1] = -limits["angular_velocity"], limits["angular_velocity"]
-    lower[2], upper[2] = -limits["angular_acceleration"], limits["angular_acceleration"]
-    return ChannelSpec("yaw", A, B, E, Q, np.array([w["angular_jerk"]]), lower, upper,
-                       (1, 2), ((0, 1, 2),), (5,), -1, 0.0, 0.0,
-                       np.array([limits["angular_jerk"]]))
+    return _single_axis_spec("yaw", _ss(semicircular_canal()), 1, "rotation",
+                             ("tilt", "tilt_rate", "tilt_acceleration"), "angular_jerk", box,
+                             (limits["angular_velocity"], limits["angular_acceleration"],
+                              limits["angular_jerk"]), w, 5)
 
 
 def discretize(A: FloatArray, B: FloatArray, E: FloatArray, dt: float
