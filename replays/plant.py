@@ -76,23 +76,21 @@ from typing import Protocol
 import numpy as np
 import pybullet as pb
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import get_lapack_funcs
 
 from bridge.rigs.base import RigState
-from cdpr.control import RobustPID, rotation_error
+from cdpr.control import RobustPID
 from cdpr.dynamics import static_wrench
 from cdpr.errors import ForwardKinematicsError
 from cdpr.forward import forward_kinematics
 from cdpr.kinematics import PoseKinematics, inverse_kinematics_rotation
 from cdpr.robot import Robot
 from cdpr.rotation import (
-    matrix_from_rotation_vector,
     matrix_from_rpy,
     quaternion_from_matrix,
-    rpy_from_matrix,
 )
 from cdpr.setpoint import CableSetpoint
 from cdpr.tension import distribute
+from replays import plant_kernel as pk
 from replays.winch import (
     DRIVES,
     WINCH_DAMPING,
@@ -117,8 +115,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-
-_posv = get_lapack_funcs("posv", (np.empty((1, 1)),))
 
 DEFAULT_DRIVE = "servo"
 """The plant's default drive (best tracking on the demo drive; see the module docstring)."""
@@ -147,17 +143,6 @@ def static_tensions(robot: Robot, pose: ArrayLike) -> tuple[FloatArray, FloatArr
     sol = distribute(geo.structure_matrix, static_wrench(robot, R), robot.tension_min,
                      robot.tension_max, "qp")
     return geo.lengths, np.asarray(sol.tensions, dtype=float)
-
-
-def _matrix_from_quaternion(x: float, y: float, z: float, w: float
-                            ) -> tuple[float, float, float, float, float, float, float,
-                                       float, float]:
-    """Row-major rotation matrix of the unit quaternion (x, y, z, w), as 9 floats."""
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz, xw, yw, zw = x * y, x * z, y * z, x * w, y * w, z * w
-    return (1.0 - 2.0 * (yy + zz), 2.0 * (xy - zw), 2.0 * (xz + yw),
-            2.0 * (xy + zw), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - xw),
-            2.0 * (xz - yw), 2.0 * (yz + xw), 1.0 - 2.0 * (xx + yy))
 
 
 class CablePlant:
@@ -242,37 +227,46 @@ class CablePlant:
         pb.changeDynamics(self._body, -1, localInertiaDiagonal=evals.tolist(),
                           linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
         pb.setCollisionFilterGroupMask(self._body, -1, 0, 0, physicsClientId=cid)
-        # per-cable constants as Python floats (the hot loop avoids numpy)
+        # the kernels' arrays (replays.plant_kernel): per-cable constants, drive state
         n = robot.n_cables
         self._n = n
-        self._anchors = [tuple(map(float, a)) for a in robot.anchors]
-        self._arms_in = [tuple(map(float, evecs.T @ (b - robot.com)))
-                         for b in robot.attachments]  # Q^T (b_i - c)
-        self._com_in = tuple(map(float, evecs.T @ robot.com))  # Q^T c
-        self._qt = tuple(map(float, evecs.T.ravel()))  # Q^T, row-major
         self._ik = PoseKinematics(robot)  # the pose estimate's Gauss-Newton steps
-        self._ea = [float(e) for e in self.ea]
-        self._inv_ea = [1.0 / e for e in self._ea]
-        self._cfac = [2.0 * self.damping_ratio * math.sqrt(e * robot.mass / n)
-                      for e in self._ea]  # c_i = cfac_i / sqrt(L0_i)
-        self.t = 0.0
-        self._steps = 0
-        self._tensions = [0.0] * n
-        self._lengths = [0.0] * n  # geometric L_i of the last physics step
-        self._rest = [0.0] * n  # robust-pid: L_i / (1 + T_i / EA_i)
-        self._tension_cmd = [0.0] * n  # robust-pid: the controller's tensions
-        self._winch: ServoWinch | DoubleLoopWinch | None = None
-        self._cmd_lengths: list[float] = [0.0] * n
-        self._cmd_velocities: list[float] = [0.0] * n
+        self._points = self._ik.points
+        geo = np.empty((n, 8))
+        geo[:, pk.AX:pk.AZ + 1] = robot.anchors
+        for i, b in enumerate(robot.attachments):
+            geo[i, pk.BX:pk.BZ + 1] = evecs.T @ (b - robot.com)  # Q^T (b_i - c)
+        geo[:, pk.EA] = self.ea
+        geo[:, pk.CFAC] = [2.0 * self.damping_ratio * math.sqrt(float(e) * robot.mass / n)
+                           for e in self.ea]  # c_i = cfac_i / sqrt(L0_i)
+        self._geo = geo
+        self._com_in = np.ascontiguousarray(evecs.T @ robot.com)  # Q^T c
+        self._qt = np.ascontiguousarray(evecs.T).ravel()  # Q^T, row-major
+        self._qc = np.ascontiguousarray(evecs)
+        self._code = {"servo": pk.SERVO, "double-loop": pk.DOUBLE_LOOP,
+                      "robust-pid": pk.TENSION_SOURCE}[drive]
+        self._pid = drive == "robust-pid"
+        self._ws = np.zeros((n, pk.WS_COLUMNS))
+        self._par = np.zeros(pk.PAR_SIZE)
+        self._cmd = np.zeros((3, n))  # staged command: lengths, velocities, tensions
         self._ff_tensions = np.zeros(n)
-        self._target_pose = robot.home_pose.copy()
-        self._target_twist = np.zeros(6)
+        self._gains = np.array([self.controller._kp, self.controller._ki,
+                                self.controller._kv, self.controller._limit], dtype=float)
+        self._pid_A = np.zeros((6, n))
+        self._pid_wrench = np.zeros(6)
+        self._target = np.zeros(12)  # desired pose (position, rpy) and twist
+        self._staged_target = np.zeros((4, 3))
         self._target_rotation = np.eye(3)
         self._estimate = robot.home_pose.copy()
-        self._estimate_rotation = np.eye(3)
+        self._estimate_rotation = np.eye(3).ravel()
+        self._winch: ServoWinch | DoubleLoopWinch | None = None
+        self._read: tuple[tuple[float, ...], ...] = ()
+        self.t = 0.0
+        self._steps = 0
         self.estimate_failures = 0
         self.rejected_setpoints = 0
         self.reset()
+        self._warm_up()
 
     # ------------------------------------------------------------------ pose helpers
 
@@ -286,36 +280,31 @@ class CablePlant:
         pb.resetBaseVelocity(self._body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
                              physicsClientId=cid)
 
+    def _read_body(self) -> None:
+        """Read pybullet's body state (com, quaternion, com velocity, angular velocity,
+        world) once after each change: the next step, the state read and the robust PID
+        all use it."""
+        cid, body = self._client, self._body
+        com, quat = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+        vel, omega = pb.getBaseVelocity(body, physicsClientId=cid)
+        self._read = (com, quat, vel, omega)
+
     def _body_state(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Reference point p, rotation R (F_p), com velocity and angular velocity (world)."""
-        cid = self._client
-        com, quat = pb.getBasePositionAndOrientation(self._body, physicsClientId=cid)
-        vel, omega = pb.getBaseVelocity(self._body, physicsClientId=cid)
-        R = np.reshape(pb.getMatrixFromQuaternion(quat, physicsClientId=cid), (3, 3))
+        com, quat, vel, omega = self._read
+        R = np.reshape(pb.getMatrixFromQuaternion(quat, physicsClientId=self._client), (3, 3))
         R = R @ self._q.T
         p = np.asarray(com) - R @ self.robot.com
         return p, R, np.asarray(vel), np.asarray(omega)
 
     def true_pose(self) -> FloatArray:
-        """The platform pose from pybullet: x, y, z, roll, pitch, yaw (m, rad).
-
-        In floats (once per tick in the loop): R = R_in Q^T, p = p_com - R_in (Q^T c),
-        roll = atan2(R21, R22), pitch = asin(-R20), yaw = atan2(R10, R00) (DESIGN.md)."""
-        (cx, cy, cz), (qx, qy, qz, qw) = pb.getBasePositionAndOrientation(
-            self._body, physicsClientId=self._client)
-        m00, m01, m02, m10, m11, m12, m20, m21, m22 = _matrix_from_quaternion(qx, qy, qz, qw)
-        kx, ky, kz = self._com_in
-        px = cx - (m00 * kx + m01 * ky + m02 * kz)
-        py = cy - (m10 * kx + m11 * ky + m12 * kz)
-        pz = cz - (m20 * kx + m21 * ky + m22 * kz)
-        q00, q01, q02, q10, q11, q12, q20, q21, q22 = self._qt
-        r00 = m00 * q00 + m01 * q10 + m02 * q20
-        r10 = m10 * q00 + m11 * q10 + m12 * q20
-        r20 = m20 * q00 + m21 * q10 + m22 * q20
-        r21 = m20 * q01 + m21 * q11 + m22 * q21
-        r22 = m20 * q02 + m21 * q12 + m22 * q22
-        return np.array([px, py, pz, math.atan2(r21, r22),
-                         math.asin(min(1.0, max(-1.0, -r20))), math.atan2(r10, r00)])
+        """The platform pose from pybullet: x, y, z, roll, pitch, yaw (m, rad):
+        R = R_in Q^T, p = p_com - R_in (Q^T c), roll = atan2(R21, R22), pitch = asin(-R20),
+        yaw = atan2(R10, R00) (DESIGN.md; :func:`replays.plant_kernel.read_state`)."""
+        cables, pose = np.empty((2, self._n)), np.empty(12)
+        com, quat, _, _ = self._read
+        pk.read_state(self._geo, self._ws, self._com_in, self._qt, com, quat, cables, pose)
+        return pose[6:]
 
     # ------------------------------------------------------------------ simulation
 
@@ -326,189 +315,162 @@ class CablePlant:
         lengths, tensions = static_tensions(self.robot, pose)
         rest = lengths / (1.0 + tensions / self.ea)
         self._set_pose(pose)
-        self._winch = (None if self.drive == "robust-pid"
-                       else make_drive(self.drive, rest.tolist(), self.h, tensions.tolist()))
-        self._cmd_lengths = rest.tolist()
-        self._cmd_velocities = [0.0] * self._n
-        self._tensions = tensions.tolist()
-        self._tension_cmd = tensions.tolist()
-        self._lengths = lengths.tolist()
-        self._rest = rest.tolist()
-        self._ff_tensions = tensions.copy()
-        self._target_pose = pose.copy()
+        self._read_body()
+        if self._pid:
+            self._winch = None
+            self._ws = np.zeros((self._n, pk.WS_COLUMNS))
+            self._par = np.zeros(pk.PAR_SIZE)
+        else:
+            self._winch = make_drive(self.drive, rest.tolist(), self.h, tensions.tolist())
+            self._ws, self._par = self._winch.ws, self._winch.par  # shared with the bank
+        ws = self._ws
+        ws[:, pk.X] = rest
+        ws[:, pk.CMD_L] = rest
+        ws[:, pk.CMD_V] = 0.0
+        ws[:, pk.TENSION] = tensions
+        ws[:, pk.TCMD] = tensions
+        ws[:, pk.LENGTH] = lengths
+        ws[:, pk.TMIN] = self.controller.tension_min
+        ws[:, pk.TMAX] = self.controller.tension_max
+        self._ff_tensions[:] = tensions
+        self._target[:6] = pose
+        self._target[6:] = 0.0
         self._target_rotation = matrix_from_rpy(pose[3:])
-        self._target_twist = np.zeros(6)
         self.controller.reset()
         self._estimate = pose.copy()
-        self._estimate_rotation = matrix_from_rpy(pose[3:])
+        self._estimate_rotation = matrix_from_rpy(pose[3:]).ravel()
         self.t = 0.0
         self._steps = 0
 
-    def _physics_step(self, rest: list[float] | None, rates: list[float] | None) -> None:
-        """Cable forces for rest lengths ``rest`` and rates ``rates`` (spring-dampers), or
-        the commanded tensions (``rest`` None: robust-pid), then one pybullet step."""
-        cid, body = self._client, self._body
-        (cx, cy, cz), (qx, qy, qz, qw) = pb.getBasePositionAndOrientation(
-            body, physicsClientId=cid)
-        (vx, vy, vz), (wx, wy, wz) = pb.getBaseVelocity(body, physicsClientId=cid)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _matrix_from_quaternion(qx, qy, qz, qw)
-        fx = fy = fz = tx = ty = tz = 0.0
-        sqrt = math.sqrt
-        tensions: list[float] = []
-        lengths: list[float] = []
-        keep_t, keep_l = tensions.append, lengths.append
-        if rest is None:  # robust-pid: the commanded tensions (never negative)
-            springs = zip(self._tension_cmd, self._tension_cmd, self._tension_cmd,
-                          self._tension_cmd, strict=True)
-        else:
-            springs = zip(rest, rates, self._ea, self._cfac, strict=True)  # type: ignore[arg-type]
-        for (bx, by, bz), (ax, ay, az), (r0, r0_rate, ea, cfac) in zip(
-                self._arms_in, self._anchors, springs, strict=True):
-            rx = r00 * bx + r01 * by + r02 * bz  # B_i - p_com, world
-            ry = r10 * bx + r11 * by + r12 * bz
-            rz = r20 * bx + r21 * by + r22 * bz
-            dx, dy, dz = ax - cx - rx, ay - cy - ry, az - cz - rz
-            length = sqrt(dx * dx + dy * dy + dz * dz)
-            keep_l(length)
-            if rest is None:
-                tension = r0
-            elif length <= r0:
-                keep_t(0.0)  # slack: pushes nothing, damping included
-                continue
-            else:
-                # dL/dt = -u . v_B, v_B = v + w x r
-                l_rate = -(dx * (vx + wy * rz - wz * ry) + dy * (vy + wz * rx - wx * rz)
-                           + dz * (vz + wx * ry - wy * rx)) / length
-                tension = ea * (length - r0) / r0 + cfac / sqrt(r0) * (l_rate - r0_rate)
-                if tension <= 0.0:
-                    keep_t(0.0)
-                    continue
-            keep_t(tension)
-            s = tension / length
-            gx, gy, gz = s * dx, s * dy, s * dz
-            fx += gx
-            fy += gy
-            fz += gz
-            tx += ry * gz - rz * gy
-            ty += rz * gx - rx * gz
-            tz += rx * gy - ry * gx
-        self._tensions, self._lengths = tensions, lengths
-        pb.applyExternalForce(body, -1, (fx, fy, fz), (cx, cy, cz), pb.WORLD_FRAME,
-                              physicsClientId=cid)
-        pb.applyExternalTorque(body, -1, (tx, ty, tz), pb.WORLD_FRAME, physicsClientId=cid)
-        pb.stepSimulation(physicsClientId=cid)
+    @property
+    def _target_pose(self) -> FloatArray:
+        """The robust PID's desired pose (x, y, z, roll, pitch, yaw)."""
+        return self._target[:6].copy()
+
+    def _warm_up(self) -> None:
+        """Call every kernel once on copies of the state, with the argument types a step
+        passes (compiled or loaded from the cache now, never in a tick)."""
+        com, quat, vel, omega = self._read
+        ws = self._ws.copy()
+        for code in (pk.SERVO, pk.DOUBLE_LOOP, pk.TENSION_SOURCE):
+            pk.physics_step(code, self._geo, ws.copy(), self._par, com, quat, vel, omega)
+        pk.take_command(ws, self._cmd, True)
+        pk.pid_step(self._geo, ws, self._com_in, self._qc, com, quat, vel, omega,
+                    self._target.copy(), self._target_rotation, self._ff_tensions,
+                    self._gains, np.zeros(6), self.dt, np.zeros((6, self._n)), np.zeros(6))
+        pk.read_state(self._geo, ws, self._com_in, self._qt, com, quat,
+                      np.empty((2, self._n)), np.empty(12))
+        pk.track(self._points, self._geo, ws, self._estimate.copy(),
+                 self._estimate_rotation.copy(), 1e-3, 4, 1e-10)
+        pk.set_target(self._target.copy(), np.eye(3), self._staged_target)
 
     def step(self, setpoint: CableSetpoint | None = None, target: Target | None = None
              ) -> None:
         """Advance one control period dt; ``None`` holds the last command. ``target``
         (desired pose and twist) is used by the robust-pid drive only. A setpoint with
         non-finite or missing entries is not applied (the last command holds) and is
-        counted in ``rejected_setpoints``: the loop never sees an exception from here."""
+        counted in ``rejected_setpoints``: the loop never sees an exception from here.
+
+        Per physics step one kernel call (:func:`replays.plant_kernel.physics_step`: the
+        drive and the net cable wrench) and five pybullet calls (the wrench at the com as
+        one force and one torque, the step, the state read the next step uses)."""
         if setpoint is not None:
-            lengths = np.asarray(setpoint.lengths, dtype=float).tolist()
-            velocities = np.asarray(setpoint.velocities, dtype=float).tolist()
-            check = sum(lengths) + sum(velocities)
-            pid = self.drive == "robust-pid"
-            if pid:
-                tensions = np.asarray(setpoint.tensions, dtype=float)
-                check += float(tensions.sum()) if tensions.shape == (self._n,) else math.nan
-            if len(lengths) != self._n or len(velocities) != self._n or not math.isfinite(check):
-                self.rejected_setpoints += 1
-            else:
-                self._cmd_lengths, self._cmd_velocities = lengths, velocities
-                if pid:
-                    self._ff_tensions = tensions
-                    self._set_target(setpoint, target)
-        winch = self._winch
-        if winch is None:
+            self._take(setpoint, target)
+        if self._pid:
             self._control_tensions()
-            for _ in range(self.substeps):
-                self._physics_step(None, None)
-            t, inv_ea = self._tensions, self._inv_ea
-            self._rest = [self._lengths[i] / (1.0 + t[i] * inv_ea[i]) for i in range(self._n)]
-        else:
-            for _ in range(self.substeps):
-                winch.step(self._cmd_lengths, self._cmd_velocities, self._tensions)
-                self._physics_step(winch.lengths, winch.rates)
+        cid, body, code = self._client, self._body, self._code
+        geo, ws, par = self._geo, self._ws, self._par
+        apply_force, apply_torque, world = pb.applyExternalForce, pb.applyExternalTorque, \
+            pb.WORLD_FRAME
+        for _ in range(self.substeps):
+            com, quat, vel, omega = self._read
+            fx, fy, fz, tx, ty, tz = pk.physics_step(code, geo, ws, par, com, quat, vel, omega)
+            apply_force(body, -1, (fx, fy, fz), com, world, physicsClientId=cid)
+            apply_torque(body, -1, (tx, ty, tz), world, physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
+            self._read_body()
         self.t += self.dt
         self._steps += 1
         if self.estimate_every and self._steps % self.estimate_every == 0:
             self.estimated_pose()
+
+    def _take(self, setpoint: CableSetpoint, target: Target | None) -> None:
+        """Stage the setpoint's command and take it if complete and finite (robust-pid:
+        with its tensions and the target), else count it rejected."""
+        cmd, shape = self._cmd, (self._n,)
+        try:
+            lengths = np.asarray(setpoint.lengths, dtype=float)
+            velocities = np.asarray(setpoint.velocities, dtype=float)
+            ok = lengths.shape == shape and velocities.shape == shape
+            if ok:
+                cmd[0] = lengths
+                cmd[1] = velocities
+            if ok and self._pid:
+                tensions = np.asarray(setpoint.tensions, dtype=float)
+                ok = tensions.shape == shape
+                if ok:
+                    cmd[2] = tensions
+        except (TypeError, ValueError):
+            ok = False
+        if not (ok and pk.take_command(self._ws, cmd, self._pid)):
+            self.rejected_setpoints += 1
+            return
+        if self._pid:
+            self._ff_tensions[:] = cmd[2]
+            self._set_target(setpoint, target)
 
     # ------------------------------------------------------------------ robust PID
 
     def _set_target(self, setpoint: CableSetpoint, target: Target | None) -> None:
         """Desired pose/twist: ``target`` if given, else FK of the commanded lengths."""
         if target is not None:
-            pose = np.concatenate([np.asarray(target.position, dtype=float),
-                                   np.asarray(target.rpy, dtype=float)])
-            twist = np.concatenate([np.asarray(target.velocity, dtype=float),
-                                    np.asarray(target.angular_velocity, dtype=float)])
-            if pose.shape != (6,) or twist.shape != (6,) or not math.isfinite(
-                    float(pose.sum() + twist.sum())):
+            staged = self._staged_target
+            try:
+                for k, name in enumerate(("position", "rpy", "velocity", "angular_velocity")):
+                    value = np.asarray(getattr(target, name), dtype=float)
+                    if value.shape != (3,):
+                        raise ValueError(name)
+                    staged[k] = value
+                ok = True
+            except (AttributeError, TypeError, ValueError):
+                ok = False
+            if not (ok and pk.set_target(self._target, self._target_rotation, staged)):
                 self.rejected_setpoints += 1  # keep the previous target
-                return
-            self._target_pose, self._target_twist = pose, twist
-            self._target_rotation = matrix_from_rpy(pose[3:])
             return
-        lengths = np.asarray(setpoint.lengths) * (1.0 + self._ff_tensions / self.ea)
+        ws = self._ws
+        lengths = ws[:, pk.CMD_L] * (1.0 + self._ff_tensions / self.ea)
         try:
-            sol = forward_kinematics(self.robot, lengths, guess=self._target_pose,
+            sol = forward_kinematics(self.robot, lengths, guess=self._target[:6],
                                      residual_tol=1e-3)
         except ForwardKinematicsError:
             return  # keep the previous target
-        self._target_pose = np.concatenate([sol.position, sol.rpy])
-        self._target_rotation = sol.rotation
+        self._target[:3] = sol.position
+        self._target[3:6] = sol.rpy
+        self._target_rotation = np.ascontiguousarray(sol.rotation, dtype=float)
         A = inverse_kinematics_rotation(self.robot, sol.position, sol.rotation).structure_matrix
         # l_dot = -A^T twist  ->  least-squares twist
-        self._target_twist = np.linalg.lstsq(-A.T, np.asarray(setpoint.velocities),
-                                             rcond=None)[0]
+        self._target[6:] = np.linalg.lstsq(-A.T, ws[:, pk.CMD_V].copy(), rcond=None)[0]
 
     def _control_tensions(self) -> None:
-        """Seed 002 Eqs. (26)-(31) at the measured pose -> the commanded tensions.
-
-        The structure matrix at the measured pose is built here in scalars (A[:, i] =
-        [u_i; (B_i - p) x u_i], :mod:`cdpr.kinematics`), cheaper than the general IK."""
-        cid, body = self._client, self._body
-        (cx, cy, cz), quat = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
-        (vx, vy, vz), omega = pb.getBaseVelocity(body, physicsClientId=cid)
-        wx, wy, wz = omega
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _matrix_from_quaternion(*quat)
-        gx, gy, gz = self._com_in
-        ox = r00 * gx + r01 * gy + r02 * gz  # p_com - p, world
-        oy = r10 * gx + r11 * gy + r12 * gz
-        oz = r20 * gx + r21 * gy + r22 * gz
-        rows: list[list[float]] = [[], [], [], [], [], []]
-        for (bx, by, bz), (ax, ay, az) in zip(self._arms_in, self._anchors, strict=True):
-            rx = r00 * bx + r01 * by + r02 * bz
-            ry = r10 * bx + r11 * by + r12 * bz
-            rz = r20 * bx + r21 * by + r22 * bz
-            dx, dy, dz = ax - cx - rx, ay - cy - ry, az - cz - rz
-            inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
-            ux, uy, uz = dx * inv, dy * inv, dz * inv
-            qx, qy, qz = rx + ox, ry + oy, rz + oz  # B_i - p
-            rows[0].append(ux)
-            rows[1].append(uy)
-            rows[2].append(uz)
-            rows[3].append(qy * uz - qz * uy)
-            rows[4].append(qz * ux - qx * uz)
-            rows[5].append(qx * uy - qy * ux)
-        A = np.array(rows)
-        R = np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]]) @ self._q.T
-        pose_d, twist_d = self._target_pose, self._target_twist
-        error = np.empty(6)
-        error[0], error[1], error[2] = (pose_d[0] - cx + ox, pose_d[1] - cy + oy,
-                                        pose_d[2] - cz + oz)
-        error[3:] = rotation_error(self._target_rotation, R)
-        rate = np.empty(6)  # v_P = v_com - w x (p_com - p)
-        rate[0] = twist_d[0] - vx + (wy * oz - wz * oy)
-        rate[1] = twist_d[1] - vy + (wz * ox - wx * oz)
-        rate[2] = twist_d[2] - vz + (wx * oy - wy * ox)
-        rate[3], rate[4], rate[5] = twist_d[3] - wx, twist_d[4] - wy, twist_d[5] - wz
-        ff = A.dot(self._ff_tensions)
-        tau = self.controller.update(A, error, rate, self.dt, feed_forward=ff,
-                                     reference=self._ff_tensions)
-        self._tension_cmd = [t if t > 0.0 else 0.0 for t in tau.tolist()]
+        """Seed 002 Eqs. (26)-(31) at the measured pose -> the commanded tensions: one
+        :func:`replays.plant_kernel.pid_step` call; when the internal-force solution leaves
+        the tension box, the box QP (:func:`cdpr.tension.distribute`) of the same wrench,
+        as :meth:`cdpr.control.RobustPID.update` does."""
+        com, quat, vel, omega = self._read
+        ctl = self.controller
+        integral = ctl.integral
+        if not (integral.flags.writeable and integral.flags.c_contiguous):
+            ctl.integral = integral = np.array(integral, dtype=float)
+        A, wrench = self._pid_A, self._pid_wrench
+        ok = pk.pid_step(self._geo, self._ws, self._com_in, self._qc, com, quat, vel, omega,
+                         self._target, self._target_rotation, self._ff_tensions, self._gains,
+                         integral, self.dt, A, wrench)
+        ctl.feasible = True
+        if not ok:
+            sol = distribute(A, wrench, ctl.tension_min, ctl.tension_max, "qp",
+                             previous=self._ff_tensions)
+            ctl.feasible = bool(sol.feasible)
+            self._ws[:, pk.TCMD] = np.maximum(np.asarray(sol.tensions, dtype=float), 0.0)
 
     # ------------------------------------------------------------------ outputs
 
@@ -524,21 +486,26 @@ class CablePlant:
     @property
     def tensions(self) -> FloatArray:
         """Cable tensions of the last physics step (load cells), N."""
-        return np.array(self._tensions)
+        return self._ws[:, pk.TENSION].copy()
 
     @property
     def encoder_lengths(self) -> FloatArray:
         """Rest lengths L0 paid out by the winches, m."""
-        return np.array(self._rest if self._winch is None else self._winch.lengths)
+        return self._ws[:, pk.X].copy()
 
     def state(self) -> RigState:
         """Encoder lengths L0, tensions, the pose estimate (position/rpy: the latest FK
-        estimate, or the true pose when ``estimate_every`` is 0) and the true pose."""
-        pose = self.true_pose()
-        est = self._estimate if self.estimate_every else pose
-        return RigState(self.t, self.encoder_lengths, self.tensions, est[:3].copy(),
-                        est[3:].copy(), true_position=pose[:3].copy(),
-                        true_rpy=pose[3:].copy())
+        estimate, or the true pose when ``estimate_every`` is 0) and the true pose (one
+        :func:`replays.plant_kernel.read_state` call)."""
+        cables, pose = np.empty((2, self._n)), np.empty(12)
+        com, quat, _, _ = self._read
+        pk.read_state(self._geo, self._ws, self._com_in, self._qt, com, quat, cables, pose)
+        if self.estimate_every:
+            pose[:6] = self._estimate
+        else:
+            pose[:6] = pose[6:]
+        return RigState(self.t, cables[0], cables[1], pose[0:3], pose[3:6],
+                        true_position=pose[6:9], true_rpy=pose[9:12])
 
     def estimated_pose(self, residual_tol: float = 1e-3) -> FloatArray:
         """Pose by forward kinematics of the stretch-corrected encoder lengths L0 (1 + T/EA),
@@ -548,17 +515,15 @@ class CablePlant:
         lengths are slightly inconsistent (no pose realises them exactly, residuals ~1e-7 m);
         the estimate is their least-squares pose, accepted up to a length residual
         ``residual_tol`` (m). First a few Gauss-Newton steps from the previous estimate
-        (:meth:`_track`, ~30 us: between estimates the platform moves millimetres, where
-        Gauss-Newton converges quadratically); if they do not converge,
+        (:func:`replays.plant_kernel.track`: between estimates the platform moves
+        millimetres, where Gauss-Newton converges quadratically); if they do not converge,
         :func:`cdpr.forward.forward_kinematics` (Levenberg-Marquardt, ~0.3 ms). If that
         fails too (counted in ``estimate_failures``) the previous estimate stands.
         """
-        rest = self._rest if self._winch is None else self._winch.lengths
-        measured = [r * (1.0 + t * k) for r, t, k in
-                    zip(rest, self._tensions, self._inv_ea, strict=True)]
-        if self._track(measured, residual_tol):
+        if self._track(residual_tol):
             return self._estimate.copy()
-        lengths = np.array(measured)
+        ws = self._ws
+        lengths = ws[:, pk.X] * (1.0 + ws[:, pk.TENSION] * (1.0 / self._geo[:, pk.EA]))
         try:
             sol = forward_kinematics(self.robot, lengths, guess=self._estimate,
                                      residual_tol=residual_tol)
@@ -566,36 +531,14 @@ class CablePlant:
             self.estimate_failures += 1
             return self._estimate.copy()
         self._estimate = np.concatenate([sol.position, sol.rpy])
-        self._estimate_rotation = sol.rotation
+        self._estimate_rotation = np.ascontiguousarray(sol.rotation, dtype=float).ravel()
         return self._estimate.copy()
 
-    def _track(self, lengths: list[float], residual_tol: float, iterations: int = 4,
-               tol: float = 1e-10) -> bool:
-        """Gauss-Newton on l(x) = ``lengths`` from the last estimate (seed 000 Eqs.
-        (12)-(14): dl/dx = -A^T, so A A^T dx = A (l(x) - l_measured), the rotation updated
-        as R <- exp([dphi]x) R as in :mod:`cdpr.forward`). True when the update fell below
-        ``tol`` (m, rad) with a residual below ``residual_tol``; the estimate is then set."""
-        px, py, pz = (float(v) for v in self._estimate[:3])
-        R = self._estimate_rotation
-        measured = np.asarray(lengths)
-        for _ in range(iterations):
-            geo = self._ik.geometry((px, py, pz), R.tolist())  # cdpr's single-pose IK
-            A = geo.structure_matrix
-            resid = geo.lengths - measured
-            worst = float(np.abs(resid).max())
-            _, delta, info = _posv(A.dot(A.T), A.dot(resid))
-            d = delta.tolist()
-            size = max(abs(v) for v in d)
-            if info != 0 or not math.isfinite(size):
-                return False
-            px, py, pz = px + d[0], py + d[1], pz + d[2]
-            if size >= tol:
-                R = matrix_from_rotation_vector(delta[3:]) @ R
-            elif worst < residual_tol:  # below tol the update is round-off: skip it
-                self._estimate = np.array([px, py, pz, *rpy_from_matrix(R)])
-                self._estimate_rotation = R
-                return True
-        return False
+    def _track(self, residual_tol: float, iterations: int = 4, tol: float = 1e-10) -> bool:
+        """Gauss-Newton from the last estimate on the stretch-corrected encoder lengths
+        (:func:`replays.plant_kernel.track`); True (the estimate set) when converged."""
+        return bool(pk.track(self._points, self._geo, self._ws, self._estimate,
+                             self._estimate_rotation, residual_tol, iterations, tol))
 
     def close(self) -> None:
         """Disconnect the pybullet client (idempotent)."""

@@ -1,8 +1,8 @@
 """Winch drive models of the pybullet plant: what pays each cable's rest length L0 out.
 
 Two length-following drives, selected by name (:func:`make_drive`), both stepping all
-cables in plain Python floats (for 8 cables the per-call cost of small numpy operations,
-1-3 us each, exceeds the arithmetic):
+cables in one compiled call (:mod:`replays.plant_kernel`) on the bank's state array ``ws``
+(one row per cable), which the plant's physics kernel shares:
 
 ``"servo"`` (:class:`ServoWinch`)
     The closed speed loop of seed 000 reduced to its forward channel, Eq. (36)
@@ -68,6 +68,8 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.signal import cont2discrete
 
+from replays import plant_kernel as pk
+
 WINCH_NATURAL_FREQUENCY = float(np.sqrt(4004.0))
 """w_n of seed 000 Eq. (36), rad/s (63.28)."""
 WINCH_DAMPING = 100.6 / (2.0 * np.sqrt(4004.0))
@@ -95,7 +97,36 @@ class Drive(Protocol):
         ...
 
 
-class ServoWinch:
+class _Bank:
+    """A bank of winches over the kernels' state array ``ws`` (n, ``pk.WS_COLUMNS``) and
+    constants ``par``: the lists of the interpreted banks as views of its columns."""
+
+    ws: np.ndarray
+    par: np.ndarray
+
+    def _column(self, c: int) -> list[float]:
+        return self.ws[:, c].tolist()  # type: ignore[no-any-return]
+
+    @property
+    def lengths(self) -> list[float]:
+        """Rest lengths L0 paid out, m."""
+        return self._column(pk.X)
+
+    @property
+    def rates(self) -> list[float]:
+        """dL0/dt, m/s."""
+        return self._column(pk.RATE)
+
+    def _command(self, cmd_lengths: Sequence[float], cmd_velocities: Sequence[float],
+                 tensions: Sequence[float] | None) -> None:
+        ws = self.ws
+        ws[:, pk.CMD_L] = cmd_lengths
+        ws[:, pk.CMD_V] = cmd_velocities
+        if tensions is not None:
+            ws[:, pk.TENSION] = tensions
+
+
+class ServoWinch(_Bank):
     """Per-cable servo winch: L0 follows the command through the normalised Eq. (36).
 
     Parameters
@@ -108,6 +139,8 @@ class ServoWinch:
         Add (2 zeta / w_n) v_cmd to the command (ramp-lag cancellation).
     """
 
+    drive_code = pk.SERVO
+
     def __init__(self, initial: Sequence[float], dt: float,
                  natural_frequency: float = WINCH_NATURAL_FREQUENCY,
                  damping: float = WINCH_DAMPING, feed_forward: bool = True) -> None:
@@ -115,31 +148,26 @@ class ServoWinch:
         a = np.array([[0.0, 1.0], [-wn * wn, -2.0 * z * wn]])
         b = np.array([[0.0], [wn * wn]])
         ad, bd, *_ = cont2discrete((a, b, np.eye(2), np.zeros((2, 1))), dt, method="zoh")
-        (self._a00, self._a01), (self._a10, self._a11) = np.asarray(ad).tolist()
-        self._b0, self._b1 = np.asarray(bd)[:, 0].tolist()
         self.lead = 2.0 * z / wn if feed_forward else 0.0
         self.dt = float(dt)
-        self.lengths: list[float] = []
-        self.rates: list[float] = []
+        self.par = np.zeros(pk.PAR_SIZE)
+        self.par[:4] = np.asarray(ad).ravel()
+        self.par[4:6] = np.asarray(bd)[:, 0]
+        self.par[6] = self.lead
+        self.ws = np.zeros((len(initial), pk.WS_COLUMNS))
         self.reset(initial)
+        pk.drive_update(self.drive_code, self.ws.copy(), self.par)  # compile/load now
 
     def reset(self, lengths: Sequence[float], tensions: Sequence[float] | None = None) -> None:
         """At rest at ``lengths`` (m); the tensions do not matter to this model."""
-        self.lengths = [float(x) for x in lengths]
-        self.rates = [0.0] * len(self.lengths)
+        self.ws[:, pk.X] = lengths
+        self.ws[:, pk.RATE] = 0.0
 
     def step(self, cmd_lengths: Sequence[float], cmd_velocities: Sequence[float],
              tensions: Sequence[float] | None = None) -> None:
         """Advance one period with command ``cmd_lengths`` (m) and ``cmd_velocities`` (m/s)."""
-        a00, a01, a10, a11, b0, b1 = (self._a00, self._a01, self._a10, self._a11, self._b0,
-                                      self._b1)
-        lead = self.lead
-        x, v = self.lengths, self.rates
-        for i in range(len(x)):
-            r = cmd_lengths[i] + lead * cmd_velocities[i]
-            xi, vi = x[i], v[i]
-            x[i] = a00 * xi + a01 * vi + b0 * r
-            v[i] = a10 * xi + a11 * vi + b1 * r
+        self._command(cmd_lengths, cmd_velocities, None)
+        pk.drive_update(self.drive_code, self.ws, self.par)
 
 
 WinchModel = ServoWinch
@@ -263,7 +291,7 @@ def integral_separation(e: float, eps1: float, eps2: float) -> float:
     return 0.0
 
 
-class DoubleLoopWinch:
+class DoubleLoopWinch(_Bank):
     """Per-cable DC motor + ball screw under the speed / position double loop (seed 000
     Sect. 5, Eqs. (27)-(39); module docstring).
 
@@ -275,6 +303,8 @@ class DoubleLoopWinch:
     unit : DriveUnit, the motor and screw (Table 2 by default).
     gains : DoubleLoopGains.
     """
+
+    drive_code = pk.DOUBLE_LOOP
 
     def __init__(self, initial: Sequence[float], dt: float,
                  tensions: Sequence[float] | None = None, unit: DriveUnit | None = None,
@@ -292,82 +322,50 @@ class DoubleLoopWinch:
         big = np.zeros((4, 4))
         big[:2, :2], big[:2, 2:] = a * h, b * h
         e = expm(big)
-        (self._a00, self._a01), (self._a10, self._a11) = e[:2, :2].tolist()
-        (self._bu0, self._bf0), (self._bu1, self._bf1) = e[:2, 2:].tolist()
-        self._ks = u.screw_ratio
-        self._d_den = 1.0 / (1.0 + h * g.filter_n)
+        ff = 1.0 if g.velocity_feed_forward else 0.0
+        self.par = np.zeros(pk.PAR_SIZE)  # the order pk._double_loop reads them in
+        self.par[:22] = [h, u.screw_ratio, g.filter_n, 1.0 / (1.0 + h * g.filter_n),
+                         g.position_kp, g.position_ki, g.position_kd, g.eps1, g.eps2,
+                         self.speed_kp, g.speed_ki, u.voltage, ff, ff * g.lag_lead / h,
+                         *e[:2, :2].ravel(), e[0, 2], e[0, 3], e[1, 2], e[1, 3]]
         n = len(initial)
-        self.lengths: list[float] = []
-        self.rates: list[float] = []
-        self.current = [0.0] * n
-        self.speed = [0.0] * n
-        self.voltage = [0.0] * n
-        self._iv = [0.0] * n
-        self._ip = [0.0] * n
-        self._z = [0.0] * n
-        self._v_prev = [0.0] * n
+        self.ws = np.zeros((n, pk.WS_COLUMNS))
         self.reset(initial, tensions if tensions is not None else [0.0] * n)
+        pk.drive_update(self.drive_code, self.ws.copy(), self.par)  # compile/load now
+
+    @property
+    def current(self) -> list[float]:
+        """Armature currents i, A."""
+        return self._column(pk.CUR)
+
+    @property
+    def speed(self) -> list[float]:
+        """Motor speeds w, rad/s (positive paying out)."""
+        return self._column(pk.SPD)
+
+    @property
+    def voltage(self) -> list[float]:
+        """Armature voltages u, V."""
+        return self._column(pk.VOLT)
 
     def reset(self, lengths: Sequence[float], tensions: Sequence[float]) -> None:
         """At rest at ``lengths`` (m) holding ``tensions`` (N): w = 0, C_m i = -K_s F,
         u = R_a i, the speed integral carrying u."""
         u, g = self.unit, self.gains
-        n = len(lengths)
-        self.lengths = [float(x) for x in lengths]
-        self.rates = [0.0] * n
-        self.current = [-u.screw_ratio * float(f) / u.torque_constant for f in tensions]
-        self.speed = [0.0] * n
-        self.voltage = [u.resistance * i for i in self.current]
-        self._iv = [v / (self.speed_kp * g.speed_ki) for v in self.voltage]
-        self._ip = [0.0] * n
-        self._z = [0.0] * n
-        self._v_prev = [0.0] * n
+        ws = self.ws
+        ws[:] = 0.0
+        ws[:, pk.X] = lengths
+        ws[:, pk.TENSION] = tensions
+        ws[:, pk.CUR] = [-u.screw_ratio * float(f) / u.torque_constant for f in tensions]
+        ws[:, pk.VOLT] = [u.resistance * i for i in ws[:, pk.CUR].tolist()]
+        ws[:, pk.IV] = [v / (self.speed_kp * g.speed_ki) for v in ws[:, pk.VOLT].tolist()]
 
     def step(self, cmd_lengths: Sequence[float], cmd_velocities: Sequence[float],
              tensions: Sequence[float]) -> None:
-        """One period: position loop -> speed loop -> motor, for every cable."""
-        g = self.gains
-        h, ks, n_f, d_den = self.dt, self._ks, g.filter_n, self._d_den
-        kp, ki, kd = g.position_kp, g.position_ki, g.position_kd
-        eps1, eps2 = g.eps1, g.eps2
-        skp, ski = self.speed_kp, g.speed_ki
-        umax = self.unit.voltage
-        ff = 1.0 if g.velocity_feed_forward else 0.0
-        lead = ff * g.lag_lead / h
-        v_prev = self._v_prev
-        a00, a01, a10, a11 = self._a00, self._a01, self._a10, self._a11
-        bu0, bf0, bu1, bf1 = self._bu0, self._bf0, self._bu1, self._bf1
-        x, rates, cur, spd, volt = self.lengths, self.rates, self.current, self.speed, self.voltage
-        iv, ip, zf = self._iv, self._ip, self._z
-        for k in range(len(x)):
-            e = cmd_lengths[k] - x[k]
-            a = e if e >= 0.0 else -e
-            if a <= eps1:
-                ip[k] += e * h
-            elif a <= eps1 + eps2:
-                ip[k] += (eps2 - a + eps1) / eps2 * e * h
-            z = (zf[k] + h * n_f * e) * d_den
-            zf[k] = z
-            vc = cmd_velocities[k]
-            v_ref = ff * vc + lead * (vc - v_prev[k]) + kp * (e + ki * ip[k] + kd * n_f * (e - z))
-            v_prev[k] = vc
-            w = spd[k]
-            ev = v_ref - ks * w
-            u = skp * (ev + ski * (iv[k] + ev * h))
-            if u > umax:
-                u = umax
-            elif u < -umax:
-                u = -umax
-            else:
-                iv[k] += ev * h
-            i = cur[k]
-            f = tensions[k]
-            cur[k] = a00 * i + a01 * w + bu0 * u + bf0 * f
-            w_new = a10 * i + a11 * w + bu1 * u + bf1 * f
-            spd[k] = w_new
-            volt[k] = u
-            x[k] += 0.5 * h * ks * (w + w_new)
-            rates[k] = ks * w_new
+        """One period: position loop -> speed loop -> motor, for every cable, loaded by
+        the cable ``tensions`` (N)."""
+        self._command(cmd_lengths, cmd_velocities, tensions)
+        pk.drive_update(self.drive_code, self.ws, self.par)
 
 
 def make_drive(name: str, lengths: Sequence[float], dt: float,

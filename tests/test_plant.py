@@ -467,7 +467,7 @@ def test_pose_estimate_tracker_matches_forward_kinematics_while_moving(robot: Ro
                 lengths = sim.encoder_lengths * (1.0 + sim.tensions / sim.ea)
                 full = forward_kinematics(robot, lengths, guess=sim._estimate,
                                           residual_tol=1e-3)
-                assert sim._track(lengths.tolist(), 1e-3)  # converged: no LM fallback
+                assert sim._track(1e-3)  # on these lengths, converged: no LM fallback
                 est = sim._estimate
                 np.testing.assert_allclose(est, full.pose(robot), atol=1e-8)
                 assert abs(est[2] - sim.true_pose()[2]) < 5e-4

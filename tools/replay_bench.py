@@ -1,0 +1,126 @@
+"""Replay speed: x-real-time of ``cablesim replay --speed max --out`` per drive, and per stage.
+
+Usage::
+
+    python -m tools.replay_bench [--seconds S] [--drive servo,robust-pid,double-loop]
+        [--session FILE] [--profile] [--json]
+
+The session is the shared DiRT Rally 2.0 stage (``../shared/data/telemetry/
+dr2_noorinbee_descent.npz``, ~202 s): its datagrams (:func:`bridge.send.read_capture`) go
+through :func:`replays.replay.run_packets` once, recorded with ``/game/raw`` into a session
+MCAP (as ``live --record`` records one), cut to ``--seconds`` (default: all of it). Then
+each drive replays it as ``cablesim replay SESSION --speed max --out X.mcap`` does
+(:func:`replays.replay.replay_session`: decode, the fused washout / limiter / gate /
+setpoint tick, the plant, the recording): servo and robust-pid on vrms8, double-loop on
+hir8 (refused on vrms8, whose cables may be commanded faster than its motor runs).
+
+A row per drive: simulated s, wall s, x real time (sim / wall), CPU x real time (sim /
+process CPU s) and the loop's per-stage main-thread CPU us per tick (decode, washout,
+setpoint, rig = the plant's send + feedback, record). The box is shared: compare the rows
+of one run, not runs of different times. ``--profile`` prints cProfile's top functions
+of the first drive's replay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from cdpr.robot import load
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "telemetry"
+DIRT = SHARED / "dr2_noorinbee_descent.npz"
+ROBOT_OF = {"servo": "vrms8", "robust-pid": "vrms8", "double-loop": "hir8"}
+"""The robot each drive is measured on (double-loop cannot carry vrms8)."""
+
+
+def make_session(path: Path, robot: str = "vrms8", seconds: float = math.inf) -> Path:
+    """Record the DiRT stage's first ``seconds`` as a session with ``/game/raw`` (what
+    ``live --record`` + ``send`` records), through the pipeline into the plant once."""
+    from bridge.decoders import make_decoder
+    from bridge.send import read_capture
+    from replays.replay import ReplayPacket, _session_metadata, run_packets
+
+    items = read_capture(DIRT)
+    packets = [ReplayPacket(d, t, "dirt") for t, d in items if t <= seconds]
+    r = load(robot)
+    meta = _session_metadata(robot, "", "default", "classical", "qp", 1000.0, "dirt",
+                             "live", {})
+    run_packets(packets, r, decoder=make_decoder("dirt"), t0=packets[0].t_recv,
+                t_end=packets[-1].t_recv, out=path, metadata=meta)
+    return path
+
+
+def bench_drive(session: Path, drive: str, out: Path) -> dict[str, Any]:
+    """One ``replay --speed max --out`` of ``session`` with ``drive``: the summary's
+    speed keys."""
+    from replays.replay import replay_session
+
+    start = time.perf_counter()
+    s = replay_session(session, out=out, drive=drive, robot=ROBOT_OF[drive])
+    wall = time.perf_counter() - start
+    return {"drive": drive, "robot": ROBOT_OF[drive], "sim_s": s["sim_s"],
+            "wall_s": wall, "x_real_time": s["sim_s"] / wall,
+            "loop_x_real_time": s["speed_up"], "cpu_x_real_time": s["cpu_speed_up"],
+            "stage_us": s["stage_us"], "us_per_tick": 1e6 * wall / max(s["ticks"], 1),
+            "plant_tension_min_n": s["plant_tension_min_n"],
+            "plant_tension_max_n": s["plant_tension_max_n"],
+            "slack_ticks": s["plant_slack_ticks"]}
+
+
+def format_row(r: dict[str, Any]) -> str:
+    stages = "  ".join(f"{k} {v:5.1f}" for k, v in r["stage_us"].items())
+    return (f"{r['drive']:<11} {r['robot']:<6} {r['sim_s']:6.1f} s in {r['wall_s']:6.2f} s "
+            f"= x{r['x_real_time']:5.1f} real time ({r['us_per_tick']:5.1f} us/tick; CPU "
+            f"x{r['cpu_x_real_time']:5.1f})  per tick us: {stages}  plant "
+            f"{r['plant_tension_min_n']:.0f}..{r['plant_tension_max_n']:.0f} N, "
+            f"{r['slack_ticks']} slack")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seconds", type=float, default=math.inf, help="session length, s")
+    p.add_argument("--drive", default="servo,robust-pid,double-loop")
+    p.add_argument("--session", type=Path, help="an existing session MCAP (vrms8)")
+    p.add_argument("--profile", action="store_true", help="cProfile the first drive")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    drives = args.drive.split(",")
+    unknown = [d for d in drives if d not in ROBOT_OF]
+    if unknown:
+        print(f"replay_bench: --drive: unknown drive {unknown[0]!r} (expected one of "
+              f"{', '.join(ROBOT_OF)})", file=sys.stderr)
+        return 2
+    rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        tmp = Path(folder)
+        session = args.session or make_session(tmp / "session.mcap", seconds=args.seconds)
+        for k, drive in enumerate(drives):
+            out = tmp / f"replay-{drive}.mcap"
+            if args.profile and k == 0:
+                import cProfile
+                import pstats
+
+                prof = cProfile.Profile()
+                prof.enable()
+                row = bench_drive(session, drive, out)
+                prof.disable()
+                pstats.Stats(prof).sort_stats("tottime").print_stats(30)
+            else:
+                row = bench_drive(session, drive, out)
+            rows.append(row)
+            if not args.json:
+                print(format_row(row), flush=True)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
