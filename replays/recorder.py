@@ -62,12 +62,15 @@ import zlib
 from array import array
 from collections import deque
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from io import BytesIO
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 import orjson
 import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Chunk, ChunkIndex, Message, MessageIndex, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -733,6 +736,134 @@ def iter_records(path: str | os.PathLike[str], allow_truncated: bool = False
                 raise RecordingError(f"{path}: {what} MCAP ({type(exc).__name__}: {exc})"
                                      ) from exc
             yield record
+
+
+def _chunk_bytes(chunk: Chunk) -> bytes:
+    """A chunk's records, decompressed and checked against its CRC (as mcap's reader)."""
+    if chunk.compression == "zstd":
+        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "":
+        data = bytes(chunk.data)
+    else:
+        from mcap.stream_reader import get_chunk_data_stream
+
+        stream, _ = get_chunk_data_stream(chunk, validate_crc=True)
+        return stream.read(chunk.uncompressed_size)  # type: ignore[no-any-return]
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise ValueError(f"chunk CRC mismatch (expected {chunk.uncompressed_crc})")
+    return data
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, record length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHANNEL_ID = struct.Struct("<H")
+_OPCODE_CHANNEL = 0x04
+
+
+@dataclass
+class MessageStats:
+    """What :func:`iter_messages` counts of every message: per channel id the message
+    count, and the first and last log times (ns; None before any message)."""
+
+    counts: dict[int, int] = field(default_factory=dict)
+    first_ns: int | None = None
+    last_ns: int | None = None
+
+    def span(self, first: int, last: int) -> None:
+        """Widen the log-time span to [first, last] (ns)."""
+        if self.first_ns is None or first < self.first_ns:
+            self.first_ns = first
+        if self.last_ns is None or last > self.last_ns:
+            self.last_ns = last
+
+
+def iter_messages(path: str | os.PathLike[str], allow_truncated: bool = False,
+                  topics: Iterable[str] | None = None, stats: MessageStats | None = None
+                  ) -> Iterator[Channel | Metadata | tuple[int, int, bytes]]:
+    """The channels, metadata and ``topics``' messages of an MCAP file in file order, fast.
+
+    What :func:`iter_records` reads (the same checks: chunk CRCs, truncation, corruption
+    as :class:`RecordingError`), but a message is yielded as ``(channel_id, log_time_ns,
+    data)`` and only when its channel's topic is in ``topics`` (all when None); every
+    message is counted in ``stats``. The records inside a chunk are walked with ``struct``
+    instead of mcap's per-record reader objects, the log-time span taken from the chunk
+    headers: a replay's session load reads a 1 kHz session (~10 messages per tick) for
+    its input topics only (the 202 s DiRT session, 2.0 M messages: 3.0 s CPU against
+    10.0 s with mcap's reader, in one run). Other records (Header, Schema, indexes, ...)
+    are skipped.
+    """
+    wanted = None if topics is None else frozenset(topics)
+    stats = stats if stats is not None else MessageStats()
+    counts = stats.counts
+    keep: dict[int, bool] = {}
+    unpack_head, unpack_msg = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    unpack_cid = _CHANNEL_ID.unpack_from
+    head, fixed = _RECORD_HEAD.size, _MESSAGE_HEAD.size
+    try:
+        size = os.path.getsize(path)
+        f = open(path, "rb")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot open ({exc})") from exc
+    with f:
+        records = StreamReader(f, validate_crcs=True, emit_chunks=True).records
+        while True:
+            try:
+                record = next(records)
+                if isinstance(record, Chunk):
+                    data = _chunk_bytes(record)
+                    length = len(data)
+                    out: list[Any] = []
+                    at = messages = 0
+                    while at < length:
+                        opcode, n = unpack_head(data, at)
+                        at += head
+                        end = at + n
+                        if end > length:
+                            raise ValueError(f"record of {n} bytes past the chunk's end")
+                        if opcode == _OPCODE_MESSAGE:
+                            (cid,) = unpack_cid(data, at)
+                            take = keep.get(cid)
+                            if take is None:
+                                raise ValueError(f"message on unknown channel {cid}")
+                            counts[cid] += 1
+                            messages += 1
+                            if take:
+                                _, _, log_time, _ = unpack_msg(data, at)
+                                out.append((cid, log_time, data[at + fixed:end]))
+                        elif opcode == _OPCODE_CHANNEL:
+                            channel = Channel.read(ReadDataStream(BytesIO(data[at:end])))
+                            keep[channel.id] = wanted is None or channel.topic in wanted
+                            counts.setdefault(channel.id, 0)
+                            out.append(channel)
+                        at = end
+                    if messages:  # the chunk header's span of its messages' log times
+                        stats.span(record.message_start_time, record.message_end_time)
+                    yield from out
+                    continue
+            except StopIteration:
+                return
+            except Exception as exc:
+                at_end = isinstance(exc, EndOfFile) or f.tell() >= size
+                if at_end and allow_truncated:
+                    return
+                what = "truncated or corrupt" if at_end else "corrupt"
+                raise RecordingError(f"{path}: {what} MCAP ({type(exc).__name__}: {exc})"
+                                     ) from exc
+            if isinstance(record, Channel):
+                keep[record.id] = wanted is None or record.topic in wanted
+                counts.setdefault(record.id, 0)
+                yield record
+            elif isinstance(record, Metadata):
+                yield record
+            elif isinstance(record, Message):
+                take = keep.get(record.channel_id)
+                if take is None:
+                    raise RecordingError(f"{path}: corrupt MCAP (message on unknown channel "
+                                         f"{record.channel_id})")
+                counts[record.channel_id] += 1
+                stats.span(record.log_time, record.log_time)
+                if take:
+                    yield record.channel_id, record.log_time, record.data
 
 
 def read_session(path: str | os.PathLike[str], allow_truncated: bool = False,

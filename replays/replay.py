@@ -52,7 +52,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
-from mcap.records import Channel, Message, Metadata
+from mcap.records import Channel, Metadata
 
 from bridge.decoders import make_decoder
 from bridge.loop import HOLD_POLICY, STAGES, LoopTiming, RealTimeLoop
@@ -62,7 +62,13 @@ from cdpr.robot import DEFAULT_ROBOT, Robot, load, parse, resolve_robot_path
 from cdpr.setpoint import SetpointGenerator
 from cdpr.tension import DEFAULT_METHOD
 from replays.plant_stats import SHAPER_LIMIT, StreamWatch
-from replays.recorder import METADATA_NAME, McapRecorder, RecordingError, iter_records
+from replays.recorder import (
+    METADATA_NAME,
+    McapRecorder,
+    MessageStats,
+    RecordingError,
+    iter_messages,
+)
 from washout.messages import PlatformTarget, VehicleState
 from washout.pipeline import Washout
 
@@ -267,26 +273,13 @@ def load_session(path: str | Path, allow_truncated: bool = False) -> Session:
     session = Session(path, {})
     channels: dict[int, str] = {}
     wanted = {RAW_TOPIC, VEHICLE_TOPIC, EVENTS_TOPIC}
+    stats = MessageStats()
     try:
-        for record in iter_records(path, allow_truncated):
-            if isinstance(record, Channel):
-                channels[record.id] = record.topic
-                if record.topic == RAW_TOPIC and record.metadata.get("decoder"):
-                    session.raw_decoder = record.metadata["decoder"]
-            elif isinstance(record, Metadata) and record.name == METADATA_NAME:
-                session.metadata = dict(record.metadata)
-            elif isinstance(record, Message):
-                topic = channels.get(record.channel_id)
-                if topic is None:
-                    raise RecordingError(f"{path}: corrupt MCAP (message on unknown channel "
-                                         f"{record.channel_id})")
-                t = record.log_time * 1e-9
-                session.t_first = min(session.t_first, t)
-                session.t_last = max(session.t_last, t)
-                session.topics[topic] += 1
-                if topic not in wanted:
-                    continue
-                msg = json.loads(record.data)
+        for record in iter_messages(path, allow_truncated, wanted, stats):
+            if isinstance(record, tuple):
+                cid, _, raw = record
+                topic = channels[cid]
+                msg = json.loads(raw)
                 if topic == RAW_TOPIC:
                     data = base64.b64decode(msg["data"], validate=True)
                     session.raw.append(ReplayPacket(data, float(msg["t_recv"]),
@@ -298,6 +291,12 @@ def load_session(path: str | Path, allow_truncated: bool = False) -> Session:
                     session.vehicle.append(ReplayPacket(state, state.t_recv, state.source))
                 elif msg.get("mode") == "parking":
                     session.estops.append((float(msg["t"]), str(msg.get("reason", "e-stop"))))
+            elif isinstance(record, Channel):
+                channels[record.id] = record.topic
+                if record.topic == RAW_TOPIC and record.metadata.get("decoder"):
+                    session.raw_decoder = record.metadata["decoder"]
+            elif isinstance(record, Metadata) and record.name == METADATA_NAME:
+                session.metadata = dict(record.metadata)
     except RecordingError as exc:
         hint = "" if allow_truncated or "truncated" not in str(exc) else \
             " (--allow-truncated replays its complete chunks)"
@@ -305,6 +304,11 @@ def load_session(path: str | Path, allow_truncated: bool = False) -> Session:
     except (ValueError, KeyError, TypeError, binascii.Error) as exc:
         raise RecordingError(f"{path}: bad message in the session "
                              f"({type(exc).__name__}: {exc})") from exc
+    for cid, n in stats.counts.items():
+        if n:
+            session.topics[channels[cid]] += n
+    if stats.first_ns is not None and stats.last_ns is not None:
+        session.t_first, session.t_last = stats.first_ns * 1e-9, stats.last_ns * 1e-9
     session.estops.sort()
     return session
 
