@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from cdpr.jit import kernel
+
 FloatArray = NDArray[np.float64]
 
 SLACK_THRESHOLD_N = 1.0
@@ -46,8 +48,90 @@ def tension_error_summary(rms: float | None, p99: float | None, top: float | Non
     return {"rms": rms, "p99": p99, "max": top}
 
 
+# StreamWatch accumulators (one float64 array, so that one compiled call updates them)
+(_SQ, _N, _MAX_ERR, _LOW, _HIGH, _COUNT, _SLACK, _BELOW, _ABOVE, _SPEED, _ACCEL, _HAVE_L1,
+ _HAVE_L2, _HAVE_SENT) = range(14)
+
+
+@kernel
+def _watch_setpoint(acc: FloatArray, rows: FloatArray, inv: float) -> None:
+    """A setpoint (rows[0] lengths, rows[3] tensions, staged): the speed and acceleration
+    maxima against the previous two (rows 1, 2), then shift them. Python's max semantics
+    (a later value replaces only when greater), as the interpreted form had."""
+    m = rows.shape[1]
+    if acc[_HAVE_L1] > 0.0:
+        v = abs(rows[0, 0] - rows[1, 0])
+        for i in range(1, m):
+            x = abs(rows[0, i] - rows[1, i])
+            if x > v:
+                v = x
+        v = v * inv
+        if v > acc[_SPEED]:
+            acc[_SPEED] = v
+        if acc[_HAVE_L2] > 0.0:
+            a = abs(rows[0, 0] - 2.0 * rows[1, 0] + rows[2, 0])
+            for i in range(1, m):
+                x = abs(rows[0, i] - 2.0 * rows[1, i] + rows[2, i])
+                if x > a:
+                    a = x
+            a = a * inv * inv
+            if a > acc[_ACCEL]:
+                acc[_ACCEL] = a
+    acc[_HAVE_L2] = acc[_HAVE_L1]
+    acc[_HAVE_L1] = 1.0
+    for i in range(m):
+        rows[2, i] = rows[1, i]
+        rows[1, i] = rows[0, i]
+        rows[4, i] = rows[3, i]  # the tensions of the setpoint last sent
+    acc[_HAVE_SENT] = 1.0
+
+
+@kernel
+def _watch_plant(acc: FloatArray, hist: NDArray[np.int64], t: FloatArray, lo: FloatArray,
+                 hi: FloatArray, sent: FloatArray, slack: float, bin_n: float) -> None:
+    """The plant's tensions ``t`` after the last setpoint: range, slack / below / above
+    ticks, and the error against ``sent`` (sum of squares, max, histogram)."""
+    m = t.shape[0]
+    acc[_COUNT] += 1.0
+    tmin, tmax = t[0], t[0]
+    for i in range(1, m):
+        if t[i] < tmin:
+            tmin = t[i]
+        if t[i] > tmax:
+            tmax = t[i]
+    if tmin < acc[_LOW]:
+        acc[_LOW] = tmin
+    if tmax > acc[_HIGH]:
+        acc[_HIGH] = tmax
+    if tmin <= slack:
+        acc[_SLACK] += 1.0
+    for i in range(m):
+        if t[i] < lo[i] - 1e-9:
+            acc[_BELOW] += 1.0
+            break
+    for i in range(m):
+        if t[i] > hi[i] + 1e-9:
+            acc[_ABOVE] += 1.0
+            break
+    if acc[_HAVE_SENT] == 0.0:
+        return
+    last = hist.shape[0] - 1
+    for i in range(m):
+        e = t[i] - sent[i]
+        if not math.isfinite(e):
+            continue
+        a = -e if e < 0.0 else e
+        acc[_SQ] += e * e
+        acc[_N] += 1.0
+        if a > acc[_MAX_ERR]:
+            acc[_MAX_ERR] = a
+        q = a / bin_n
+        hist[int(q) if q < last else last] += 1
+
+
 class StreamWatch:
-    """Tick-by-tick accumulation of the module's statistics (bounded memory).
+    """Tick-by-tick accumulation of the module's statistics (bounded memory), two
+    compiled calls per tick (:func:`_watch_setpoint`, :func:`_watch_plant`).
 
     Parameters
     ----------
@@ -57,72 +141,91 @@ class StreamWatch:
 
     def __init__(self, tension_min: ArrayLike, tension_max: ArrayLike, period: float
                  ) -> None:
-        self._lo = [float(x) for x in np.asarray(tension_min, dtype=float)]
-        self._hi = [float(x) for x in np.asarray(tension_max, dtype=float)]
+        self._lo = np.array(tension_min, dtype=float).reshape(-1)
+        self._hi = np.array(tension_max, dtype=float).reshape(-1)
+        m = self._lo.shape[0]
+        self._m = m
         self.period = float(period)
         self._hist = np.zeros(ERROR_BINS, dtype=np.int64)
-        self._sq = 0.0
-        self._n = 0
-        self._max_err = 0.0
-        self.low, self.high, self.count = math.inf, -math.inf, 0
-        self.slack_ticks = self.below_min_ticks = self.above_max_ticks = 0
-        self.speed_max = self.accel_max = 0.0
-        self._l1: list[float] | None = None  # lengths of the last two setpoints
-        self._l2: list[float] | None = None
-        self._sent: list[float] | None = None  # tensions of the setpoint last sent
+        self._acc = np.zeros(14)
+        self._acc[_LOW], self._acc[_HIGH] = math.inf, -math.inf
+        self._rows = np.zeros((5, m))  # lengths now, -1, -2; tensions staged, sent
+        self._t = np.zeros(m)
+        for f in (self._warm_setpoint, self._warm_plant):  # compile or load now
+            f()
+
+    def _warm_setpoint(self) -> None:
+        _watch_setpoint(np.zeros(14), self._rows.copy(), 1.0)
+
+    def _warm_plant(self) -> None:
+        _watch_plant(np.zeros(14), np.zeros(4, dtype=np.int64), self._t, self._lo, self._hi,
+                     self._t, SLACK_THRESHOLD_N, ERROR_BIN_N)
 
     def setpoint(self, lengths: ArrayLike, tensions: ArrayLike) -> None:
         """A setpoint was sent: its lengths (m) and feed-forward tensions (N)."""
-        l0 = [float(x) for x in np.asarray(lengths, dtype=float)]
-        self._sent = [float(x) for x in np.asarray(tensions, dtype=float)]
-        inv = 1.0 / self.period
-        l1, l2 = self._l1, self._l2
-        if l1 is not None and len(l1) == len(l0):
-            v = max(abs(a - b) for a, b in zip(l0, l1, strict=True)) * inv
-            self.speed_max = max(self.speed_max, v)
-            if l2 is not None and len(l2) == len(l0):
-                a = max(abs(x - 2.0 * y + z) for x, y, z in zip(l0, l1, l2, strict=True))
-                self.accel_max = max(self.accel_max, a * inv * inv)
-        self._l2, self._l1 = l1, l0
+        lengths = np.asarray(lengths, dtype=float)
+        tensions = np.asarray(tensions, dtype=float)
+        if lengths.shape != (self._m,) or tensions.shape != (self._m,):
+            self._acc[_HAVE_L1] = self._acc[_HAVE_L2] = self._acc[_HAVE_SENT] = 0.0
+            return  # not this robot's cables: no rates, no error against it
+        rows = self._rows
+        rows[0] = lengths
+        rows[3] = tensions
+        _watch_setpoint(self._acc, rows, 1.0 / self.period)
 
     def plant(self, tensions: ArrayLike) -> None:
         """The plant's tensions (N) after the last setpoint."""
-        t = [float(x) for x in np.asarray(tensions, dtype=float)]
-        if not t:
+        t = np.asarray(tensions, dtype=float)
+        if t.shape != (self._m,) or self._m == 0:
             return
-        self.count += 1
-        self.low, self.high = min(self.low, min(t)), max(self.high, max(t))
-        if min(t) <= SLACK_THRESHOLD_N:
-            self.slack_ticks += 1
-        if any(x < lo - 1e-9 for x, lo in zip(t, self._lo, strict=False)):
-            self.below_min_ticks += 1
-        if any(x > hi + 1e-9 for x, hi in zip(t, self._hi, strict=False)):
-            self.above_max_ticks += 1
-        sent = self._sent
-        if sent is None or len(sent) != len(t):
-            return
-        hist, last = self._hist, ERROR_BINS - 1
-        for x, s in zip(t, sent, strict=True):
-            e = x - s
-            if not math.isfinite(e):
-                continue
-            a = -e if e < 0.0 else e
-            self._sq += e * e
-            self._n += 1
-            if a > self._max_err:
-                self._max_err = a
-            k = int(a / ERROR_BIN_N)
-            hist[k if k < last else last] += 1
+        self._t[:] = t
+        _watch_plant(self._acc, self._hist, self._t, self._lo, self._hi, self._rows[4],
+                     SLACK_THRESHOLD_N, ERROR_BIN_N)
+
+    @property
+    def count(self) -> int:
+        """Plant states seen."""
+        return int(self._acc[_COUNT])
+
+    @property
+    def low(self) -> float:
+        return float(self._acc[_LOW])
+
+    @property
+    def high(self) -> float:
+        return float(self._acc[_HIGH])
+
+    @property
+    def slack_ticks(self) -> int:
+        return int(self._acc[_SLACK])
+
+    @property
+    def below_min_ticks(self) -> int:
+        return int(self._acc[_BELOW])
+
+    @property
+    def above_max_ticks(self) -> int:
+        return int(self._acc[_ABOVE])
+
+    @property
+    def speed_max(self) -> float:
+        return float(self._acc[_SPEED])
+
+    @property
+    def accel_max(self) -> float:
+        return float(self._acc[_ACCEL])
 
     def error(self) -> dict[str, float | None]:
         """``plant_tension_error_n``: rms, p99 (upper edge of its bin, capped at the max)
         and max of the tension error, N."""
-        if self._n == 0:
+        n = int(self._acc[_N])
+        if n == 0:
             return tension_error_summary(None, None, None)
+        top = float(self._acc[_MAX_ERR])
         cum = np.cumsum(self._hist)
-        k = int(np.searchsorted(cum, math.ceil(0.99 * self._n)))
-        p99 = min((k + 1) * ERROR_BIN_N, self._max_err)
-        return tension_error_summary(math.sqrt(self._sq / self._n), p99, self._max_err)
+        k = int(np.searchsorted(cum, math.ceil(0.99 * n)))
+        p99 = min((k + 1) * ERROR_BIN_N, top)
+        return tension_error_summary(math.sqrt(float(self._acc[_SQ]) / n), p99, top)
 
     def summary(self) -> dict[str, Any]:
         """The replay summary's keys (SI units; None where nothing was seen)."""

@@ -150,7 +150,7 @@ class ReplaySource:
 
     def __init__(self, packets: Sequence[ReplayPacket]) -> None:
         self.packets = sorted(packets, key=lambda p: p.t_recv)  # stable: file order on ties
-        self._times = np.array([p.t_recv for p in self.packets], dtype=float)
+        self._times = [float(p.t_recv) for p in self.packets]
         self._next = 0
         self._now = -math.inf
         self.released = 0
@@ -160,8 +160,12 @@ class ReplaySource:
         self._now = t
 
     def poll(self) -> list[ReplayPacket]:
-        """Packets with ``t_recv <= now`` not returned yet."""
-        end = int(np.searchsorted(self._times, self._now, side="right"))
+        """Packets with ``t_recv <= now`` not returned yet (a scan from the last one
+        returned: the clock only advances, ~0.1 us a tick against ~1 us for a search)."""
+        times, now, end = self._times, self._now, self._next
+        n = len(times)
+        while end < n and times[end] <= now:
+            end += 1
         if end <= self._next:
             return []
         out = self.packets[self._next:end]
