@@ -144,12 +144,14 @@ def _shipped_robots() -> list[str]:
 
 def build_cache(robots: list[str] | None = None) -> CompileLog:
     """Build and warm, as ``live`` does, the loop of every shipped robot (or ``robots``)
-    with each cueing algorithm, each tension method and each plant drive, and a recorder:
-    every kernel they reach lands in the cache (``cdpr/jit.py``). Returns what compiled."""
+    with each cueing algorithm, each tension method and each plant drive, and a recorder
+    (and a replay's :class:`replays.plant_stats.StreamWatch`): every kernel they reach
+    lands in the cache (``cdpr/jit.py``). Returns what compiled."""
     from bridge.live import build_loop
     from cdpr.robot import load
     from cdpr.setpoint import SetpointGenerator
     from cdpr.tension import METHODS
+    from replays.plant_stats import StreamWatch
     from replays.recorder import McapRecorder
     from replays.winch import DRIVES
     from washout.cueing import ALGORITHMS
@@ -176,4 +178,5 @@ def build_cache(robots: list[str] | None = None) -> CompileLog:
                         loop.rig.close()
             for method in METHODS:
                 SetpointGenerator(robot, method)
+            StreamWatch(robot.tension_min, robot.tension_max, 1e-3)  # a replay's watch
     return log

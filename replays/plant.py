@@ -32,11 +32,11 @@ Drives (``drive=``, :mod:`replays.winch` for the first two):
 
 * ``"servo"`` (default): the rest length follows the command through the normalised
   speed-loop channel of seed 000 Eq. (36) with a velocity lead. Synthetic demo drive
-  (20 s, vrms8): tracking RMS 0.48 mm / 0.008 deg; ~35 us a step.
+  (20 s, vrms8): tracking RMS 0.48 mm / 0.008 deg.
 * ``"double-loop"``: DC motor + ball screw of seed 000 Sect. 5 (Table 2) under the speed
   and position loops, Eqs. (37)-(39), loaded by the cable tension (Eq. (30)). Demo drive:
-  0.78 mm / 0.013 deg (its speed loop lags ~8 ms, the paper's "phase lag time"); ~46 us
-  a step. Not the default because it tracks worse and costs more.
+  0.78 mm / 0.013 deg (its speed loop lags ~8 ms, the paper's "phase lag time"). Not
+  the default because it tracks worse.
 * ``"robust-pid"``: the cables are tension-controlled by the task-space robust PID with
   internal forces of seed 002 Eqs. (26)-(31) (:mod:`cdpr.control`), each winch an ideal
   tension source (the inner tension loop of seed 002 Fig. 7 taken as perfect): T_i is the
@@ -49,7 +49,7 @@ Drives (``drive=``, :mod:`replays.winch` for the first two):
   compensation exactly), and the twist by least squares from the cable velocities
   (~0.55 ms a step: pass the target). Feed-forward: the setpoint's tensions, through the
   structure matrix at the measured pose; the internal forces aim at them as well. Demo
-  drive (with the target): 0.32 mm / 0.004 deg, ~0.27 ms a step.
+  drive (with the target): 0.32 mm / 0.004 deg.
 
 Sensors (:meth:`CablePlant.state`): encoder lengths = the rest lengths L0 paid out;
 tensions = the simulated cable tensions (load cells); ``true_position``/``true_rpy`` from
@@ -57,14 +57,17 @@ pybullet; ``position``/``rpy`` = the pose a real rig's estimator gives: forward 
 (:func:`cdpr.forward.forward_kinematics`) of the stretch-corrected lengths L0 (1 + T / EA),
 warm-started, every ``estimate_every`` control steps (default 10 -> 100 Hz at 1 kHz;
 0 = never, then position/rpy are the true pose). Between estimates the latest estimate is
-reported. An estimate is a few Gauss-Newton steps from the previous one (~30 us), with
+reported. An estimate is a few compiled Gauss-Newton steps from the previous one, with
 :func:`cdpr.forward.forward_kinematics` (~0.3 ms) as the fallback.
 
-Cost: one control step with one substep is a few pybullet calls (stepSimulation 2.7 us,
-the two state reads 4.5 us, two force calls 3 us) plus the cable loop in plain Python
-floats (numpy's per-call cost, 1-3 us, exceeds the arithmetic on 8 cables): ~35 us with
-the servo drive, against 226 us for the numpy version with one force call per cable
-(same trajectory to 1e-15 m; measured in one run on the idle dev box).
+Cost: the plant's state lives in a few float64 arrays (:mod:`replays.plant_kernel`); a
+control step with one substep is one compiled call (the drive's update and the cables' net
+wrench, summed in cable order) and five pybullet calls (the wrench as one force at the com
+and one torque, stepSimulation, and the state read that the next step, the robust PID and
+:meth:`state` share), plus one compiled call per state read and, for robust-pid, one for
+the control law (the box QP only when the internal-force solution leaves the box).
+Trajectories equal the interpreted plant's (main 460d222) to round-off: bit-identical for
+servo and double-loop, 2e-13 N for robust-pid (``tests/test_plant_reference.py``).
 """
 
 from __future__ import annotations
