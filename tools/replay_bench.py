@@ -14,11 +14,14 @@ each drive replays it as ``cablesim replay SESSION --speed max --out X.mcap`` do
 setpoint tick, the plant, the recording): servo and robust-pid on vrms8, double-loop on
 hir8 (refused on vrms8, whose cables may be commanded faster than its motor runs).
 
-A row per drive: simulated s, wall s, x real time (sim / wall), CPU x real time (sim /
-process CPU s) and the loop's per-stage main-thread CPU us per tick (decode, washout,
-setpoint, rig = the plant's send + feedback, record). The box is shared: compare the rows
-of one run, not runs of different times. ``--profile`` prints cProfile's top functions
-of the first drive's replay.
+A row per drive: simulated s, wall s of the whole ``replay_session`` call (session load
+included), x real time (sim / wall), process CPU s and its x real time (sim / CPU: the
+speed on an otherwise idle core), the schedule's own x real time (the summary's
+``speed_up``: the ticks only), main-thread and writer-thread (the recorder's
+serialisation) CPU us per tick, and the loop's per-stage main-thread CPU us per tick
+(decode, washout, setpoint, rig = the plant's send + feedback, record). The box is
+shared: compare the rows of one run, not runs of different times. ``--profile`` prints
+cProfile's top functions of the first drive's replay.
 """
 
 from __future__ import annotations
@@ -62,13 +65,18 @@ def bench_drive(session: Path, drive: str, out: Path) -> dict[str, Any]:
     speed keys."""
     from replays.replay import replay_session
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     s = replay_session(session, out=out, drive=drive, robot=ROBOT_OF[drive])
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    ticks = max(s["ticks"], 1)
     return {"drive": drive, "robot": ROBOT_OF[drive], "sim_s": s["sim_s"],
-            "wall_s": wall, "x_real_time": s["sim_s"] / wall,
-            "loop_x_real_time": s["speed_up"], "cpu_x_real_time": s["cpu_speed_up"],
-            "stage_us": s["stage_us"], "us_per_tick": 1e6 * wall / max(s["ticks"], 1),
+            "wall_s": wall, "x_real_time": s["sim_s"] / wall, "cpu_s": cpu,
+            "cpu_x_real_time": s["sim_s"] / cpu,
+            "loop_x_real_time": s["speed_up"], "loop_cpu_x_real_time": s["cpu_speed_up"],
+            "main_cpu_us": 1e6 * s["cpu_s"]["main"] / ticks,
+            "writer_cpu_us": 1e6 * s["cpu_s"]["other_threads"] / ticks,
+            "recorder_wait_s": s["recorder_wait_s"],
+            "stage_us": s["stage_us"], "us_per_tick": 1e6 * wall / ticks,
             "plant_tension_min_n": s["plant_tension_min_n"],
             "plant_tension_max_n": s["plant_tension_max_n"],
             "slack_ticks": s["plant_slack_ticks"]}
@@ -77,8 +85,10 @@ def bench_drive(session: Path, drive: str, out: Path) -> dict[str, Any]:
 def format_row(r: dict[str, Any]) -> str:
     stages = "  ".join(f"{k} {v:5.1f}" for k, v in r["stage_us"].items())
     return (f"{r['drive']:<11} {r['robot']:<6} {r['sim_s']:6.1f} s in {r['wall_s']:6.2f} s "
-            f"= x{r['x_real_time']:5.1f} real time ({r['us_per_tick']:5.1f} us/tick; CPU "
-            f"x{r['cpu_x_real_time']:5.1f})  per tick us: {stages}  plant "
+            f"= x{r['x_real_time']:5.1f} real time ({r['us_per_tick']:5.1f} us/tick; process "
+            f"CPU {r['cpu_s']:.1f} s = x{r['cpu_x_real_time']:5.1f}; loop x"
+            f"{r['loop_x_real_time']:.1f}; CPU us/tick main {r['main_cpu_us']:.0f} writer "
+            f"{r['writer_cpu_us']:.0f})  per tick us: {stages}  plant "
             f"{r['plant_tension_min_n']:.0f}..{r['plant_tension_max_n']:.0f} N, "
             f"{r['slack_ticks']} slack")
 
