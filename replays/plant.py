@@ -473,7 +473,8 @@ class CablePlant:
             sol = distribute(A, wrench, ctl.tension_min, ctl.tension_max, "qp",
                              previous=self._ff_tensions)
             ctl.feasible = bool(sol.feasible)
-            self._ws[:, pk.TCMD] = np.maximum(np.asarray(sol.tensions, dtype=float), 0.0)
+            tau = np.asarray(sol.tensions, dtype=float)
+            self._ws[:, pk.TCMD] = np.where(tau > 0.0, tau, 0.0)  # never negative (nor NaN)
 
     # ------------------------------------------------------------------ outputs
 
