@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python tools/bench_cdpr.py
 	$(BIN)/python -m tools.latency_bench
 	$(BIN)/python -m tools.tension_bench --start 0 --seconds 210
+	$(BIN)/python -m tools.payload_bench --start 0 --seconds 210
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .hypothesis

@@ -70,12 +70,17 @@ def capture_packets(name: str, start: float, seconds: float
     return packets, decoder, packets[0].t_recv, hi
 
 
-def run_one(robot: Robot, capture: str, drive: str, start: float, seconds: float
-            ) -> dict[str, Any]:
-    """One capture segment through one drive: the replay summary's plant keys."""
+def run_one(robot: Robot, capture: str, drive: str, start: float, seconds: float, *,
+            plant: Robot | None = None, out: str | Path | None = None,
+            record_topics: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """One capture segment through one drive: the replay summary's plant keys.
+
+    ``plant``: the plant's true platform (``replay --plant-mass/--plant-com``; the bridge
+    estimates it in the soft start); ``out``/``record_topics``: record those topics there
+    (MCAP)."""
     packets, decoder, t0, t_end = capture_packets(capture, start, seconds)
     s = run_packets(packets, robot, decoder=decoder, t0=t0, t_end=t_end, drive=drive,
-                    record_raw=False)
+                    record_raw=False, plant=plant, out=out, record_topics=record_topics)
     err = s["plant_tension_error_n"]
     return {"capture": capture, "drive": drive, "start_s": start, "seconds": s["sim_s"],
             "plant_tension_min_n": s["plant_tension_min_n"],
@@ -86,7 +91,9 @@ def run_one(robot: Robot, capture: str, drive: str, start: float, seconds: float
             "above_max_ticks": s["plant_above_max_ticks"], "error_rms_n": err["rms"],
             "error_p99_n": err["p99"], "error_max_n": err["max"],
             "cable_speed_max": s["cable_speed_max"], "cable_accel_max": s["cable_accel_max"],
-            "speed_up": s["speed_up"], "limits": s.get("limits", {})}
+            "speed_up": s["speed_up"], "limits": s.get("limits", {}),
+            "shaper_actions": s["shaper_actions"], "payload_kg": s.get("payload_kg"),
+            "payload_com_m": s.get("payload_com_m")}
 
 
 def format_row(r: dict[str, Any]) -> str:
