@@ -58,7 +58,7 @@ from cdpr.robot import Robot
 from cdpr.tension import TensionDistributor, TensionSolution
 from cdpr.tension.polygon import project_tensions
 from cdpr.tension.qp import DEFAULT_CONTINUITY
-from cdpr.tension.solution import FEASIBLE, finish, make_box
+from cdpr.tension.solution import FEASIBLE, Box, finish, make_box
 
 FloatArray = NDArray[np.float64]
 
@@ -96,6 +96,48 @@ def interference_offsets(m: int) -> tuple[int, int, int]:
     (9 (m + 1))); the total length is the scratch's end."""
     total = work_layout(m)[5]
     return total, total + 2, total + 3
+
+
+def rate_offsets(m: int) -> tuple[int, int, int]:
+    """Offsets in W after the interference scratch for m cables: the tick's bounds
+    (:func:`open_tick`): lower (m), upper (m), then the end of W."""
+    lo = interference_offsets(m)[2] + 9 * (m + 1)
+    return lo, lo + m, lo + 2 * m
+
+
+@kernel
+def open_tick(G: FloatArray, W: FloatArray, dt: float, band: float) -> None:
+    """The tension bounds of the checks of one limiter tick of ``dt`` s into W
+    (:func:`rate_offsets`): the gate's box ``[lo + band, hi - band]`` (N) intersected
+    with ``tau_prev +- rho dt``, ``tau_prev`` the last feasible tensions (the previous
+    tick's) and ``rho`` the tension rate bound (N/s, G's last entry; inf: the box alone,
+    and so with no previous tensions). The limiter checks its candidate with the brake
+    band of the robot file (:attr:`Gate.brake_band`) and brakes inside the band, so that
+    it slows down while the feasible tension polygon is still thick: where it is thin
+    the distribution's minimiser jumps across it (a 264 N step in 1 ms on vrms8 at
+    150 kg). A cable whose interval is empty (its previous tension more than ``rho dt``
+    outside) is pinned to the nearer bound."""
+    m = int(G[_G_M])
+    lo = G[_G_POINTS + 6 * m:_G_POINTS + 7 * m]
+    hi = G[_G_POINTS + 7 * m:_G_POINTS + 8 * m]
+    lo_o = LENGTHS + 13 * m + 2 + 3 + 9 * (m + 1)  # rate_offsets(m)[0]
+    prev_o = LENGTHS + 11 * m + 1
+    step = G[G.shape[0] - 1] * dt
+    bounded = W[prev_o + m] > 0.0 and step < math.inf
+    for i in range(m):
+        a, b = lo[i] + band, hi[i] - band
+        if a > b:
+            a = b = 0.5 * (lo[i] + hi[i])
+        if bounded:
+            p = W[prev_o + i]
+            if p - step > a:
+                a = p - step
+            if p + step < b:
+                b = p + step
+            if a > b:
+                a = b = lo[i] + band if p < lo[i] + band else hi[i] - band
+        W[lo_o + i] = a
+        W[lo_o + m + i] = b
 
 
 @kernel
@@ -184,8 +226,9 @@ def gate(G: FloatArray, X: FloatArray, W: FloatArray) -> int:
     prev_o = res_o + 1
     flag_o = prev_o + m
     target_o = flag_o + 1
-    lo = G[_G_POINTS + 6 * m:_G_POINTS + 7 * m]
-    hi = G[_G_POINTS + 7 * m:_G_POINTS + 8 * m]
+    lo_o = LENGTHS + 13 * m + 2 + 3 + 9 * (m + 1)  # rate_offsets(m)[0]: this tick's bounds
+    lo = W[lo_o:lo_o + m]
+    hi = W[lo_o + m:lo_o + 2 * m]
     mid = G[_G_POINTS + 8 * m:_G_POINTS + 9 * m]
     c = G[_G_C]
     target = W[target_o:target_o + m]
@@ -226,6 +269,12 @@ class Gate:
         Tension method (``cdpr.tension.METHODS``); the compiled path is for ``"qp"``.
     continuity : float
         Weight c of the continuity term towards the previous feasible tensions.
+    tension_rate : float
+        Bound of the tension rate, N/s (inf: none): the checks of one limiter tick
+        (:func:`open_tick`) keep every cable within ``rate dt`` of the previous feasible
+        tensions (compiled path only).
+    brake_band : float
+        Width of the brake band inside the bounds, N (:func:`open_tick`).
 
     Attributes
     ----------
@@ -247,8 +296,15 @@ class Gate:
     """
 
     def __init__(self, robot: Robot, tau_min: ArrayLike, tau_max: ArrayLike, *,
-                 method: str = "qp", continuity: float = DEFAULT_CONTINUITY) -> None:
+                 method: str = "qp", continuity: float = DEFAULT_CONTINUITY,
+                 tension_rate: float = math.inf, brake_band: float = 0.0) -> None:
+        if not tension_rate > 0.0:  # NaN too
+            raise ValueError(f"tension_rate must be > 0 N/s (or inf), got {tension_rate}")
+        if not brake_band >= 0.0:
+            raise ValueError(f"brake_band must be >= 0 N, got {brake_band}")
         self.robot = robot
+        self.tension_rate = float(tension_rate)
+        self.brake_band = float(brake_band)
         m = robot.n_cables
         self._ik = PoseKinematics(robot)
         self._wm = WrenchModel(robot)
@@ -259,7 +315,7 @@ class Gate:
         self._exits = robot.anchors
         self._wrap = self._ik._wrap
         C = interference_constants(robot)
-        G = np.empty(_G_POINTS + 9 * m + C.size)
+        G = np.empty(_G_POINTS + 9 * m + C.size + 2)
         G[:WRENCH_CONSTANTS] = self._wm.constants
         G[_G_C] = continuity
         G[_G_M] = m
@@ -267,12 +323,16 @@ class Gate:
         G[_G_POINTS + 6 * m:_G_POINTS + 7 * m] = self._box.lo
         G[_G_POINTS + 7 * m:_G_POINTS + 8 * m] = self._box.hi
         G[_G_POINTS + 8 * m:_G_POINTS + 9 * m] = self._box.mid
-        G[_G_POINTS + 9 * m:] = C
+        G[_G_POINTS + 9 * m:-2] = C
+        G[-2], G[-1] = self.brake_band, self.tension_rate
         self.G = G
         self._C = C
         self._tau_o, self._res_o, self._prev_o, self._flag_o, _, _ = work_layout(m)
         clear_o, interf_o, seg_o = interference_offsets(m)
-        self.W = np.zeros(seg_o + 9 * (m + 1))
+        lo_o, hi_o, end = rate_offsets(m)
+        self.W = np.zeros(end)
+        self._tick_lo, self._tick_hi = self.W[lo_o:hi_o], self.W[hi_o:end]
+        self._tick_lo[:], self._tick_hi[:] = self._box.lo, self._box.hi
         self._clearances = self.W[clear_o:clear_o + 2]
         self._interf = self.W[interf_o:interf_o + 1]
         self._seg = self.W[seg_o:seg_o + 9 * (m + 1)].reshape(m + 1, 9)
@@ -300,6 +360,7 @@ class Gate:
                                 robot.attachments_t)
         if self.fast:
             gate(G, home, self.W)
+            open_tick(G, self.W.copy(), 1e-3, self.brake_band)  # relax()'s call, warm
             self.kinematics_share = _share(G, home, self.W)
         self.reset()
 
@@ -319,10 +380,28 @@ class Gate:
         """Forget the previous tensions (the continuity term)."""
         self._dist.reset()
         self.W[self._flag_o] = 0.0
+        self._tick_lo[:], self._tick_hi[:] = self._box.lo, self._box.hi
         self.checked = False
         self.interfering = False
         self._result = None
         self._solved: tuple[FloatArray, float, float] | None = None
+
+    def relax(self, dt: float) -> bool:
+        """This tick's checks from now on without the brake band (the rate bound kept,
+        :func:`open_tick` of a tick of ``dt`` s); False when nothing changed."""
+        if self.brake_band <= 0.0:
+            return False
+        open_tick(self.G, self.W, dt, 0.0)
+        return True
+
+    def widen(self) -> bool:
+        """This tick's checks from now on with the tension box alone, neither band nor
+        rate bound (:func:`open_tick`); False when they already were (nothing changed)."""
+        box = self._box
+        if np.array_equal(self._tick_lo, box.lo) and np.array_equal(self._tick_hi, box.hi):
+            return False
+        self._tick_lo[:], self._tick_hi[:] = box.lo, box.hi
+        return True
 
     @property
     def rows(self) -> FloatArray:
@@ -376,8 +455,12 @@ class Gate:
         if status == -2 or interfering:
             return False
         t0 = perf_counter()
+        box = self._box
+        if self.tension_rate < math.inf or self.brake_band > 0.0:  # the tick's (open_tick)
+            lo, hi = self._tick_lo.copy(), self._tick_hi.copy()
+            box = Box(lo, hi, 0.5 * (lo + hi), box.btol)
         try:
-            sol = finish(self._A.copy(), self._wrench.copy(), self._box, None, "qp", t0)
+            sol = finish(self._A.copy(), self._wrench.copy(), box, None, "qp", t0)
         except ValueError:
             return False
         finally:

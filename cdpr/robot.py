@@ -48,7 +48,7 @@ _TOP_KEYS = {"name", "dof", "gravity", "platform", "tension", "cable_defaults", 
              "workspace", "home", "notes", "interference"}
 _INTERFERENCE_KEYS = {"envelope", "box_min", "box_max", "attachment_neighbourhood",
                       "clearance_cable_cabin", "clearance_cable_cable"}
-_TENSION_KEYS = {"min", "max", "margin"}
+_TENSION_KEYS = {"min", "max", "margin", "max_rate", "brake_band"}
 _PLATFORM_KEYS = {"mass", "com", "inertia", "mass_range", "size", "com_range"}
 _WORKSPACE_KEYS_6 = {"x", "y", "z", "roll_deg", "pitch_deg", "yaw_deg", "max_velocity",
                      "max_acceleration", "max_jerk", "max_angular_acceleration"}
@@ -107,6 +107,16 @@ class Robot:
         although its drives track the setpoints' tensions only to within their tension
         error. Sized from the drive's measured error (``python -m tools.tension_bench``:
         the margin must exceed the largest plant-minus-setpoint error on real sessions).
+    tension_max_rate : float
+        ``[tension] max_rate``, N/s (default inf: none): the feasibility gate admits a
+        state only with tensions within ``max_rate`` x the tick of the previous tick's
+        (:func:`cdpr.gate.open_tick`), so that the setpoints' tensions never jump at the
+        feasibility edge and the limiter brakes before it instead.
+    tension_brake_band : float
+        ``[tension] brake_band``, N (default 0): the limiter brakes when its candidate has
+        no tensions ``brake_band`` inside the planning bounds (the braking states may use
+        the whole planning range): it slows down before the feasible tension set gets
+        thin, where the distribution's tensions jump.
     """
 
     name: str
@@ -140,6 +150,8 @@ class Robot:
     cable_max_speed: FloatArray = field(default_factory=lambda: np.zeros(0))
     cable_max_acceleration: FloatArray = field(default_factory=lambda: np.zeros(0))
     tension_margin: float = 0.0  # N, [tension] margin (see the class docstring)
+    tension_max_rate: float = math.inf  # N/s, [tension] max_rate (see the class docstring)
+    tension_brake_band: float = 0.0  # N, [tension] brake_band (see the class docstring)
     # how far (m, per axis) a payload's com may lie from ``com`` (platform.com_range;
     # inf = not declared): a payload estimate beyond it keeps the cabin parked
     com_range: float = math.inf
@@ -314,6 +326,12 @@ def parse(data: dict[str, Any], source: str = "<robot>") -> Robot:
     margin = v.number(tension, "margin", "tension.margin", default=0.0)
     if margin < 0.0:
         v.fail("tension.margin", f"must be >= 0 N, got {margin}")
+    max_rate = v.number(tension, "max_rate", "tension.max_rate", default=math.inf)
+    if not max_rate > 0.0:
+        v.fail("tension.max_rate", f"must be > 0 N/s, got {max_rate}")
+    brake_band = v.number(tension, "brake_band", "tension.brake_band", default=0.0)
+    if brake_band < 0.0:
+        v.fail("tension.brake_band", f"must be >= 0 N, got {brake_band}")
 
     defaults = data.get("cable_defaults", {})
     if not isinstance(defaults, dict):
@@ -454,6 +472,8 @@ def parse(data: dict[str, Any], source: str = "<robot>") -> Robot:
         tension_min=np.array(cols["tension_min"]),
         tension_max=np.array(cols["tension_max"]),
         tension_margin=margin,
+        tension_max_rate=max_rate,
+        tension_brake_band=brake_band,
         stiffness=np.array(cols["stiffness"]),
         linear_density=np.array(cols["linear_density"]),
         pulley_radius=np.array(cols["pulley_radius"]),

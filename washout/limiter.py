@@ -69,7 +69,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cdpr.gate import Gate, gate, motion
+from cdpr.gate import Gate, gate, motion, open_tick
 from cdpr.jit import kernel
 from cdpr.kinematics import CableGeometry
 from cdpr.robot import Robot
@@ -578,6 +578,7 @@ def _tick(P: FloatArray, S: FloatArray, G: FloatArray, W: FloatArray, out: Float
     """The common tick in one call: :func:`_advance`, :func:`cdpr.gate.gate` of the
     candidate and, when it is feasible, :func:`_commit` of it. Returns the flags in the
     low 16 bits and ``status + 2`` of the gate above them."""
+    open_tick(G, W, n_sub * h, G[G.shape[0] - 2])
     flags = _advance(P, S, position, rpy, velocity, angular_velocity, acceleration,
                      angular_acceleration, n_sub, h)
     status = gate(G, S[_CAND:_CAND + 18], W)
@@ -698,7 +699,8 @@ class SafetyLimiter:
                  bisection_steps: int = 8, soft_margin: float = 0.1,
                  angular_jerk: float | None = None, bandwidth: float = 30.0,
                  brake_fraction: float = 0.5, tension_margin: float = 1.0,
-                 cable_limits: bool = True) -> None:
+                 cable_limits: bool = True, tension_rate: float | None = None,
+                 brake_band: float | None = None) -> None:
         if not 0.0 < soft_margin <= 0.5:
             raise ValueError(f"soft_margin must be in (0, 0.5], got {soft_margin}")
         if bisection_steps < 0:
@@ -737,7 +739,10 @@ class SafetyLimiter:
         self._views = {o: self._S[o:o + 18] for o in (_CAND, _HCAND, _ALONG, _FALL)}
         lo_t = np.asarray(robot.planning_tension_min, dtype=float) + tension_margin
         hi_t = np.asarray(robot.planning_tension_max, dtype=float) - tension_margin
-        self._gate = Gate(robot, lo_t, hi_t, method=feasibility_method)
+        rate = robot.tension_max_rate if tension_rate is None else tension_rate
+        band = robot.tension_brake_band if brake_band is None else brake_band
+        self._gate = Gate(robot, lo_t, hi_t, method=feasibility_method, tension_rate=rate,
+                          brake_band=band)
         self._last_gate: tuple[CableGeometry, TensionSolution] | None = None
         self.last_rows: FloatArray | None = None
         self._solved: tuple[FloatArray, float, float] = (np.zeros((11, 0)), 0.0, 0.0)
@@ -959,34 +964,48 @@ class SafetyLimiter:
 
     def _rare(self, admissible: bool, n_sub: int, h: float) -> int:
         """After the gate of the candidate (not committed): brake, back off, fall back;
-        commits the chosen state and returns its flags."""
+        commits the chosen state and returns its flags.
+
+        Order: the brake; with a tension rate bound (:func:`cdpr.gate.open_tick`) that
+        the brake cannot keep, the candidate and then the brake again with the tension
+        box alone (:meth:`cdpr.gate.Gate.widen`: the bound smooths the tensions while the
+        brake acts, it never makes the limiter back off in time, whose pose steps the
+        cables cannot follow); then the back-off along the path and the fallbacks."""
         P, S = self._P, self._S
         src = _CAND
         flags = 0
         if not admissible:
             flags = _INTERF if self._gate.interfering else _FEAS
-            # 1. brake: track the current pose at rest (jerk-limited, consistent).
-            S[_HREFS:_HREFS + 6] = S[_X0:_X0 + 6]
-            S[_HREFS + 6:_HREFS + 18] = 0.0
-            _run(P, S, _HREFS, _HPATH, _HCAND, n_sub, h)
-            # else 2. back off along the nominal path, 3. the fallbacks
-            src = _HCAND if self._admissible(self._views[_HCAND]) else self._back_off(n_sub, h)
+            gate_ = self._gate
+            relaxed = gate_.relax(n_sub * h)  # inside the brake band: brake
+            found = self._brake(n_sub, h)
+            if found < 0 and relaxed and self._admissible(self._views[_CAND]):
+                found = _CAND
+            if found < 0 and gate_.widen():
+                found = _CAND if self._admissible(self._views[_CAND]) \
+                    else self._brake(n_sub, h)
+            if found < 0:
+                found = self._back_off(n_sub, h)
+            src = found if found >= 0 else self._fall_back()
         return flags | _commit(P, S, src, self._gate.W, self._out)
+
+    def _brake(self, n_sub: int, h: float) -> int:
+        """The brake: track the current pose at rest (jerk-limited, consistent); its
+        offset in S when admissible, else -1."""
+        S = self._S
+        S[_HREFS:_HREFS + 6] = S[_X0:_X0 + 6]
+        S[_HREFS + 6:_HREFS + 18] = 0.0
+        _run(self._P, S, _HREFS, _HPATH, _HCAND, n_sub, h)
+        return _HCAND if self._admissible(self._views[_HCAND]) else -1
 
     def _back_off(self, n_sub: int, h: float) -> int:
         """Bisection along the tracker's path: advance only ``s dt`` of the tick; returns
-        the offset in S of the state to emit.
+        the offset in S of the state to emit, -1 when none is admissible.
 
         ``s = 0`` is the last emitted (admissible) state; the largest admissible ``s`` found
         in ``bisection_steps`` halvings is taken (an exact state of the same jerk-limited
         trajectory, so velocity, acceleration and jerk stay consistent and within the
-        limits). When none is found (the last state sits on the boundary of the
-        wrench-feasible set and the trajectory leaves it): the last pose and velocity with
-        zero acceleration, if admissible and within the box invariant; else the last pose
-        at rest, if statically admissible; else the last emitted state itself (admissible by
-        construction). These fallbacks trade the acceleration/jerk limits for
-        admissibility: an acceleration step in that tick.
-        """
+        limits)."""
         P, S = self._P, self._S
         lo_s, hi_s = 0.0, 1.0
         found = False
@@ -1000,8 +1019,16 @@ class SafetyLimiter:
                 found = True
             else:
                 hi_s = mid
-        if found:
-            return _BEST
+        return _BEST if found else -1
+
+    def _fall_back(self) -> int:
+        """When no state of the tick's path is admissible (the last state sits on the
+        boundary of the wrench-feasible set and the trajectory leaves it): the last pose
+        and velocity with zero acceleration, if admissible and within the box invariant;
+        else the last pose at rest, if statically admissible; else the last emitted state
+        itself (admissible by construction). These fallbacks trade the acceleration/jerk
+        limits for admissibility: an acceleration step in that tick."""
+        P, S = self._P, self._S
         fall = self._views[_FALL]
         fall[:12] = S[_X0:_X0 + 12]
         fall[12:] = 0.0
