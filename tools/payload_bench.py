@@ -12,7 +12,8 @@ pipeline into the pybullet plant (:func:`tools.tension_bench.run_one`,
 :func:`replays.replay.run_packets`). The bridge is not told the payload: it estimates it
 in the soft start (:mod:`bridge.payload`) and uses the estimate from then on. A row per
 run: the estimate, the plant's tension range, slack ticks and ticks outside the robot's
-limits, the plant-minus-setpoint error (rms, p99, max), the limiter's back-off
+limits, the plant-minus-setpoint error (rms, p99, max; and ``in use``: from the tick
+the estimate is in use on, the aim's error), the limiter's back-off
 (``feasibility``) and the final shaper's (``cable-rate``) action counts, and the cueing
 correlations of fx, fy, roll and pitch (:func:`washout.evaluate.evaluate` of the targets
 recorded to a temporary MCAP file and read back).
@@ -32,6 +33,8 @@ import sys
 import tempfile
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from cdpr.payload import plant_robot
 from cdpr.robot import DEFAULT_ROBOT, Robot, load
@@ -57,8 +60,17 @@ def parse_payload(spec: str, robot: Robot) -> tuple[float, str | None]:
     return mass, f"{c[0] + off},{c[1] + off},{c[2]}"
 
 
-def cueing(path: Path, robot: Robot) -> dict[str, float]:
-    """Correlations per axis of the recorded targets against the recorded vehicle states."""
+TOPICS = ("/vehicle/state", "/washout/target", "/cdpr/setpoint", "/rig/state", "/events")
+
+
+def recorded(path: Path, robot: Robot) -> dict[str, Any]:
+    """From the run's recording: the cueing correlations per axis of the targets against
+    the vehicle states, and the plant-minus-setpoint tension error from the tick the
+    payload estimate is in use (the ``/events`` line ending "in use"; before it the
+    plant carries a payload the setpoints do not know: the soft start's weighing)."""
+    from mcap.reader import make_reader
+
+    from replays.plant_stats import tension_error
     from replays.replay import target_from_json, vehicle_state_from_json
     from replays.report import read_for_report
     from washout.evaluate import evaluate
@@ -70,7 +82,20 @@ def cueing(path: Path, robot: Robot) -> dict[str, float]:
     metrics = evaluate(states, targets, head_offset=load_profile("default").head.offset,
                        robot=robot)
     corr = dict(zip(metrics.axes, metrics.correlation, strict=True))
-    return {axis: corr[axis] for axis in CUE_AXES}
+    rig, setp = s["/rig/state"], s["/cdpr/setpoint"]
+    t_use = None
+    with open(path, "rb") as f:
+        for _, _, message in make_reader(f).iter_messages(topics=["/events"]):
+            if str(json.loads(message.data).get("reason", "")).endswith("in use"):
+                t_use = message.log_time
+                break
+    n = robot.n_cables
+    plant_t, sp_t = rig.array("tensions", n), setp.array("tensions", n)
+    k = min(len(plant_t), len(sp_t))
+    start = 0 if t_use is None else int(np.searchsorted(np.array(setp.ns[:k]), t_use))
+    return {"cueing_correlation": {axis: corr[axis] for axis in CUE_AXES},
+            "estimate_in_use_s": None if t_use is None else (t_use - setp.ns[0]) * 1e-9,
+            "error_in_use_n": tension_error(plant_t[start:k], sp_t[start:k])}
 
 
 def run_payload(robot: Robot, spec: str, drive: str, start: float, seconds: float,
@@ -81,8 +106,9 @@ def run_payload(robot: Robot, spec: str, drive: str, start: float, seconds: floa
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run.mcap" if with_cueing else None
         row = run_one(robot, "dirt", drive, start, seconds, plant=plant, out=out,
-                      record_topics=("/vehicle/state", "/washout/target") if out else None)
-        row["cueing_correlation"] = cueing(out, robot) if out is not None else None
+                      record_topics=TOPICS if out else None)
+        row.update(recorded(out, robot) if out is not None else
+                   {"cueing_correlation": None, "error_in_use_n": None})
     limits = row.get("limits") or {}
     row.update({"payload": spec, "plant_mass_kg": mass, "plant_com": com,
                 "backoff_actions": int(limits.get("feasibility", 0)),
@@ -97,12 +123,15 @@ def format_row(r: dict[str, Any]) -> str:
 
     cue = r.get("cueing_correlation")
     cue_s = "" if not cue else "  corr " + "/".join(f(cue[a], ".2f") for a in CUE_AXES)
+    use = r.get("error_in_use_n")
+    use_s = "" if not use else (f"  in use {f(use['rms'], '4.1f')}/{f(use['p99'], '4.1f')}/"
+                                f"{f(use['max'], '5.1f')} N")
     return (f"{r['payload']:<9} {r['drive']:<10} {f(r['seconds'], '5.1f')} s  est "
             f"{f(r['payload_kg'], '5.1f')} kg  plant {f(r['plant_tension_min_n'], '5.1f')}"
             f"..{f(r['plant_tension_max_n'], '5.1f')} N  slack {r['slack_ticks']}  out "
             f"{r['below_min_ticks']}/{r['above_max_ticks']}  err {f(r['error_rms_n'], '4.1f')}"
             f"/{f(r['error_p99_n'], '4.1f')}/{f(r['error_max_n'], '5.1f')} N  backoff "
-            f"{r['backoff_actions']} shaper {r['shaper_actions']}{cue_s}")
+            f"{r['backoff_actions']} shaper {r['shaper_actions']}{use_s}{cue_s}")
 
 
 def main(argv: list[str] | None = None) -> int:
