@@ -375,6 +375,7 @@ class Gate:
         self._wm.m = robot.mass
         self.G[:WRENCH_CONSTANTS] = C
         self.robot = robot
+        self.reset()  # a new weight: the previous tensions are no longer its (no rate)
 
     def reset(self) -> None:
         """Forget the previous tensions (the continuity term)."""

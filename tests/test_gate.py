@@ -11,7 +11,18 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cdpr.dynamics import coriolis_wrench, gravity_wrench, required_wrench, spatial_inertia
-from cdpr.gate import ALPHA, LENGTHS, OMEGA, ROT, WRENCH, Gate, gate, problem, work_layout
+from cdpr.gate import (
+    ALPHA,
+    LENGTHS,
+    OMEGA,
+    ROT,
+    WRENCH,
+    Gate,
+    gate,
+    open_tick,
+    problem,
+    work_layout,
+)
 from cdpr.kinematics import (
     CableGeometry,
     inverse_kinematics_rotation,
@@ -169,3 +180,37 @@ def test_gate_object_results_and_hostile_states() -> None:
     geo, sol = g.result()
     assert not sol.feasible and sol.method == "qp"  # the nearest admissible tensions
     assert np.all(sol.tensions >= g._box.lo) and np.all(sol.tensions <= g._box.hi)
+
+
+def test_a_tick_keeps_the_tensions_within_the_rate_bound_and_the_band() -> None:
+    """open_tick: every feasible check of a tick has tensions within rate dt of the
+    previous tick's and brake_band inside the box; a state that needs a larger change is
+    refused, and is feasible again once the gate widens to the box (Gate.widen)."""
+    robot = ROBOTS["vrms8"]
+    lo, hi = robot.planning_tension_min, robot.planning_tension_max
+    rate, band, dt = 3000.0, 50.0, 1e-3
+    g = Gate(robot, lo, hi, tension_rate=rate, brake_band=band)
+    m = robot.n_cables
+    prev_o = work_layout(m)[2]
+    X = np.zeros(18)
+    X[:6] = robot.home_pose
+    open_tick(g.G, g.W, dt, band)  # no previous tensions: the banded box alone
+    assert g.check(X)
+    steps = []
+    for k in range(1, 41):  # heave acceleration up 0.05 m/s^2 a tick: ~2 N per cable
+        X[14] = 0.05 * k
+        open_tick(g.G, g.W, dt, band)
+        before = g.W[prev_o:prev_o + m].copy()
+        assert g.check(X), k
+        tau = g.W[prev_o:prev_o + m]
+        steps.append(np.max(np.abs(tau - before)))
+        assert np.all(tau >= lo + band - 1e-9) and np.all(tau <= hi - band + 1e-9)
+    assert 1.0 < max(steps) <= rate * dt + 1e-9
+    # +0.2 m/s^2 in one tick needs ~8 N a cable (pinv(A) of 22 N of heave): refused
+    X[14] += 0.2
+    before = g.W[prev_o:prev_o + m].copy()
+    open_tick(g.G, g.W, dt, band)
+    assert not g.check(X)
+    assert g.widen() and g.check(X)  # the box alone: feasible, with the larger step
+    assert not g.widen()  # already the box
+    assert np.max(np.abs(g.W[prev_o:prev_o + m] - before)) > rate * dt

@@ -98,6 +98,9 @@ BAD_FIELDS = [
     ("tension.margin", "60", "tension.margin", "must be a number"),
     ("tension.margin", 500.0, "tension.margin", "2 margin < max - min"),
     ("tension.margn", 5.0, "tension.margn", "unknown key"),
+    ("tension.max_rate", 0.0, "tension.max_rate", "> 0 N/s"),
+    ("tension.max_rate", "fast", "tension.max_rate", "must be a number"),
+    ("tension.brake_band", -1.0, "tension.brake_band", ">= 0 N"),
     ("cable.0.anchor", [1.0, 2.0], "cable[0].anchor", "3 numbers"),
     ("cable.3.attachment", [0.0, "a", 0.0], "cable[3].attachment", "numbers only"),
     ("cable.2.anchor", [0.0, math.inf, 0.0], "cable[2].anchor", "finite"),
@@ -142,6 +145,15 @@ def test_tension_margin_gives_the_planning_bounds(vrms8) -> None:
     assert np.allclose(vrms8.planning_tension_min, 100.0)
     assert np.allclose(vrms8.planning_tension_max, 740.0)
     assert vrms8.with_mass(70.0).tension_margin == 60.0
+
+
+def test_tension_rate_and_brake_band_keys(vrms8) -> None:
+    """Defaults: no rate bound, no band (hir8); vrms8 declares both, kept by with_mass."""
+    hir8 = parse(_base())
+    assert hir8.tension_max_rate == math.inf and hir8.tension_brake_band == 0.0
+    assert vrms8.tension_max_rate == 8000.0 and vrms8.tension_brake_band == 40.0
+    light = vrms8.with_mass(60.0)
+    assert light.tension_max_rate == 8000.0 and light.tension_brake_band == 40.0
 
 
 def test_too_few_cables_named() -> None:
