@@ -10,6 +10,8 @@ feed-forward and the margin, the servo drive's plant went slack there, 0 N).
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from cdpr.robot import Robot
@@ -47,3 +49,59 @@ def test_plant_tensions_inside_the_limits(vrms8: Robot, capture: str, drive: str
     assert row["setpoint_tension_min_n"] >= lo + vrms8.tension_margin - 1e-6
     assert row["setpoint_tension_max_n"] <= hi - vrms8.tension_margin + 1e-6
     assert row["error_max_n"] is not None and row["error_rms_n"] <= row["error_max_n"]
+
+
+PAYLOAD_CASES = {
+    # true payload (kg), --plant-com (m, F_p; None: the file's), DiRT window (start, s)
+    "heavy-150kg-com-5cm": (150.0, "0.02,0.05,0.55", 10.0, 25.0),
+    "light-60kg": (60.0, None, 122.0, 10.0),
+}
+"""Issue 18's second aim on the stage's hardest windows for each payload. Without the
+tension rate bound and the brake band (main before them; rate inf, band 0 here) the servo
+drive's plant went to 53..849 N (91 ticks above 800 N) at 150 kg with the com 5 cm off,
+and to 11 N (18 ticks below 40 N) at 60 kg: the distribution's tensions jumped (up to
+264 N in one tick) where the feasible tension set got thin, and the limiter's back-off
+stopped the pose within a tick. vrms8's 8000 N/s and 40 N give 125..868 N (18 ticks
+above) and 6 N (21 below): the aim is open (a 6000 N/s, 80 N gate holds both windows but
+brakes on half the ticks at 60 kg, roll/pitch correlation 0.52/0.63 -> 0.31/0.39)."""
+
+
+def _payload_run(vrms8: Robot, case: str, **gate: float) -> dict:
+    import dataclasses
+
+    from cdpr.payload import plant_robot
+
+    shared_data(FILES["dirt"])
+    robot = dataclasses.replace(vrms8, **gate) if gate else vrms8
+    mass, com, start, seconds = PAYLOAD_CASES[case]
+    row = run_one(robot, "dirt", "servo", start, seconds, plant=plant_robot(robot, mass, com))
+    assert row["seconds"] >= seconds - 0.1
+    assert row["payload_kg"] == pytest.approx(mass, abs=1.5)  # the estimate is in use
+    assert row["setpoint_tension_min_n"] >= float(robot.planning_tension_min.min()) - 1e-6
+    assert row["setpoint_tension_max_n"] <= float(robot.planning_tension_max.max()) + 1e-6
+    assert row["slack_ticks"] == 0, row
+    return row
+
+
+def test_the_brake_band_and_rate_bound_cut_the_heavy_payloads_excursions(vrms8: Robot
+                                                                        ) -> None:
+    """150 kg, com 5 cm off, DiRT 10-35 s: above 800 N on 91 ticks (to 849 N) without the
+    gate's rate bound and brake band, on at most 25 (to < 880 N) with vrms8's."""
+    case = "heavy-150kg-com-5cm"
+    before = _payload_run(vrms8, case, tension_max_rate=math.inf, tension_brake_band=0.0)
+    after = _payload_run(vrms8, case)
+    assert before["above_max_ticks"] >= 60, before  # the window is hard (not vacuous)
+    assert after["above_max_ticks"] <= 25 and after["plant_tension_max_n"] < 880.0, after
+    assert after["below_min_ticks"] == 0
+    assert after["limits"].get("feasibility", 0) > before["limits"].get("feasibility", 0)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 18 aim 2 open: the plant leaves [40, 800] N "
+                   "at 150 kg (18 ticks, 868 N) and 60 kg (21 ticks, 6 N) on these windows")
+@pytest.mark.parametrize("case", sorted(PAYLOAD_CASES))
+def test_plant_tensions_inside_the_limits_at_the_payload_extremes(vrms8: Robot,
+                                                                   case: str) -> None:
+    row = _payload_run(vrms8, case)
+    lo, hi = float(vrms8.tension_min.min()), float(vrms8.tension_max.max())
+    assert row["below_min_ticks"] == 0 and row["above_max_ticks"] == 0, row
+    assert lo <= row["plant_tension_min_n"] and row["plant_tension_max_n"] <= hi, row
