@@ -566,7 +566,8 @@ def _plots(arrays: dict[str, Any], robot: Robot, out_dir: Path, period_s: float 
 
 def session_report(path: str | Path, out_dir: str | Path, robot: str | Path | Robot | None
                    = None, *, wall_s: float | None = None, allow_truncated: bool = False,
-                   extra: dict[str, Any] | None = None) -> dict[str, Any]:
+                   extra: dict[str, Any] | None = None, plots: bool = True,
+                   compare: bool = True) -> dict[str, Any]:
     """Plots and ``summary.json`` of a session file into ``out_dir``; returns the summary.
 
     Parameters
@@ -585,6 +586,10 @@ def session_report(path: str | Path, out_dir: str | Path, robot: str | Path | Ro
         Keys the session knew and the file does not hold as such, written into
         ``summary.json`` too (the payload estimate: ``payload_kg``, ``payload_com_m``,
         ``payload_sigma_kg``, ``payload_source``).
+    plots : bool
+        Draw :data:`PLOTS` (False: ``summary["plots"]`` is empty; the sweep's tasks).
+    compare : bool
+        Also ``cueing_compare``, the other algorithm run offline (:func:`summarize`).
 
     Returns
     -------
@@ -604,14 +609,15 @@ def session_report(path: str | Path, out_dir: str | Path, robot: str | Path | Ro
     data = read_for_report(path, allow_truncated)
     meta = data.metadata.get(METADATA_NAME, {})
     robot_obj, _, _ = resolve_robot(robot, meta)
-    summary, arrays = summarize(data, robot_obj, wall_s)
+    summary, arrays = summarize(data, robot_obj, wall_s, compare=compare)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     try:
         period = 1.0 / float(meta["rate_hz"]) if meta.get("rate_hz") else None
     except ValueError:
         period = None
-    summary["plots"] = [str(p) for p in _plots(arrays, robot_obj, out, period)]
+    summary["plots"] = [str(p) for p in _plots(arrays, robot_obj, out, period)] if plots \
+        else []
     if extra:
         summary.update(extra)
     summary = json_ready(summary)
