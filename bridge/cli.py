@@ -343,6 +343,20 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 1 if rec and (rec["dropped"] or rec["errors"]) else 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``cablesim sweep``: :mod:`replays.sweep` (every combination a replay task on Dask)."""
+    from replays.sweep import run_from_args
+
+    return run_from_args(args)
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """``cablesim tune``: :mod:`replays.tune` (Optuna TPE over the declared profile ranges)."""
+    from replays.tune import run_from_args
+
+    return run_from_args(args)
+
+
 def cmd_keys(args: argparse.Namespace) -> int:
     """``cablesim keys DIR``: the CURVE certificates of the rig link (bridge.rigs.curve)."""
     from bridge.rigs.curve import write_keys
@@ -558,6 +572,20 @@ def build_parser() -> argparse.ArgumentParser:
     add_foxglove_arguments(p)
     p.add_argument("--allow-remote", action="store_true",
                    help="allow --foxglove on a non-loopback address")
+
+    p = add("sweep", cmd_sweep, "every session x profile x algorithm x drive replayed into "
+            "the plant as one task on Dask distributed; results.csv/json, ranking.png")
+    p.set_defaults(robot=None)  # the recorded robot
+    from replays.sweep import add_arguments as add_sweep_arguments
+
+    add_sweep_arguments(p)
+
+    p = add("tune", cmd_tune, "tune a washout profile with Optuna (TPE) on sessions replayed "
+            "on Dask: best.toml, trials.csv, convergence.png")
+    p.set_defaults(robot=None)
+    from replays.tune import add_arguments as add_tune_arguments
+
+    add_tune_arguments(p)
 
     p = add("warmup", cmd_warmup, "compile every kernel a live tick can reach into the "
             "kernel cache (make install runs it): the first live session starts warm")

@@ -181,6 +181,27 @@ def tracking(targets: _Series, rig: _Series) -> dict[str, Any]:
     return out
 
 
+BOX_TOLERANCE = 1e-9
+"""m and rad: a pose further than this outside the robot's safe box is a box violation."""
+
+
+def box_violations(targets: _Series, rig: _Series, robot: Robot) -> dict[str, int | None]:
+    """Ticks whose commanded pose (``box_violation_ticks``) or plant pose (true where
+    recorded; ``plant_box_violation_ticks``, None without ``/rig/state``) lies outside the
+    robot's ``[workspace]`` box by more than :data:`BOX_TOLERANCE` (planar robots: the
+    box's 6 coordinates as the robot file gives them)."""
+    box = robot.workspace
+
+    def outside(pose: np.ndarray) -> int:
+        ok = np.all(np.isfinite(pose), axis=1)
+        return int(np.sum(~box.contains(pose[ok], BOX_TOLERANCE)))
+
+    cmd = np.hstack([targets.array("position", 3), targets.array("rpy", 3)]) \
+        if targets.msgs else np.zeros((0, 6))
+    return {"box_violation_ticks": outside(cmd),
+            "plant_box_violation_ticks": outside(_plant_pose(rig)[0]) if rig.msgs else None}
+
+
 def _head_offset(profile: str | None) -> np.ndarray:
     from washout.profile import load_profile
 
@@ -288,6 +309,7 @@ def summarize(data: SessionData, robot: Robot, wall_s: float | None = None,
         "below_min_ticks": int(np.sum(np.any(plant_t < robot.tension_min - 1e-9, axis=1))),
         "above_max_ticks": int(np.sum(np.any(plant_t > robot.tension_max + 1e-9, axis=1))),
         "infeasible_setpoints": sum(1 for m in setp.msgs if m.get("feasible") is False),
+        **box_violations(targets, rig, robot),
     })
     period = _period(meta)
     plant_at, sp_at = _same_ticks(rig, setp)

@@ -296,20 +296,22 @@ def n_workers(client: Any) -> int:
     return len(client.scheduler_info().get("workers", {}))
 
 
-def submit(client: Any, combos: Sequence[Combination], data: dict[str, bytes],
-           profiles: dict[str, Shipped], robot: Shipped | None, compare: bool = True,
-           shipped: dict[str, Shipped] | None = None) -> list[Any]:
-    """One future per combination, in order (sessions scattered once, to every worker).
+def scatter_sessions(client: Any, data: dict[str, bytes]) -> dict[str, Any]:
+    """The session bytes on every worker (replicated: a worker that dies loses no input),
+    one future per session name."""
+    return {name: client.scatter(blob, broadcast=True, hash=True)
+            for name, blob in data.items()}
 
-    ``shipped``: profiles by name that ``profiles`` does not hold (the tuner's trial
-    profiles, by trial name)."""
-    blobs = {name: client.scatter(blob, broadcast=True, hash=True)
-             for name, blob in data.items()}
-    all_profiles = {**profiles, **(shipped or {})}
+
+def submit(client: Any, combos: Sequence[Combination], blobs: dict[str, Any],
+           profiles: dict[str, Shipped], robot: Shipped | None, compare: bool = True
+           ) -> list[Any]:
+    """One future per combination, in order (``blobs`` from :func:`scatter_sessions`,
+    ``profiles`` by the combinations' profile names), with Dask retries."""
+    stamp = f"{os.getpid()}-{time.monotonic_ns()}"
     return [client.submit(run_combination, blobs[c.session], c,
-                          None if c.profile is None else all_profiles[c.profile], robot,
-                          compare, pure=False, retries=RETRIES,
-                          key=f"replay-{i}-{os.getpid()}-{time.monotonic_ns()}")
+                          None if c.profile is None else profiles[c.profile], robot,
+                          compare, pure=False, retries=RETRIES, key=f"replay-{i}-{stamp}")
             for i, c in enumerate(combos)]
 
 
@@ -363,11 +365,12 @@ def progress_bar(what: str = "sweep", stream: Any = None) -> ProgressFn:
 def run_sweep(combos: Sequence[Combination], data: dict[str, bytes],
               profiles: dict[str, Shipped], robot: Shipped | None, *,
               scheduler: str | None = None, workers: int | None = None,
-              progress: ProgressFn | None = None) -> dict[str, Any]:
+              progress: ProgressFn | None = None, compare: bool = True) -> dict[str, Any]:
     """Every combination on the cluster; ``{"rows", "wall_s", "workers", "scheduler"}``."""
     start = time.perf_counter()
     with open_client(scheduler, workers) as client:
-        futures = submit(client, combos, data, profiles, robot)
+        futures = submit(client, combos, scatter_sessions(client, data), profiles, robot,
+                         compare)
         rows = gather(futures, combos, progress)
         count = n_workers(client)
         address = client.scheduler.address
@@ -511,6 +514,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_cluster_arguments(p)
     p.add_argument("--out", required=True, metavar="DIR", help="results.csv, results.json "
                    "and ranking.png go here")
+    p.add_argument("--no-compare", action="store_true", help="leave out the report's "
+                   "cueing_compare (the other algorithm run offline): quicker rows")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -535,7 +540,8 @@ def run_from_args(args: argparse.Namespace) -> int:
         combos = combinations(args.sessions, profiles, algorithms, drives)
         progress = None if args.quiet else progress_bar()
         result = run_sweep(combos, data, shipped, robot, scheduler=args.scheduler,
-                           workers=args.workers, progress=progress)
+                           workers=args.workers, progress=progress,
+                           compare=not args.no_compare)
     except SweepError as exc:
         print(f"cablesim sweep: error: {exc}", file=sys.stderr)
         return 2
