@@ -185,11 +185,13 @@ BOX_TOLERANCE = 1e-9
 """m and rad: a pose further than this outside the robot's safe box is a box violation."""
 
 
-def box_violations(targets: _Series, rig: _Series, robot: Robot) -> dict[str, int | None]:
+def box_violations(targets: _Series, rig: _Series, robot: Robot
+                   ) -> dict[str, int | float | None]:
     """Ticks whose commanded pose (``box_violation_ticks``) or plant pose (true where
     recorded; ``plant_box_violation_ticks``, None without ``/rig/state``) lies outside the
-    robot's ``[workspace]`` box by more than :data:`BOX_TOLERANCE` (planar robots: the
-    box's 6 coordinates as the robot file gives them)."""
+    robot's ``[workspace]`` box by more than :data:`BOX_TOLERANCE`, and how far the plant
+    went outside at most (``plant_box_excess_m`` over x, y, z, ``plant_box_excess_rad``
+    over roll, pitch, yaw; 0 inside)."""
     box = robot.workspace
 
     def outside(pose: np.ndarray) -> int:
@@ -198,8 +200,19 @@ def box_violations(targets: _Series, rig: _Series, robot: Robot) -> dict[str, in
 
     cmd = np.hstack([targets.array("position", 3), targets.array("rpy", 3)]) \
         if targets.msgs else np.zeros((0, 6))
-    return {"box_violation_ticks": outside(cmd),
-            "plant_box_violation_ticks": outside(_plant_pose(rig)[0]) if rig.msgs else None}
+    out: dict[str, int | float | None] = {"box_violation_ticks": outside(cmd),
+                                          "plant_box_violation_ticks": None,
+                                          "plant_box_excess_m": None,
+                                          "plant_box_excess_rad": None}
+    if rig.msgs:
+        plant = _plant_pose(rig)[0]
+        plant = plant[np.all(np.isfinite(plant), axis=1)]
+        excess = np.maximum(np.maximum(box.lower - plant, plant - box.upper), 0.0)
+        worst = excess.max(axis=0) if len(excess) else np.zeros(6)
+        out.update({"plant_box_violation_ticks": outside(plant),
+                    "plant_box_excess_m": float(worst[:3].max()),
+                    "plant_box_excess_rad": float(worst[3:].max())})
+    return out
 
 
 def _head_offset(profile: str | None) -> np.ndarray:
