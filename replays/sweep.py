@@ -50,6 +50,8 @@ TASK_PREFIX = "task."
 RETRIES = 2
 """Dask retries of a task whose worker died (a task's own errors are rows, not retried)."""
 CONNECT_TIMEOUT_S = 10.0
+WORKER_WAIT_S = 60.0
+"""How long a sweep on a given scheduler waits for its first worker (s)."""
 ALGORITHMS = ("classical", "pose", "mpc")
 RESULTS_CSV, RESULTS_JSON, RANKING_PNG = "results.csv", "results.json", "ranking.png"
 
@@ -276,6 +278,12 @@ def open_client(scheduler: str | None = None, workers: int | None = None
             raise SweepError(f"--scheduler {address}: cannot connect ({_one_line(exc)})"
                              ) from exc
         try:
+            try:
+                client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+            except TimeoutError as exc:
+                raise SweepError(f"--scheduler {address}: no worker connected within "
+                                 f"{WORKER_WAIT_S:g} s (start one: dask worker {address} "
+                                 "--nthreads 1)") from exc
             yield client
         finally:
             client.close()

@@ -129,11 +129,11 @@ def dask_cluster(n_workers: int) -> Iterator[str]:
                               cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                               start_new_session=True)]
     try:
-        procs.append(subprocess.Popen(
+        procs.extend([subprocess.Popen(
             [sys.executable, "-m", "dask", "worker", address, "--nworkers", str(n_workers),
              "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1"],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            start_new_session=True))
+            start_new_session=True)] if n_workers else [])
         yield address
     finally:
         for p in reversed(procs):
@@ -201,3 +201,20 @@ def test_sweep_unreachable_scheduler_is_one_line_exit_2(
     err = capsys.readouterr().err.strip()
     assert code == 2 and "cannot connect" in err and "\n" not in err, err
     assert not (tmp_path / "results.csv").exists()
+
+
+def test_sweep_on_a_scheduler_without_workers_is_one_line_exit_2(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setattr(sweep, "WORKER_WAIT_S", 2.0)
+    with dask_cluster(0) as address:
+        deadline = time.monotonic() + 30
+        code = None
+        while time.monotonic() < deadline:  # the scheduler may still be starting
+            code = main(["sweep", str(ROOT / SESSION), "--scheduler", address, "--out",
+                         str(tmp_path), "--quiet"])
+            err = capsys.readouterr().err.strip()
+            if "cannot connect" not in err:
+                break
+            time.sleep(0.5)
+    assert code == 2 and "no worker connected within 2 s" in err and "\n" not in err, err
