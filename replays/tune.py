@@ -145,7 +145,7 @@ def run_tune(sessions: Sequence[str], trials: int, out_dir: str | Path, *,
                                        values, by_label[label]))
                 done += 1
                 best = _best(records)
-                _say(quiet, f"tune trial {done}/{trials}: " +
+                _say(quiet, f"tune trial {trial.number} ({done}/{trials}): " +
                      (f"score {score:.4f}" if reason is None else f"rejected: {reason}") +
                      (f"  (best {best['objective']:.4f}, {best['profile']})" if best else ""))
         count = n_workers(client)
