@@ -452,8 +452,8 @@ def ranking_plot(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     groups: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         if r.get("error") is None:
-            groups.setdefault(f"{r['profile']} / {r['algorithm']} / {r['drive']}",
-                              []).append(r)
+            profile = Path(str(r["profile"])).name  # a path: its file name
+            groups.setdefault(f"{profile} / {r['algorithm']} / {r['drive']}", []).append(r)
     fig, ax = plt.subplots(figsize=(8, 5.5))
     for label, group in sorted(groups.items()):
         scores = [cueing_score(r) for r in group]
@@ -464,8 +464,9 @@ def ranking_plot(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
         ax.scatter([margin], [score], s=40 + min(slack, 400), label=f"{label} "
                    f"({len(group)} sessions, {slack} slack)")
         ax.annotate(label, (margin, score), fontsize=7, xytext=(4, 4),
-                    textcoords="offset points")
+                    textcoords="offset points", annotation_clip=False, clip_on=True)
     ax.axvline(0.0, color="red", lw=0.8, ls="--")
+    ax.margins(0.2)
     ax.set_xlabel("worst plant tension margin to [tension.min, tension.max] over sessions (N)")
     ax.set_ylabel("mean cueing score: (corr fx + corr fy) / 2")
     ax.set_title("cablesim sweep: cueing against safety, per configuration")

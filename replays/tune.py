@@ -251,11 +251,11 @@ def _convergence_plot(records: Sequence[dict[str, Any]], path: Path) -> None:
 
     start, trials = records[0], records[1:]
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    ok = [(i + 1, r["objective"]) for i, r in enumerate(trials) if r["state"] == "accepted"]
+    ok = [(i, r["objective"]) for i, r in enumerate(trials) if r["state"] == "accepted"]
     scores = [s for _, s in ok] + ([start["objective"]] if start["objective"] is not None
                                    else [])
     floor = min(scores) - 0.05 if scores else 0.0
-    bad = [i + 1 for i, r in enumerate(trials) if r["state"] != "accepted"]
+    bad = [i for i, r in enumerate(trials) if r["state"] != "accepted"]
     if ok:
         ax.plot(*zip(*ok, strict=True), "o", label="accepted trial")
     if bad:
@@ -265,11 +265,11 @@ def _convergence_plot(records: Sequence[dict[str, Any]], path: Path) -> None:
         if r["state"] == "accepted":
             best = max(best, r["objective"])
         line.append(best if math.isfinite(best) else math.nan)
-    ax.step(range(1, len(trials) + 1), line, where="post", color="k", label="best so far")
+    ax.step(range(len(trials)), line, where="post", color="k", label="best so far")
     if start["objective"] is not None:
         ax.axhline(start["objective"], color="gray", ls="--",
                    label=f"start profile {start['profile']}")
-    ax.set_xlabel("trial")
+    ax.set_xlabel("trial (Optuna trial number, as in trials.csv)")
     ax.set_ylabel("mean (corr fx + corr fy) / 2 over the sessions")
     ax.set_title("cablesim tune: convergence")
     ax.grid(True, alpha=0.3)
