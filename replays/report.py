@@ -181,6 +181,40 @@ def tracking(targets: _Series, rig: _Series) -> dict[str, Any]:
     return out
 
 
+BOX_TOLERANCE = 1e-9
+"""m and rad: a pose further than this outside the robot's safe box is a box violation."""
+
+
+def box_violations(targets: _Series, rig: _Series, robot: Robot
+                   ) -> dict[str, int | float | None]:
+    """Ticks whose commanded pose (``box_violation_ticks``) or plant pose (true where
+    recorded; ``plant_box_violation_ticks``, None without ``/rig/state``) lies outside the
+    robot's ``[workspace]`` box by more than :data:`BOX_TOLERANCE`, and how far the plant
+    went outside at most (``plant_box_excess_m`` over x, y, z, ``plant_box_excess_rad``
+    over roll, pitch, yaw; 0 inside)."""
+    box = robot.workspace
+
+    def outside(pose: np.ndarray) -> int:
+        ok = np.all(np.isfinite(pose), axis=1)
+        return int(np.sum(~box.contains(pose[ok], BOX_TOLERANCE)))
+
+    cmd = np.hstack([targets.array("position", 3), targets.array("rpy", 3)]) \
+        if targets.msgs else np.zeros((0, 6))
+    out: dict[str, int | float | None] = {"box_violation_ticks": outside(cmd),
+                                          "plant_box_violation_ticks": None,
+                                          "plant_box_excess_m": None,
+                                          "plant_box_excess_rad": None}
+    if rig.msgs:
+        plant = _plant_pose(rig)[0]
+        plant = plant[np.all(np.isfinite(plant), axis=1)]
+        excess = np.maximum(np.maximum(box.lower - plant, plant - box.upper), 0.0)
+        worst = excess.max(axis=0) if len(excess) else np.zeros(6)
+        out.update({"plant_box_violation_ticks": outside(plant),
+                    "plant_box_excess_m": float(worst[:3].max()),
+                    "plant_box_excess_rad": float(worst[3:].max())})
+    return out
+
+
 def _head_offset(profile: str | None) -> np.ndarray:
     from washout.profile import load_profile
 
@@ -288,6 +322,7 @@ def summarize(data: SessionData, robot: Robot, wall_s: float | None = None,
         "below_min_ticks": int(np.sum(np.any(plant_t < robot.tension_min - 1e-9, axis=1))),
         "above_max_ticks": int(np.sum(np.any(plant_t > robot.tension_max + 1e-9, axis=1))),
         "infeasible_setpoints": sum(1 for m in setp.msgs if m.get("feasible") is False),
+        **box_violations(targets, rig, robot),
     })
     period = _period(meta)
     plant_at, sp_at = _same_ticks(rig, setp)
@@ -566,7 +601,8 @@ def _plots(arrays: dict[str, Any], robot: Robot, out_dir: Path, period_s: float 
 
 def session_report(path: str | Path, out_dir: str | Path, robot: str | Path | Robot | None
                    = None, *, wall_s: float | None = None, allow_truncated: bool = False,
-                   extra: dict[str, Any] | None = None) -> dict[str, Any]:
+                   extra: dict[str, Any] | None = None, plots: bool = True,
+                   compare: bool = True) -> dict[str, Any]:
     """Plots and ``summary.json`` of a session file into ``out_dir``; returns the summary.
 
     Parameters
@@ -585,6 +621,10 @@ def session_report(path: str | Path, out_dir: str | Path, robot: str | Path | Ro
         Keys the session knew and the file does not hold as such, written into
         ``summary.json`` too (the payload estimate: ``payload_kg``, ``payload_com_m``,
         ``payload_sigma_kg``, ``payload_source``).
+    plots : bool
+        Draw :data:`PLOTS` (False: ``summary["plots"]`` is empty; the sweep's tasks).
+    compare : bool
+        Also ``cueing_compare``, the other algorithm run offline (:func:`summarize`).
 
     Returns
     -------
@@ -604,14 +644,15 @@ def session_report(path: str | Path, out_dir: str | Path, robot: str | Path | Ro
     data = read_for_report(path, allow_truncated)
     meta = data.metadata.get(METADATA_NAME, {})
     robot_obj, _, _ = resolve_robot(robot, meta)
-    summary, arrays = summarize(data, robot_obj, wall_s)
+    summary, arrays = summarize(data, robot_obj, wall_s, compare=compare)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     try:
         period = 1.0 / float(meta["rate_hz"]) if meta.get("rate_hz") else None
     except ValueError:
         period = None
-    summary["plots"] = [str(p) for p in _plots(arrays, robot_obj, out, period)]
+    summary["plots"] = [str(p) for p in _plots(arrays, robot_obj, out, period)] if plots \
+        else []
     if extra:
         summary.update(extra)
     summary = json_ready(summary)
