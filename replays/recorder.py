@@ -695,6 +695,13 @@ class McapRecorder:
 # --------------------------------------------------------------------------- reading
 
 
+def _read_error(path: str | os.PathLike[str], exc: Exception, at_end: bool) -> RecordingError:
+    """The one-line error of a file the reader cannot go on with (``at_end``: it stopped
+    at the end of the file, so the writer was likely killed)."""
+    what = "truncated or corrupt" if at_end else "corrupt"
+    return RecordingError(f"{path}: {what} MCAP ({type(exc).__name__}: {exc})")
+
+
 def iter_records(path: str | os.PathLike[str], allow_truncated: bool = False
                  ) -> Iterator[Any]:
     """The records of an MCAP file in file order, with the non-seeking reader.
@@ -732,9 +739,7 @@ def iter_records(path: str | os.PathLike[str], allow_truncated: bool = False
                 at_end = isinstance(exc, EndOfFile) or f.tell() >= size
                 if at_end and allow_truncated:
                     return
-                what = "truncated or corrupt" if at_end else "corrupt"
-                raise RecordingError(f"{path}: {what} MCAP ({type(exc).__name__}: {exc})"
-                                     ) from exc
+                raise _read_error(path, exc, at_end) from exc
             yield record
 
 
@@ -846,9 +851,7 @@ def iter_messages(path: str | os.PathLike[str], allow_truncated: bool = False,
                 at_end = isinstance(exc, EndOfFile) or f.tell() >= size
                 if at_end and allow_truncated:
                     return
-                what = "truncated or corrupt" if at_end else "corrupt"
-                raise RecordingError(f"{path}: {what} MCAP ({type(exc).__name__}: {exc})"
-                                     ) from exc
+                raise _read_error(path, exc, at_end) from exc
             if isinstance(record, Channel):
                 keep[record.id] = wanted is None or record.topic in wanted
                 counts.setdefault(record.id, 0)
