@@ -84,11 +84,19 @@ def test_zmq_io_threads_run_one_priority_above_a_fifo_loop() -> None:
         "io = raise_zmq_io_threads()\n"
         "sock = zmq.Context.instance().socket(zmq.PUB)\n"
         "sock.bind('tcp://127.0.0.1:*')\n"
-        "seen = []\n"
-        "for tid in os.listdir('/proc/self/task'):\n"
-        "    name = open(f'/proc/self/task/{tid}/comm').read().strip()\n"
-        "    fields = open(f'/proc/self/task/{tid}/stat').read().rsplit(')', 1)[1].split()\n"
-        "    seen.append((name, int(fields[37]), int(fields[38])))\n"  # rt_priority, policy
+        "import time\n"
+        "deadline = time.monotonic() + 5.0\n"
+        # the I/O thread names itself and takes its priority when it first runs, which a
+        # FIFO 7 main thread on its CPU may delay: sleep (yield) until it has, at most 5 s
+        "while True:\n"
+        "    seen = []\n"
+        "    for tid in os.listdir('/proc/self/task'):\n"
+        "        name = open(f'/proc/self/task/{tid}/comm').read().strip()\n"
+        "        fields = open(f'/proc/self/task/{tid}/stat').read().rsplit(')', 1)[1].split()\n"
+        "        seen.append((name, int(fields[37]), int(fields[38])))\n"  # rt_priority, policy
+        "    if any(s[0].startswith('ZMQbg/IO') for s in seen) or time.monotonic() > deadline:\n"
+        "        break\n"
+        "    time.sleep(0.01)\n"
         "print(io, os.sched_getparam(0).sched_priority, seen)\n"
         "sock.close(0)\n"
         "set_fifo_priority(99)\n"
