@@ -81,6 +81,13 @@ class Shipped:
     text: str | None
 
 
+def _shipped(label: str, path: Path) -> Shipped:
+    """``label`` as the workers get it: the TOML text of ``path`` when the label names a
+    file (remote workers share no filesystem), else the shipped name itself."""
+    is_file = label.endswith(".toml") or "/" in label
+    return Shipped(label, path.read_text(encoding="utf-8") if is_file else None)
+
+
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
@@ -195,6 +202,7 @@ def check_inputs(sessions: Sequence[str], profiles: Sequence[str] | None,
     Returns the session bytes by name, the profiles to ship by name and the robot.
     """
     from cdpr.robot import load as load_robot
+    from cdpr.robot import resolve_robot_path
     from replays.recorder import RecordingError
     from replays.replay import check_mcap
     from replays.winch import DRIVES
@@ -214,28 +222,19 @@ def check_inputs(sessions: Sequence[str], profiles: Sequence[str] | None,
             load_profile(name)
         except ProfileError as exc:
             raise SweepError(f"--profile {name}: {exc}") from exc
-        path = resolve_profile_path(name)
-        is_file = name.endswith(".toml") or "/" in name
-        shipped[name] = Shipped(name, path.read_text(encoding="utf-8") if is_file else None)
-    for a in algorithms or ():
-        if a not in ALGORITHMS:
-            raise SweepError(f"--algorithm: unknown algorithm {a!r} (expected one of "
-                             f"{', '.join(ALGORITHMS)})")
-    for d in drives or ():
-        if d not in DRIVES:
-            raise SweepError(f"--drive: unknown drive {d!r} (expected one of "
-                             f"{', '.join(DRIVES)})")
+        shipped[name] = _shipped(name, resolve_profile_path(name))
+    for what, given, known in (("algorithm", algorithms, ALGORITHMS), ("drive", drives, DRIVES)):
+        for v in given or ():
+            if v not in known:
+                raise SweepError(f"--{what}: unknown {what} {v!r} (expected one of "
+                                 f"{', '.join(known)})")
     robot_item = None
     if robot is not None:
         try:
             load_robot(robot)
         except ValueError as exc:
             raise SweepError(f"--robot {robot}: {exc}") from exc
-        from cdpr.robot import resolve_robot_path
-
-        path = resolve_robot_path(robot)
-        is_file = robot.endswith(".toml") or "/" in robot
-        robot_item = Shipped(robot, path.read_text(encoding="utf-8") if is_file else None)
+        robot_item = _shipped(robot, resolve_robot_path(robot))
     return data, shipped, robot_item
 
 

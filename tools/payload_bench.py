@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import tempfile
 from pathlib import Path
@@ -38,7 +37,7 @@ import numpy as np
 
 from cdpr.payload import plant_robot
 from cdpr.robot import DEFAULT_ROBOT, Robot, load
-from tools.tension_bench import run_one
+from tools.tension_bench import number, run_one
 
 PAYLOADS = "60,90,110,120,150,150@5cm"
 DRIVES = "servo,robust-pid"
@@ -117,9 +116,7 @@ def run_payload(robot: Robot, spec: str, drive: str, start: float, seconds: floa
 
 
 def format_row(r: dict[str, Any]) -> str:
-    def f(v: Any, spec: str) -> str:
-        return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) \
-            else format(v, spec)
+    f = number
 
     cue = r.get("cueing_correlation")
     cue_s = "" if not cue else "  corr " + "/".join(f(cue[a], ".2f") for a in CUE_AXES)

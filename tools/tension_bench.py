@@ -96,10 +96,14 @@ def run_one(robot: Robot, capture: str, drive: str, start: float, seconds: float
             "payload_com_m": s.get("payload_com_m")}
 
 
+def number(v: Any, spec: str) -> str:
+    """``v`` formatted by ``spec``, or "-" for a missing or non-finite value."""
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) \
+        else format(v, spec)
+
+
 def format_row(r: dict[str, Any]) -> str:
-    def f(v: Any, spec: str) -> str:
-        return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) \
-            else format(v, spec)
+    f = number
 
     return (f"{r['capture']:<9} {r['drive']:<11} {f(r['seconds'], '5.1f')} s  plant "
             f"{f(r['plant_tension_min_n'], '6.1f')} .. {f(r['plant_tension_max_n'], '6.1f')} N"
