@@ -82,8 +82,8 @@ from replays.schemas import (
     TF_TOPIC,
     dumps,
     encode,
-    frame_transform,
-    plant_transform,
+    frame_transform_json,
+    plant_transform_json,
     rig_pose,
     schema_for,
 )
@@ -96,6 +96,10 @@ STATS_METADATA_NAME = "cablesim.stats"
 PROFILE = ""
 LIBRARY = "cablesim replays.recorder"
 _YIELD_EVERY = 16  # the writer thread releases the GIL at least this often (items)
+ZSTD_LEVEL = 1
+"""zstd level of the chunks. Measured on 10 s of a 1 kHz DiRT replay's chunks (33.5 MB of
+JSON): level 1 9.5 MB in 10.6 us per tick, level 3 (zstandard's default) 10.5 MB in 21 us,
+level 6 9.9 MB in 50 us: on this JSON level 1 is both the smallest and the fastest."""
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, seq, log, pub
 _OPCODE_MESSAGE = 0x05
 _OPCODE_MESSAGE_INDEX = 0x07
@@ -181,7 +185,7 @@ class _FastWriter(Writer):
     that the files are byte-identical to mcap's.
     """
 
-    def __init__(self, output: Any, **kwargs: Any) -> None:
+    def __init__(self, output: Any, *, zstd_level: int | None = None, **kwargs: Any) -> None:
         super().__init__(output, **kwargs)
         names = ("statistics", "chunk_builder", "chunk_size", "compression", "flush",
                  "stream", "record_builder", "index_types", "enable_crcs", "chunk_indices")
@@ -196,41 +200,60 @@ class _FastWriter(Writer):
         self._stats = got["statistics"]
         self._chunk = cb
         self._chunk_limit = got["chunk_size"]
-        self._zstd = zstandard.ZstdCompressor(level=3)  # zstandard.compress's default
+        self._flats: dict[int, array[int]] = {}  # this chunk's (log time, offset) per channel
+        level = ZSTD_LEVEL if zstd_level is None else zstd_level
+        self._zstd = zstandard.ZstdCompressor(level=level)
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
         if not self.fast:
             super().add_message(channel_id, log_time, data, publish_time, sequence)
             return
-        st = self._stats
-        if st.message_count == 0 or log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
-        cb = self._chunk
-        if cb.num_messages == 0 or log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
-        buf = cb.record_writer._buffer
+        buf = self._chunk.record_writer._buffer
         offset = buf.tell()
-        index = cb.message_indices.get(channel_id)
-        if index is None:  # as the base class: a new index per channel and chunk
-            index = cb.message_indices[channel_id] = _MessageIndex(channel_id)
-        flat = index.flat
-        flat.append(log_time)
-        flat.append(offset)
-        cb.num_messages += 1
-        buf.write(_MESSAGE_HEADER.pack(_OPCODE_MESSAGE, _MESSAGE_FIXED + len(data), channel_id,
+        n = len(data)
+        buf.write(_MESSAGE_HEADER.pack(_OPCODE_MESSAGE, _MESSAGE_FIXED + n, channel_id,
                                        sequence, log_time, publish_time))
         buf.write(data)
-        if offset + 31 + len(data) > self._chunk_limit:
+        flat = self._flats.get(channel_id)
+        if flat is None:  # as the base class: an index per channel and chunk, in order
+            flat = self._flats[channel_id] = array("Q")
+        flat.append(log_time)
+        flat.append(offset)
+        if offset + 31 + n > self._chunk_limit:
             self._Writer__finalize_chunk()
 
+    def _fold(self) -> None:
+        """The chunk's messages into the chunk builder and the statistics (counts, time
+        spans: what the base class updates per message), from the per-channel indexes."""
+        cb, st = self._chunk, self._stats
+        counts = st.channel_message_counts
+        total, lo, hi = 0, None, None
+        for channel_id, flat in self._flats.items():
+            n = len(flat) // 2
+            counts[channel_id] += n
+            total += n
+            times = flat[0::2]
+            a, b = min(times), max(times)
+            lo = a if lo is None or a < lo else lo
+            hi = b if hi is None or b > hi else hi
+            index = cb.message_indices[channel_id] = _MessageIndex(channel_id)
+            index.flat = flat
+        self._flats = {}
+        if not total:
+            return
+        assert lo is not None and hi is not None
+        if st.message_count == 0 or lo < st.message_start_time:
+            st.message_start_time = lo
+        if hi > st.message_end_time:
+            st.message_end_time = hi
+        st.message_count += total
+        cb.num_messages += total
+        cb.message_start_time, cb.message_end_time = lo, hi
+
     def _Writer__finalize_chunk(self) -> None:  # noqa: N802 - overrides the private method
+        if self.fast:
+            self._fold()
         if not self.fast or self._Writer__compression != CompressionType.ZSTD:
             Writer._Writer__finalize_chunk(self)  # type: ignore[attr-defined]
             return
@@ -517,11 +540,11 @@ class McapRecorder:
         if topic == "/washout/target":
             self._target = obj
             if self.frame_transforms:
-                self._derived(TF_TOPIC, log_ns, frame_transform, obj)
+                self._derived(TF_TOPIC, log_ns, frame_transform_json, obj)
         elif topic == "/rig/state":
             self._rig_state = obj
             if self.frame_transforms:
-                self._derived(TF_PLANT_TOPIC, log_ns, plant_transform, obj)
+                self._derived(TF_PLANT_TOPIC, log_ns, plant_transform_json, obj)
         elif topic == "/cdpr/setpoint" and self.robot is not None:
             self._setpoint, self._setpoint_ns = obj, log_ns
             if log_ns >= self._next_scene_ns:
@@ -531,13 +554,13 @@ class McapRecorder:
 
     def _derived(self, topic: str, log_ns: int, make: Any, obj: object) -> None:
         try:
-            msg = make(log_ns, obj)
+            data = make(log_ns, obj)
         except Exception as exc:
             self.errors += 1
             self.last_error = f"{topic}: {type(exc).__name__}: {exc}"
             return
-        if msg is not None:
-            self._add(topic, log_ns, log_ns, dumps(msg))
+        if data is not None:
+            self._add(topic, log_ns, log_ns, data)
             self.transforms += 1
 
     def warm_up(self) -> None:

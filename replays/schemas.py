@@ -423,6 +423,21 @@ def _opt_arr(value: Any) -> Any:
     return None if value is None else _arr(value)
 
 
+_NDARRAY = np.ndarray
+_FLOAT64 = np.dtype(np.float64)
+
+
+def _f64s(values: tuple[Any, ...], optional: bool = False) -> tuple[Any, ...]:
+    """``values`` as :func:`_arr` (``optional``: :func:`_opt_arr`) makes them, in one call:
+    the tuple itself when every value already is a float64 ndarray (or None if
+    ``optional``): the loop's objects, one type test per field instead of a call."""
+    for v in values:
+        if (type(v) is not _NDARRAY or v.dtype is not _FLOAT64) and not (
+                optional and v is None):
+            return tuple(_opt_arr(x) if optional else _arr(x) for x in values)
+    return values
+
+
 def _opt_float(value: Any) -> float | None:
     return None if value is None else float(value)
 
@@ -486,27 +501,27 @@ def _vehicle_state(obj: Any, decoder: str | None) -> dict[str, Any]:
 
 
 def _platform_target(obj: Any, decoder: str | None) -> dict[str, Any]:
-    return {"t": float(obj.t), "position": _arr(obj.position), "rpy": _arr(obj.rpy),
-            "quaternion": _arr(obj.quaternion), "velocity": _arr(obj.velocity),
-            "angular_velocity": _arr(obj.angular_velocity),
-            "acceleration": _arr(obj.acceleration),
-            "angular_acceleration": _arr(obj.angular_acceleration),
-            "limited": [str(x) for x in obj.limited]}
+    p, r, q, v, w, a, b = _f64s((obj.position, obj.rpy, obj.quaternion, obj.velocity,
+                                 obj.angular_velocity, obj.acceleration,
+                                 obj.angular_acceleration))
+    limited = obj.limited
+    return {"t": float(obj.t), "position": p, "rpy": r, "quaternion": q, "velocity": v,
+            "angular_velocity": w, "acceleration": a, "angular_acceleration": b,
+            "limited": [str(x) for x in limited] if limited else []}
 
 
 def _cable_setpoint(obj: Any, decoder: str | None) -> dict[str, Any]:
-    return {"t": float(obj.t), "lengths": _arr(obj.lengths),
-            "velocities": _arr(obj.velocities), "tensions": _arr(obj.tensions),
-            "motor_angles": _arr(obj.motor_angles), "feasible": bool(obj.feasible),
-            "method": str(obj.method)}
+    n, v, f, m = _f64s((obj.lengths, obj.velocities, obj.tensions, obj.motor_angles))
+    return {"t": float(obj.t), "lengths": n, "velocities": v, "tensions": f,
+            "motor_angles": m, "feasible": bool(obj.feasible), "method": str(obj.method)}
 
 
 def _rig_state(obj: Any, decoder: str | None) -> dict[str, Any]:
-    return {"t": float(obj.t), "lengths": _opt_arr(obj.lengths),
-            "tensions": _opt_arr(obj.tensions), "position": _opt_arr(obj.position),
-            "rpy": _opt_arr(obj.rpy),
-            "true_position": _opt_arr(getattr(obj, "true_position", None)),
-            "true_rpy": _opt_arr(getattr(obj, "true_rpy", None))}
+    n, f, p, r, tp, tr = _f64s((obj.lengths, obj.tensions, obj.position, obj.rpy,
+                                getattr(obj, "true_position", None),
+                                getattr(obj, "true_rpy", None)), optional=True)
+    return {"t": float(obj.t), "lengths": n, "tensions": f, "position": p, "rpy": r,
+            "true_position": tp, "true_rpy": tr}
 
 
 def _event(obj: Any, decoder: str | None) -> dict[str, Any]:
@@ -598,6 +613,58 @@ def _floats(value: Any) -> list[float]:
     return [float(v) for v in value]
 
 
+_TF_TEMPLATES: dict[tuple[str, str], bytes] = {}
+
+
+def _tf_template(parent: str, child: str) -> bytes:
+    """The JSON of a FrameTransform with ``%d``/``%b`` holes: sec, nsec, x, y, z, qx, qy,
+    qz, qw (the key order of :func:`transform`'s dict)."""
+    template = _TF_TEMPLATES.get((parent, child))
+    if template is None:
+        template = (b'{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":'
+                    + orjson.dumps(parent).replace(b"%", b"%%") + b',"child_frame_id":'
+                    + orjson.dumps(child).replace(b"%", b"%%")
+                    + b',"translation":{"x":%b,"y":%b,"z":%b},'
+                    b'"rotation":{"x":%b,"y":%b,"z":%b,"w":%b}}')
+        _TF_TEMPLATES[(parent, child)] = template
+    return template
+
+
+def transform_json(t_ns: int, position: Any, quaternion: Any, child: str,
+                   parent: str = TF_PARENT) -> bytes | None:
+    """:func:`transform` as JSON bytes (``dumps`` of it, byte for byte), or None.
+
+    A float64 position (3,) and quaternion (4,) are written by one orjson call into a
+    template (the numbers as orjson writes them in the dict: the same shortest
+    round-trip text); a non-finite number shows as ``null`` there and, as any other
+    input, takes :func:`transform`.
+    """
+    if (type(position) is _NDARRAY and type(quaternion) is _NDARRAY
+            and position.shape == (3,) and quaternion.shape == (4,)
+            and position.dtype is _FLOAT64 and quaternion.dtype is _FLOAT64):
+        data = _pair_transform(t_ns, position, quaternion, child, parent)
+        if data is not None:
+            return data
+    msg = transform(t_ns, position, quaternion, child, parent)
+    return None if msg is None else dumps(msg)
+
+
+def _pair_transform(t_ns: int, position: Any, quaternion: Any, child: str, parent: str
+                    ) -> bytes | None:
+    """The template filled from one orjson call of (position (3,), quaternion (4,)), each
+    a float64 ndarray or a list of floats; None when a number is not finite (``null``)
+    or an array is a strided view."""
+    try:
+        pair = orjson.dumps((position, quaternion), option=orjson.OPT_SERIALIZE_NUMPY)
+    except TypeError:
+        return None
+    if b"n" in pair:
+        return None
+    t_ns = max(int(t_ns), 0)  # [[x,y,z],[qx,qy,qz,qw]] -> 7 numbers
+    return _tf_template(parent, child) % (t_ns // 1_000_000_000, t_ns % 1_000_000_000,
+                                          *pair[2:-2].replace(b"],[", b",").split(b","))
+
+
 def transform(t_ns: int, position: Any, quaternion: Any, child: str,
               parent: str = TF_PARENT) -> dict[str, Any] | None:
     """A ``foxglove.FrameTransform`` parent -> child, or None when the pose is not finite
@@ -670,7 +737,7 @@ def quaternion_from_rpy(rpy: Any) -> list[float]:
     """Unit quaternion (x, y, z, w), w >= 0, of R = Rz(yaw) Ry(pitch) Rx(roll) (rad):
     q = q_z(yaw) q_y(pitch) q_x(roll) in half-angle products (as
     :func:`cdpr.rotation.quaternion_from_rpy`, without importing cdpr)."""
-    roll, pitch, yaw = (float(v) for v in rpy)
+    roll, pitch, yaw = rpy.tolist() if type(rpy) is _NDARRAY else map(float, rpy)
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
     cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
     cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
@@ -686,3 +753,27 @@ def plant_transform(t_ns: int, state: Any) -> dict[str, Any] | None:
     if pose is None:
         return None
     return transform(t_ns, pose[0], quaternion_from_rpy(pose[1]), TF_PLANT_CHILD)
+
+
+def frame_transform_json(t_ns: int, target: Any) -> bytes | None:
+    """:func:`frame_transform` as JSON bytes (:func:`transform_json`), or None."""
+    return transform_json(t_ns, target.position, target.quaternion, TF_CHILD)
+
+
+def plant_transform_json(t_ns: int, state: Any) -> bytes | None:
+    """:func:`plant_transform` as JSON bytes, or None: a finite float64 true pose (the
+    plant's) straight into :func:`transform_json`, anything else through
+    :func:`rig_pose` (a non-finite true pose falls back to the reported one there)."""
+    p, r = getattr(state, "true_position", None), getattr(state, "true_rpy", None)
+    if (type(p) is _NDARRAY and type(r) is _NDARRAY and p.shape == (3,) and r.shape == (3,)
+            and p.dtype is _FLOAT64 and r.dtype is _FLOAT64):
+        try:
+            q = quaternion_from_rpy(r)
+        except ValueError:  # an infinite angle
+            q = None
+        data = None if q is None else _pair_transform(t_ns, p, q, TF_PLANT_CHILD,
+                                                      TF_PARENT)
+        if data is not None:
+            return data
+    msg = plant_transform(t_ns, state)
+    return None if msg is None else dumps(msg)

@@ -420,7 +420,8 @@ def test_fast_writer_writes_the_same_bytes_as_mcap(tmp_path: Path) -> None:
     outputs = []
     for cls in (Writer, _FastWriter):
         out = io.BytesIO()
-        w = cls(out, chunk_size=4096, compression=CompressionType.ZSTD)
+        kwargs = {"zstd_level": 3} if cls is _FastWriter else {}  # mcap: zstd default
+        w = cls(out, chunk_size=4096, compression=CompressionType.ZSTD, **kwargs)
         if cls is _FastWriter:
             assert w.fast
         w.start(profile="", library="test")
