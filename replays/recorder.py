@@ -63,6 +63,7 @@ from array import array
 from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from functools import partial
 from io import BytesIO
 from pathlib import Path
 from types import TracebackType
@@ -77,6 +78,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from replays.schemas import (
+    CONVERTERS,
     SCENE_TOPIC,
     TF_PLANT_TOPIC,
     TF_TOPIC,
@@ -106,6 +108,10 @@ _OPCODE_MESSAGE_INDEX = 0x07
 _INDEX_HEAD = struct.Struct("<HI")  # channel id, records length in bytes
 _LITTLE_ENDIAN = sys.byteorder == "little" and array("Q").itemsize == 8
 _MESSAGE_FIXED = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
+TARGET_TOPIC, SETPOINT_TOPIC = "/washout/target", "/cdpr/setpoint"
+RIG_STATE_TOPIC, TIMING_TOPIC = "/rig/state", "/loop/timing"
+_CONVERT_TARGET, _CONVERT_SETPOINT = CONVERTERS[TARGET_TOPIC], CONVERTERS[SETPOINT_TOPIC]
+_CONVERT_RIG_STATE = CONVERTERS[RIG_STATE_TOPIC]
 
 
 class RecordingError(Exception):
@@ -222,6 +228,11 @@ class _FastWriter(Writer):
         flat.append(offset)
         if offset + 31 + n > self._chunk_limit:
             self._Writer__finalize_chunk()
+
+    @property
+    def pending(self) -> bool:
+        """Messages are waiting in the unfinished chunk."""
+        return bool(self._flats) if self.fast else self._chunk.num_messages > 0
 
     def _fold(self) -> None:
         """The chunk's messages into the chunk builder and the statistics (counts, time
@@ -377,7 +388,6 @@ class McapRecorder:
         self.late_windows = 0  # scheduled mode: windows that had already ended on waking
         self.overruns = 0  # ... that the writer overran by more than 0.1 ms
         self.overrun_max_s = 0.0
-        self._unflushed = 0
         self.written = 0
         self._dropped_caller = 0  # each counter has one writing thread
         self._dropped_writer = 0
@@ -392,6 +402,10 @@ class McapRecorder:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[int, int] = {}
+        self._hot: dict[str, Any] = {  # topic -> its writer (the others: _write)
+            TARGET_TOPIC: self._write_target, SETPOINT_TOPIC: self._write_setpoint,
+            RIG_STATE_TOPIC: self._write_rig_state,
+            TIMING_TOPIC: partial(self._encoded, TIMING_TOPIC, CONVERTERS[TIMING_TOPIC])}
         self._target: Any = None
         self._rig_state: Any = None
         self._next_scene_ns = 0
@@ -512,23 +526,31 @@ class McapRecorder:
         return channel_id
 
     def _add(self, topic: str, log_ns: int, publish_ns: int, data: bytes) -> None:
-        channel_id = self._channels.get(topic)
-        if channel_id is None:
-            channel_id = self._channel(topic)
-        seq = self._sequence[channel_id]
-        self._sequence[channel_id] = seq + 1
-        self._writer.add_message(channel_id, log_ns, data, publish_ns, seq)
-        self._unflushed += 1
+        """One message into the chunk (and to the viewer): every message of the file."""
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._channel(topic)
+        seq = self._sequence[channel]
+        self._sequence[channel] = seq + 1
+        self._writer.add_message(channel, log_ns, data, publish_ns, seq)
         if self.viewer is not None:
             self.viewer.offer(topic, log_ns, data)
 
+    def _failed_item(self, topic: str, exc: Exception) -> None:
+        """An object that cannot be converted: counted, the recording goes on."""
+        self.errors += 1
+        self.last_error = f"{topic}: {type(exc).__name__}: {exc}"
+
     def _write(self, topic: str, t: float, obj: object) -> None:
+        hot = self._hot.get(topic)
+        if hot is not None:  # the loop's per-tick topics: one call each
+            hot(t, obj)
+            return
         try:
             log_ns = max(int(t * 1e9), 0)
             data = encode(topic, obj, self.decoder)
         except Exception as exc:  # a bad object must not stop the recording
-            self.errors += 1
-            self.last_error = f"{topic}: {type(exc).__name__}: {exc}"
+            self._failed_item(topic, exc)
             return
         publish_ns = log_ns
         if topic == "/vehicle/state":
@@ -537,15 +559,40 @@ class McapRecorder:
                 publish_ns = int(t_game * 1e9)
         self._add(topic, log_ns, publish_ns, data)
         self.written += 1
-        if topic == "/washout/target":
+
+    def _encoded(self, topic: str, convert: Any, t: float, obj: object) -> int | None:
+        """Write one object of a per-tick topic (``convert``: its converter); returns its
+        log time, ns (None: it could not be converted, counted)."""
+        try:
+            log_ns = max(int(t * 1e9), 0)
+            data = dumps(convert(obj, None))
+        except Exception as exc:
+            self._failed_item(topic, exc)
+            return None
+        self._add(topic, log_ns, log_ns, data)
+        self.written += 1
+        return log_ns
+
+    def _write_target(self, t: float, obj: Any) -> None:
+        """``/washout/target`` and its ``/tf/platform``."""
+        log_ns = self._encoded(TARGET_TOPIC, _CONVERT_TARGET, t, obj)
+        if log_ns is not None:
             self._target = obj
             if self.frame_transforms:
                 self._derived(TF_TOPIC, log_ns, frame_transform_json, obj)
-        elif topic == "/rig/state":
+
+    def _write_rig_state(self, t: float, obj: Any) -> None:
+        """``/rig/state`` and its ``/tf/plant``."""
+        log_ns = self._encoded(RIG_STATE_TOPIC, _CONVERT_RIG_STATE, t, obj)
+        if log_ns is not None:
             self._rig_state = obj
             if self.frame_transforms:
                 self._derived(TF_PLANT_TOPIC, log_ns, plant_transform_json, obj)
-        elif topic == "/cdpr/setpoint" and self.robot is not None:
+
+    def _write_setpoint(self, t: float, obj: Any) -> None:
+        """``/cdpr/setpoint``; with a robot, a ``/scene/rig`` when one is due."""
+        log_ns = self._encoded(SETPOINT_TOPIC, _CONVERT_SETPOINT, t, obj)
+        if log_ns is not None and self.robot is not None:
             self._setpoint, self._setpoint_ns = obj, log_ns
             if log_ns >= self._next_scene_ns:
                 self._scene_due = True
@@ -556,8 +603,7 @@ class McapRecorder:
         try:
             data = make(log_ns, obj)
         except Exception as exc:
-            self.errors += 1
-            self.last_error = f"{topic}: {type(exc).__name__}: {exc}"
+            self._failed_item(topic, exc)
             return
         if data is not None:
             self._add(topic, log_ns, log_ns, data)
@@ -629,6 +675,26 @@ class McapRecorder:
         else:
             self._dropped_writer += 1
 
+    def _write_some(self, n: int) -> None:
+        """Write up to ``n`` queued items (:meth:`_write_one` without a call per item)."""
+        q = self._queue
+        popleft, hot = q.popleft, self._hot
+        for _ in range(min(n, len(q))):
+            topic, t, obj = popleft()
+            if self.failed is not None:
+                self._dropped_writer += 1
+                continue
+            try:
+                write = hot.get(topic)
+                if write is None:
+                    self._write(topic, t, obj)
+                else:
+                    write(t, obj)
+            except Exception as exc:  # the file failed (disk full...)
+                self.failed = exc
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                self._dropped_writer += 1
+
     def _idle_window(self) -> None:
         """Scheduled mode: wait for a tick's end, write until shortly before the next."""
         period = self.period_s
@@ -668,15 +734,11 @@ class McapRecorder:
         q = self._queue
         last_size = self._file.tell()
         last_chunk = time.monotonic()
-        count = 0
         sleep = time.sleep
         try:
             while True:
                 if q and (self.period_s is None or self._closing):
-                    self._write_one()
-                    count += 1
-                    if count % _YIELD_EVERY:
-                        continue
+                    self._write_some(_YIELD_EVERY)
                     sleep(0)  # let the real-time loop take the GIL
                 elif self._closing:
                     if self._scene_due:
@@ -689,11 +751,11 @@ class McapRecorder:
                 now = time.monotonic()
                 size = self._file.tell()
                 if size != last_size:  # a chunk was finished
-                    last_size, last_chunk, self._unflushed = size, now, 0
-                elif (self._unflushed and self.flush_interval_s > 0 and self.failed is None
+                    last_size, last_chunk = size, now
+                elif (self._writer.pending and self.flush_interval_s > 0 and self.failed is None
                       and now - last_chunk >= self.flush_interval_s):
                     self._writer.flush()
-                    last_size, last_chunk, self._unflushed = self._file.tell(), now, 0
+                    last_size, last_chunk = self._file.tell(), now
         finally:
             self._finish()
 

@@ -757,7 +757,13 @@ def plant_transform(t_ns: int, state: Any) -> dict[str, Any] | None:
 
 def frame_transform_json(t_ns: int, target: Any) -> bytes | None:
     """:func:`frame_transform` as JSON bytes (:func:`transform_json`), or None."""
-    return transform_json(t_ns, target.position, target.quaternion, TF_CHILD)
+    p, q = target.position, target.quaternion
+    if (type(p) is _NDARRAY and type(q) is _NDARRAY and p.shape == (3,) and q.shape == (4,)
+            and p.dtype is _FLOAT64 and q.dtype is _FLOAT64):
+        data = _pair_transform(t_ns, p, q, TF_CHILD, TF_PARENT)
+        if data is not None:
+            return data
+    return transform_json(t_ns, p, q, TF_CHILD)
 
 
 def plant_transform_json(t_ns: int, state: Any) -> bytes | None:
