@@ -62,6 +62,7 @@ import zlib
 from array import array
 from collections import deque
 from collections.abc import Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
 from io import BytesIO
@@ -209,6 +210,9 @@ class _FastWriter(Writer):
         self._flats: dict[int, array[int]] = {}  # this chunk's (log time, offset) per channel
         level = ZSTD_LEVEL if zstd_level is None else zstd_level
         self._zstd = zstandard.ZstdCompressor(level=level)
+        self._compressor: ThreadPoolExecutor | None = None  # started by the first chunk
+        self.compress_cpu_s = 0.0  # CPU time of the compressor thread, s
+        self._in_flight: tuple[Future[tuple[bytes, int]], tuple[Any, ...]] | None = None
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
@@ -272,35 +276,87 @@ class _FastWriter(Writer):
         if cb.num_messages == 0:
             return
         self._stats.chunk_count += 1
-        chunk_data = cb.end()
-        compressed = self._zstd.compress(chunk_data)
-        chunk = Chunk(compression="zstd", data=compressed,
-                      message_start_time=cb.message_start_time,
-                      message_end_time=cb.message_end_time,
-                      uncompressed_crc=zlib.crc32(chunk_data) if self._Writer__enable_crcs
-                      else 0,
-                      uncompressed_size=len(chunk_data))
+        data = cb.end()
+        chunk = (len(data), cb.message_start_time, cb.message_end_time,
+                 dict(cb.message_indices))
+        if self._compressor is None:
+            self._compressor = ThreadPoolExecutor(1, thread_name_prefix="mcap-zstd")
+        job = self._compressor.submit(self._compress, data)
+        cb.reset()
+        self.complete()  # the chunk before this one: the file keeps their order
+        self._in_flight = (job, chunk)
+
+    def _compress(self, data: bytes) -> tuple[bytes, int]:
+        """A chunk's zstd bytes and CRC (the compressor thread: both release the GIL)."""
+        started = time.thread_time()
+        out = self._zstd.compress(data), zlib.crc32(data) if self._Writer__enable_crcs else 0
+        self.compress_cpu_s += time.thread_time() - started
+        return out
+
+    def shutdown(self) -> None:
+        """Stop the compressor thread (idempotent; :meth:`finish` does)."""
+        if self._compressor is not None:
+            self._compressor.shutdown(wait=True)
+            self._compressor = None
+
+    @property
+    def compressed(self) -> bool:
+        """The chunk in the compressor thread, if any, is done (:meth:`complete` writes
+        it without waiting)."""
+        return self._in_flight is not None and self._in_flight[0].done()
+
+    def complete(self) -> None:
+        """Write the chunk the compressor thread has (waiting for it): its Chunk record,
+        message indexes and chunk index, as mcap's Writer writes them."""
+        if self._in_flight is None:
+            return
+        job, (size, start_time, end_time, indices) = self._in_flight
+        self._in_flight = None
+        compressed, crc = job.result()
+        chunk = Chunk(compression="zstd", data=compressed, message_start_time=start_time,
+                      message_end_time=end_time, uncompressed_crc=crc,
+                      uncompressed_size=size)
         builder = self._Writer__record_builder
         stream = self._Writer__stream
         self._Writer__flush()
         chunk_start_offset = stream.tell()
         chunk.write(builder)
         chunk_index = ChunkIndex(
-            message_start_time=chunk.message_start_time,
-            message_end_time=chunk.message_end_time, chunk_start_offset=chunk_start_offset,
-            chunk_length=builder.count, message_index_offsets={}, message_index_length=0,
-            compression=chunk.compression, compressed_size=len(compressed),
-            uncompressed_size=chunk.uncompressed_size)
+            message_start_time=start_time, message_end_time=end_time,
+            chunk_start_offset=chunk_start_offset, chunk_length=builder.count,
+            message_index_offsets={}, message_index_length=0, compression="zstd",
+            compressed_size=len(compressed), uncompressed_size=size)
         self._Writer__flush()
         index_start = stream.tell()
         if self._Writer__index_types & IndexType.MESSAGE:
-            for channel_id, index in cb.message_indices.items():
+            for channel_id, index in indices.items():
                 chunk_index.message_index_offsets[channel_id] = index_start + builder.count
                 index.write(builder)
         chunk_index.message_index_length = builder.count
         self._Writer__flush()
         self._Writer__chunk_indices.append(chunk_index)
-        cb.reset()
+
+    # the records written straight to the stream come after the chunk in compression
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self.complete()
+        super().add_metadata(name, data)
+
+    def add_attachment(self, *args: Any, **kwargs: Any) -> None:
+        self.complete()
+        super().add_attachment(*args, **kwargs)
+
+    def flush(self) -> None:
+        self._Writer__finalize_chunk()
+        self.complete()
+        super().flush()
+
+    def finish(self) -> None:
+        try:
+            self._Writer__finalize_chunk()
+            self.complete()
+            super().finish()
+        finally:
+            self.shutdown()
 
 
 class McapRecorder:
@@ -388,6 +444,7 @@ class McapRecorder:
         self.late_windows = 0  # scheduled mode: windows that had already ended on waking
         self.overruns = 0  # ... that the writer overran by more than 0.1 ms
         self.overrun_max_s = 0.0
+        self.writer_cpu_s = 0.0  # the writer thread's CPU time, s (set when it ends)
         self.written = 0
         self._dropped_caller = 0  # each counter has one writing thread
         self._dropped_writer = 0
@@ -478,6 +535,8 @@ class McapRecorder:
                 "bytes": self.bytes_written, "closed": self.closed,
                 "late_windows": self.late_windows, "overruns": self.overruns,
                 "overrun_max_us": round(self.overrun_max_s * 1e6, 1),
+                "writer_cpu_s": self.writer_cpu_s,
+                "compress_cpu_s": self._writer.compress_cpu_s,
                 "failed": None if self.failed is None else repr(self.failed),
                 "last_error": self.last_error}
 
@@ -749,6 +808,8 @@ class McapRecorder:
                 else:
                     sleep(self.poll_s)
                 now = time.monotonic()
+                if self._writer.compressed:
+                    self._writer.complete()
                 size = self._file.tell()
                 if size != last_size:  # a chunk was finished
                     last_size, last_chunk = size, now
@@ -772,7 +833,9 @@ class McapRecorder:
             self.failed = exc
             self.last_error = f"{type(exc).__name__}: {exc}"
         finally:
+            self._writer.shutdown()
             self._file.close()
+            self.writer_cpu_s = time.thread_time()
             self._closing = True
             self._closed.set()
 

@@ -17,9 +17,12 @@ hir8 (refused on vrms8, whose cables may be commanded faster than its motor runs
 A row per drive: simulated s, wall s of the whole ``replay_session`` call (session load
 included), x real time (sim / wall), process CPU s and its x real time (sim / CPU: the
 speed on an otherwise idle core), the schedule's own x real time (the summary's
-``speed_up``: the ticks only), main-thread and writer-thread (the recorder's
-serialisation) CPU us per tick, and the loop's per-stage main-thread CPU us per tick
-(decode, washout, setpoint, rig = the plant's send + feedback, record). The box is
+``speed_up``: the ticks only), main-thread and "writer" CPU us per tick (the process's
+CPU less the main thread's during the ticks: the recorder's threads, and the set-up
+and session load), the recorder's own threads measured in them (writer thread,
+zstd compressor thread: ``writer_cpu_s`` / ``compress_cpu_s`` of its statistics), the
+output file's size, and the loop's per-stage main-thread CPU us per tick (decode,
+washout, setpoint, rig = the plant's send + feedback, record). The box is
 shared: compare the rows of one run, not runs of different times. ``--profile`` prints
 cProfile's top functions of the first drive's replay.
 """
@@ -69,12 +72,16 @@ def bench_drive(session: Path, drive: str, out: Path) -> dict[str, Any]:
     s = replay_session(session, out=out, drive=drive, robot=ROBOT_OF[drive])
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     ticks = max(s["ticks"], 1)
+    rec = s.get("recorder") or {}
     return {"drive": drive, "robot": ROBOT_OF[drive], "sim_s": s["sim_s"],
             "wall_s": wall, "x_real_time": s["sim_s"] / wall, "cpu_s": cpu,
             "cpu_x_real_time": s["sim_s"] / cpu,
             "loop_x_real_time": s["speed_up"], "loop_cpu_x_real_time": s["cpu_speed_up"],
             "main_cpu_us": 1e6 * s["cpu_s"]["main"] / ticks,
             "writer_cpu_us": 1e6 * s["cpu_s"]["other_threads"] / ticks,
+            "recorder_cpu_us": 1e6 * rec.get("writer_cpu_s", math.nan) / ticks,
+            "compress_cpu_us": 1e6 * rec.get("compress_cpu_s", math.nan) / ticks,
+            "out_mb": out.stat().st_size / 1e6 if out.exists() else math.nan,
             "recorder_wait_s": s["recorder_wait_s"],
             "stage_us": s["stage_us"], "us_per_tick": 1e6 * wall / ticks,
             "plant_tension_min_n": s["plant_tension_min_n"],
@@ -88,7 +95,8 @@ def format_row(r: dict[str, Any]) -> str:
             f"= x{r['x_real_time']:5.1f} real time ({r['us_per_tick']:5.1f} us/tick; process "
             f"CPU {r['cpu_s']:.1f} s = x{r['cpu_x_real_time']:5.1f}; loop x"
             f"{r['loop_x_real_time']:.1f}; CPU us/tick main {r['main_cpu_us']:.0f} writer "
-            f"{r['writer_cpu_us']:.0f})  per tick us: {stages}  plant "
+            f"{r['writer_cpu_us']:.0f}, recorder thread {r['recorder_cpu_us']:.0f} + zstd "
+            f"{r['compress_cpu_us']:.0f}; {r['out_mb']:.1f} MB)  per tick us: {stages}  plant "
             f"{r['plant_tension_min_n']:.0f}..{r['plant_tension_max_n']:.0f} N, "
             f"{r['slack_ticks']} slack")
 
