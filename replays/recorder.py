@@ -32,19 +32,25 @@ Derived in the writer thread (never in the loop):
   time; with ``period_s`` when an idle window has room for it (~0.1-0.2 ms), at the
   latest three scene periods late.
 
-Cost: per message one orjson call and one ``struct.pack`` into the chunk
-(:class:`_FastWriter`, byte-identical to mcap's own Writer, which costs several times
-more in Python calls); zstd compression of a finished chunk runs in C with the GIL
-released. ~55k messages/s on one core here; a 1 kHz session with the plant writes ~10k/s
-(0.2 core).
+Cost: the loop's per-tick topics (target, setpoint, rig state, timing) have a handler
+each (convert, one orjson call, the derived ``/tf/*`` from a byte template); per message
+one ``struct.pack`` into the chunk (:class:`_FastWriter`, byte-identical to mcap's own
+Writer, which costs several times more in Python calls). A finished chunk is compressed
+(zstd level :data:`ZSTD_LEVEL`) and CRC'd in a compressor thread with the GIL released,
+while the writer thread goes on with the next one. A 1 kHz replay with the plant writes
+~6 messages per tick: ~50 us of the writer thread's CPU per tick and ~10 of zstd's
+(``tools/recorder_bench.py``). In a replay at full speed the writer and the loop take
+turns at the GIL: the writer thread's time is what recording adds to the replay's.
 
 The file is chunked (zstd, ~1 MiB chunks) and written without a user-space buffer: each
-complete chunk is in the file as soon as it is finished, and a chunk is finished at the
-latest ``flush_interval_s`` after its first message. A file whose writer died (``kill -9``,
-power loss) therefore has everything up to its last complete chunk, readable with the
-non-seeking reader (:func:`read_session` with ``allow_truncated=True``). The metadata
-record ``cablesim`` (robot, washout profile, software version, command line) is written
-at the start; ``close()`` adds ``cablesim.stats`` and the summary/footer.
+complete chunk is in the file as soon as it is compressed (the writer thread writes it at
+its next batch of items, or waits for it before any other record), and a chunk is
+finished at the latest ``flush_interval_s`` after its first message. A file whose writer
+died (``kill -9``, power loss) therefore has everything up to its last complete chunk
+(less the one being compressed, ~1.5 ms of work), readable with the non-seeking reader
+(:func:`read_session` with ``allow_truncated=True``). The metadata record ``cablesim``
+(robot, washout profile, software version, command line) is written at the start;
+``close()`` adds ``cablesim.stats`` and the summary/footer.
 
 Objects handed to ``record()`` are converted later, in the writer thread: they must not
 be mutated afterwards (the loop's objects are frozen dataclasses of fresh arrays).
@@ -179,12 +185,16 @@ class _FastWriter(Writer):
     """mcap's :class:`~mcap.writer.Writer`, cheaper where the recorder's thread spends
     its time (it shares the GIL with the 1 kHz loop), writing the same bytes.
 
-    * ``add_message``: the record header in one ``struct.pack``; the base class's
-      bookkeeping (statistics, the chunk's message index, times) inline, instead of a
-      ``Message`` dataclass written field by field;
-    * chunk end: one reused ``ZstdCompressor`` (``zstandard.compress``, which mcap calls,
-      builds a compressor per call and holds the GIL for it: ~4 ms stalls of the loop
-      measured; a reused compressor releases the GIL while it compresses) and
+    * ``add_message``: the record header in one ``struct.pack`` and the (log time,
+      offset) index entry, instead of a ``Message`` dataclass written field by field;
+      the base class's statistics and chunk times are folded in from the index arrays
+      when the chunk ends (:meth:`_fold`), not per message;
+    * chunk end: one reused ``ZstdCompressor`` of level ``zstd_level`` (default
+      :data:`ZSTD_LEVEL`; ``zstandard.compress``, which mcap calls, builds a compressor
+      per call and holds the GIL for it: ~4 ms stalls of the loop measured), run with
+      the CRC in a compressor thread while the caller goes on; the chunk is written by
+      :meth:`complete` (at the next chunk's end, before any record written straight to
+      the file, or when the caller sees :attr:`compressed`), and
       :class:`_MessageIndex`.
 
     Uses the base class's private attributes (``_Writer__*``); if an mcap version renames

@@ -473,3 +473,30 @@ def test_idle_window_mode_writes_everything_between_ticks(tmp_path: Path) -> Non
     assert len(times) == rec.scenes
     assert 30 * duration * 0.5 <= rec.scenes <= 30 * duration + 1, (rec.scenes, duration)
     assert np.all(np.diff(times) >= 1 / 30 - 1e-9)
+
+
+def test_chunks_compressed_aside_stay_in_order_with_the_metadata(tmp_path: Path) -> None:
+    """Many small chunks, each compressed in the compressor thread while the next fills:
+    the seeking reader finds every message once, in log-time order, each chunk index
+    pointing at its chunk, and ``cablesim.stats`` after the last chunk; both threads'
+    CPU is accounted."""
+    path = tmp_path / "chunks.mcap"
+    objects = _objects()
+    n = 3000
+    with McapRecorder(path, META, chunk_size=2048, decoder="forza") as rec:
+        for k in range(n):
+            for topic, t, obj in objects[2:5]:  # target, setpoint, rig state
+                rec.record(topic, t + k * 1e-3, obj)
+    stats = rec.as_dict()
+    assert stats["written"] == 3 * n and stats["dropped"] == 0 and stats["errors"] == 0
+    assert stats["writer_cpu_s"] > 0.0 and stats["compress_cpu_s"] > 0.0
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.chunk_count > 100
+        assert summary.statistics.message_count == 5 * n  # + /tf/platform, /tf/plant
+        times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=False)]
+    assert len(times) == 5 * n and times == sorted(times)
+    assert len(list(read_session(path))) == 5 * n
+    assert read_metadata(path)["cablesim.stats"]["written"] == str(3 * n)
