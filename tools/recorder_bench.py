@@ -76,14 +76,15 @@ def write_once(items: list[tuple[str, float, object]], decoder: str, robot_name:
     """All items through one recorder, timed from the first item to the closed file."""
     from replays import recorder as rec_module
 
-    level = rec_module.ZSTD_LEVEL
+    level = getattr(rec_module, "ZSTD_LEVEL", None)  # None: a recorder without the knob
     if zstd_level is not None:
-        rec_module.ZSTD_LEVEL = zstd_level
+        rec_module.ZSTD_LEVEL = zstd_level  # type: ignore[attr-defined]
     try:
         rec = rec_module.McapRecorder(out, {"robot": robot_name}, queue_size=len(items) + 1,
                                       decoder=decoder, robot=load(robot_name))
     finally:
-        rec_module.ZSTD_LEVEL = level
+        if level is not None:
+            rec_module.ZSTD_LEVEL = level
     rec.warm_up()
     start, cpu = time.perf_counter(), time.process_time()
     rec._queue.extend(items)  # as record() would, without the caller's per-item check
