@@ -32,19 +32,25 @@ Derived in the writer thread (never in the loop):
   time; with ``period_s`` when an idle window has room for it (~0.1-0.2 ms), at the
   latest three scene periods late.
 
-Cost: per message one orjson call and one ``struct.pack`` into the chunk
-(:class:`_FastWriter`, byte-identical to mcap's own Writer, which costs several times
-more in Python calls); zstd compression of a finished chunk runs in C with the GIL
-released. ~55k messages/s on one core here; a 1 kHz session with the plant writes ~10k/s
-(0.2 core).
+Cost: the loop's per-tick topics (target, setpoint, rig state, timing) have a handler
+each (convert, one orjson call, the derived ``/tf/*`` from a byte template); per message
+one ``struct.pack`` into the chunk (:class:`_FastWriter`, byte-identical to mcap's own
+Writer, which costs several times more in Python calls). A finished chunk is compressed
+(zstd level :data:`ZSTD_LEVEL`) and CRC'd in a compressor thread with the GIL released,
+while the writer thread goes on with the next one. A 1 kHz replay with the plant writes
+~6 messages per tick: ~50 us of the writer thread's CPU per tick and ~10 of zstd's
+(``tools/recorder_bench.py``). In a replay at full speed the writer and the loop take
+turns at the GIL: the writer thread's time is what recording adds to the replay's.
 
 The file is chunked (zstd, ~1 MiB chunks) and written without a user-space buffer: each
-complete chunk is in the file as soon as it is finished, and a chunk is finished at the
-latest ``flush_interval_s`` after its first message. A file whose writer died (``kill -9``,
-power loss) therefore has everything up to its last complete chunk, readable with the
-non-seeking reader (:func:`read_session` with ``allow_truncated=True``). The metadata
-record ``cablesim`` (robot, washout profile, software version, command line) is written
-at the start; ``close()`` adds ``cablesim.stats`` and the summary/footer.
+complete chunk is in the file as soon as it is compressed (the writer thread writes it at
+its next batch of items, or waits for it before any other record), and a chunk is
+finished at the latest ``flush_interval_s`` after its first message. A file whose writer
+died (``kill -9``, power loss) therefore has everything up to its last complete chunk
+(less the one being compressed, ~1.5 ms of work), readable with the non-seeking reader
+(:func:`read_session` with ``allow_truncated=True``). The metadata record ``cablesim``
+(robot, washout profile, software version, command line) is written at the start;
+``close()`` adds ``cablesim.stats`` and the summary/footer.
 
 Objects handed to ``record()`` are converted later, in the writer thread: they must not
 be mutated afterwards (the loop's objects are frozen dataclasses of fresh arrays).
@@ -62,7 +68,9 @@ import zlib
 from array import array
 from collections import deque
 from collections.abc import Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import partial
 from io import BytesIO
 from pathlib import Path
 from types import TracebackType
@@ -77,13 +85,14 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from replays.schemas import (
+    CONVERTERS,
     SCENE_TOPIC,
     TF_PLANT_TOPIC,
     TF_TOPIC,
     dumps,
     encode,
-    frame_transform,
-    plant_transform,
+    frame_transform_json,
+    plant_transform_json,
     rig_pose,
     schema_for,
 )
@@ -96,12 +105,20 @@ STATS_METADATA_NAME = "cablesim.stats"
 PROFILE = ""
 LIBRARY = "cablesim replays.recorder"
 _YIELD_EVERY = 16  # the writer thread releases the GIL at least this often (items)
+ZSTD_LEVEL = 1
+"""zstd level of the chunks. Measured on 10 s of a 1 kHz DiRT replay's chunks (33.5 MB of
+JSON): level 1 9.5 MB in 10.6 us per tick, level 3 (zstandard's default) 10.5 MB in 21 us,
+level 6 9.9 MB in 50 us: on this JSON level 1 is both the smallest and the fastest."""
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, seq, log, pub
 _OPCODE_MESSAGE = 0x05
 _OPCODE_MESSAGE_INDEX = 0x07
 _INDEX_HEAD = struct.Struct("<HI")  # channel id, records length in bytes
 _LITTLE_ENDIAN = sys.byteorder == "little" and array("Q").itemsize == 8
 _MESSAGE_FIXED = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
+TARGET_TOPIC, SETPOINT_TOPIC = "/washout/target", "/cdpr/setpoint"
+RIG_STATE_TOPIC, TIMING_TOPIC = "/rig/state", "/loop/timing"
+_CONVERT_TARGET, _CONVERT_SETPOINT = CONVERTERS[TARGET_TOPIC], CONVERTERS[SETPOINT_TOPIC]
+_CONVERT_RIG_STATE = CONVERTERS[RIG_STATE_TOPIC]
 
 
 class RecordingError(Exception):
@@ -168,12 +185,16 @@ class _FastWriter(Writer):
     """mcap's :class:`~mcap.writer.Writer`, cheaper where the recorder's thread spends
     its time (it shares the GIL with the 1 kHz loop), writing the same bytes.
 
-    * ``add_message``: the record header in one ``struct.pack``; the base class's
-      bookkeeping (statistics, the chunk's message index, times) inline, instead of a
-      ``Message`` dataclass written field by field;
-    * chunk end: one reused ``ZstdCompressor`` (``zstandard.compress``, which mcap calls,
-      builds a compressor per call and holds the GIL for it: ~4 ms stalls of the loop
-      measured; a reused compressor releases the GIL while it compresses) and
+    * ``add_message``: the record header in one ``struct.pack`` and the (log time,
+      offset) index entry, instead of a ``Message`` dataclass written field by field;
+      the base class's statistics and chunk times are folded in from the index arrays
+      when the chunk ends (:meth:`_fold`), not per message;
+    * chunk end: one reused ``ZstdCompressor`` of level ``zstd_level`` (default
+      :data:`ZSTD_LEVEL`; ``zstandard.compress``, which mcap calls, builds a compressor
+      per call and holds the GIL for it: ~4 ms stalls of the loop measured), run with
+      the CRC in a compressor thread while the caller goes on; the chunk is written by
+      :meth:`complete` (at the next chunk's end, before any record written straight to
+      the file, or when the caller sees :attr:`compressed`), and
       :class:`_MessageIndex`.
 
     Uses the base class's private attributes (``_Writer__*``); if an mcap version renames
@@ -181,7 +202,7 @@ class _FastWriter(Writer):
     that the files are byte-identical to mcap's.
     """
 
-    def __init__(self, output: Any, **kwargs: Any) -> None:
+    def __init__(self, output: Any, *, zstd_level: int | None = None, **kwargs: Any) -> None:
         super().__init__(output, **kwargs)
         names = ("statistics", "chunk_builder", "chunk_size", "compression", "flush",
                  "stream", "record_builder", "index_types", "enable_crcs", "chunk_indices")
@@ -196,41 +217,68 @@ class _FastWriter(Writer):
         self._stats = got["statistics"]
         self._chunk = cb
         self._chunk_limit = got["chunk_size"]
-        self._zstd = zstandard.ZstdCompressor(level=3)  # zstandard.compress's default
+        self._flats: dict[int, array[int]] = {}  # this chunk's (log time, offset) per channel
+        level = ZSTD_LEVEL if zstd_level is None else zstd_level
+        self._zstd = zstandard.ZstdCompressor(level=level)
+        self._compressor: ThreadPoolExecutor | None = None  # started by the first chunk
+        self.compress_cpu_s = 0.0  # CPU time of the compressor thread, s
+        self._in_flight: tuple[Future[tuple[bytes, int]], tuple[Any, ...]] | None = None
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
         if not self.fast:
             super().add_message(channel_id, log_time, data, publish_time, sequence)
             return
-        st = self._stats
-        if st.message_count == 0 or log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
-        cb = self._chunk
-        if cb.num_messages == 0 or log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
-        buf = cb.record_writer._buffer
+        buf = self._chunk.record_writer._buffer
         offset = buf.tell()
-        index = cb.message_indices.get(channel_id)
-        if index is None:  # as the base class: a new index per channel and chunk
-            index = cb.message_indices[channel_id] = _MessageIndex(channel_id)
-        flat = index.flat
-        flat.append(log_time)
-        flat.append(offset)
-        cb.num_messages += 1
-        buf.write(_MESSAGE_HEADER.pack(_OPCODE_MESSAGE, _MESSAGE_FIXED + len(data), channel_id,
+        n = len(data)
+        buf.write(_MESSAGE_HEADER.pack(_OPCODE_MESSAGE, _MESSAGE_FIXED + n, channel_id,
                                        sequence, log_time, publish_time))
         buf.write(data)
-        if offset + 31 + len(data) > self._chunk_limit:
+        flat = self._flats.get(channel_id)
+        if flat is None:  # as the base class: an index per channel and chunk, in order
+            flat = self._flats[channel_id] = array("Q")
+        flat.append(log_time)
+        flat.append(offset)
+        if offset + 31 + n > self._chunk_limit:
             self._Writer__finalize_chunk()
 
+    @property
+    def pending(self) -> bool:
+        """Messages are waiting in the unfinished chunk."""
+        return bool(self._flats) if self.fast else self._chunk.num_messages > 0
+
+    def _fold(self) -> None:
+        """The chunk's messages into the chunk builder and the statistics (counts, time
+        spans: what the base class updates per message), from the per-channel indexes."""
+        cb, st = self._chunk, self._stats
+        counts = st.channel_message_counts
+        total, lo, hi = 0, None, None
+        for channel_id, flat in self._flats.items():
+            n = len(flat) // 2
+            counts[channel_id] += n
+            total += n
+            times = flat[0::2]
+            a, b = min(times), max(times)
+            lo = a if lo is None or a < lo else lo
+            hi = b if hi is None or b > hi else hi
+            index = cb.message_indices[channel_id] = _MessageIndex(channel_id)
+            index.flat = flat
+        self._flats = {}
+        if not total:
+            return
+        assert lo is not None and hi is not None
+        if st.message_count == 0 or lo < st.message_start_time:
+            st.message_start_time = lo
+        if hi > st.message_end_time:
+            st.message_end_time = hi
+        st.message_count += total
+        cb.num_messages += total
+        cb.message_start_time, cb.message_end_time = lo, hi
+
     def _Writer__finalize_chunk(self) -> None:  # noqa: N802 - overrides the private method
+        if self.fast:
+            self._fold()
         if not self.fast or self._Writer__compression != CompressionType.ZSTD:
             Writer._Writer__finalize_chunk(self)  # type: ignore[attr-defined]
             return
@@ -238,35 +286,87 @@ class _FastWriter(Writer):
         if cb.num_messages == 0:
             return
         self._stats.chunk_count += 1
-        chunk_data = cb.end()
-        compressed = self._zstd.compress(chunk_data)
-        chunk = Chunk(compression="zstd", data=compressed,
-                      message_start_time=cb.message_start_time,
-                      message_end_time=cb.message_end_time,
-                      uncompressed_crc=zlib.crc32(chunk_data) if self._Writer__enable_crcs
-                      else 0,
-                      uncompressed_size=len(chunk_data))
+        data = cb.end()
+        chunk = (len(data), cb.message_start_time, cb.message_end_time,
+                 dict(cb.message_indices))
+        if self._compressor is None:
+            self._compressor = ThreadPoolExecutor(1, thread_name_prefix="mcap-zstd")
+        job = self._compressor.submit(self._compress, data)
+        cb.reset()
+        self.complete()  # the chunk before this one: the file keeps their order
+        self._in_flight = (job, chunk)
+
+    def _compress(self, data: bytes) -> tuple[bytes, int]:
+        """A chunk's zstd bytes and CRC (the compressor thread: both release the GIL)."""
+        started = time.thread_time()
+        out = self._zstd.compress(data), zlib.crc32(data) if self._Writer__enable_crcs else 0
+        self.compress_cpu_s += time.thread_time() - started
+        return out
+
+    def shutdown(self) -> None:
+        """Stop the compressor thread (idempotent; :meth:`finish` does)."""
+        if self._compressor is not None:
+            self._compressor.shutdown(wait=True)
+            self._compressor = None
+
+    @property
+    def compressed(self) -> bool:
+        """The chunk in the compressor thread, if any, is done (:meth:`complete` writes
+        it without waiting)."""
+        return self._in_flight is not None and self._in_flight[0].done()
+
+    def complete(self) -> None:
+        """Write the chunk the compressor thread has (waiting for it): its Chunk record,
+        message indexes and chunk index, as mcap's Writer writes them."""
+        if self._in_flight is None:
+            return
+        job, (size, start_time, end_time, indices) = self._in_flight
+        self._in_flight = None
+        compressed, crc = job.result()
+        chunk = Chunk(compression="zstd", data=compressed, message_start_time=start_time,
+                      message_end_time=end_time, uncompressed_crc=crc,
+                      uncompressed_size=size)
         builder = self._Writer__record_builder
         stream = self._Writer__stream
         self._Writer__flush()
         chunk_start_offset = stream.tell()
         chunk.write(builder)
         chunk_index = ChunkIndex(
-            message_start_time=chunk.message_start_time,
-            message_end_time=chunk.message_end_time, chunk_start_offset=chunk_start_offset,
-            chunk_length=builder.count, message_index_offsets={}, message_index_length=0,
-            compression=chunk.compression, compressed_size=len(compressed),
-            uncompressed_size=chunk.uncompressed_size)
+            message_start_time=start_time, message_end_time=end_time,
+            chunk_start_offset=chunk_start_offset, chunk_length=builder.count,
+            message_index_offsets={}, message_index_length=0, compression="zstd",
+            compressed_size=len(compressed), uncompressed_size=size)
         self._Writer__flush()
         index_start = stream.tell()
         if self._Writer__index_types & IndexType.MESSAGE:
-            for channel_id, index in cb.message_indices.items():
+            for channel_id, index in indices.items():
                 chunk_index.message_index_offsets[channel_id] = index_start + builder.count
                 index.write(builder)
         chunk_index.message_index_length = builder.count
         self._Writer__flush()
         self._Writer__chunk_indices.append(chunk_index)
-        cb.reset()
+
+    # the records written straight to the stream come after the chunk in compression
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self.complete()
+        super().add_metadata(name, data)
+
+    def add_attachment(self, *args: Any, **kwargs: Any) -> None:
+        self.complete()
+        super().add_attachment(*args, **kwargs)
+
+    def flush(self) -> None:
+        self._Writer__finalize_chunk()
+        self.complete()
+        super().flush()
+
+    def finish(self) -> None:
+        try:
+            self._Writer__finalize_chunk()
+            self.complete()
+            super().finish()
+        finally:
+            self.shutdown()
 
 
 class McapRecorder:
@@ -354,7 +454,7 @@ class McapRecorder:
         self.late_windows = 0  # scheduled mode: windows that had already ended on waking
         self.overruns = 0  # ... that the writer overran by more than 0.1 ms
         self.overrun_max_s = 0.0
-        self._unflushed = 0
+        self.writer_cpu_s = 0.0  # the writer thread's CPU time, s (set when it ends)
         self.written = 0
         self._dropped_caller = 0  # each counter has one writing thread
         self._dropped_writer = 0
@@ -369,6 +469,10 @@ class McapRecorder:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[int, int] = {}
+        self._hot: dict[str, Any] = {  # topic -> its writer (the others: _write)
+            TARGET_TOPIC: self._write_target, SETPOINT_TOPIC: self._write_setpoint,
+            RIG_STATE_TOPIC: self._write_rig_state,
+            TIMING_TOPIC: partial(self._encoded, TIMING_TOPIC, CONVERTERS[TIMING_TOPIC])}
         self._target: Any = None
         self._rig_state: Any = None
         self._next_scene_ns = 0
@@ -441,6 +545,8 @@ class McapRecorder:
                 "bytes": self.bytes_written, "closed": self.closed,
                 "late_windows": self.late_windows, "overruns": self.overruns,
                 "overrun_max_us": round(self.overrun_max_s * 1e6, 1),
+                "writer_cpu_s": self.writer_cpu_s,
+                "compress_cpu_s": self._writer.compress_cpu_s,
                 "failed": None if self.failed is None else repr(self.failed),
                 "last_error": self.last_error}
 
@@ -489,23 +595,31 @@ class McapRecorder:
         return channel_id
 
     def _add(self, topic: str, log_ns: int, publish_ns: int, data: bytes) -> None:
-        channel_id = self._channels.get(topic)
-        if channel_id is None:
-            channel_id = self._channel(topic)
-        seq = self._sequence[channel_id]
-        self._sequence[channel_id] = seq + 1
-        self._writer.add_message(channel_id, log_ns, data, publish_ns, seq)
-        self._unflushed += 1
+        """One message into the chunk (and to the viewer): every message of the file."""
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._channel(topic)
+        seq = self._sequence[channel]
+        self._sequence[channel] = seq + 1
+        self._writer.add_message(channel, log_ns, data, publish_ns, seq)
         if self.viewer is not None:
             self.viewer.offer(topic, log_ns, data)
 
+    def _failed_item(self, topic: str, exc: Exception) -> None:
+        """An object that cannot be converted: counted, the recording goes on."""
+        self.errors += 1
+        self.last_error = f"{topic}: {type(exc).__name__}: {exc}"
+
     def _write(self, topic: str, t: float, obj: object) -> None:
+        hot = self._hot.get(topic)
+        if hot is not None:  # the loop's per-tick topics: one call each
+            hot(t, obj)
+            return
         try:
             log_ns = max(int(t * 1e9), 0)
             data = encode(topic, obj, self.decoder)
         except Exception as exc:  # a bad object must not stop the recording
-            self.errors += 1
-            self.last_error = f"{topic}: {type(exc).__name__}: {exc}"
+            self._failed_item(topic, exc)
             return
         publish_ns = log_ns
         if topic == "/vehicle/state":
@@ -514,15 +628,40 @@ class McapRecorder:
                 publish_ns = int(t_game * 1e9)
         self._add(topic, log_ns, publish_ns, data)
         self.written += 1
-        if topic == "/washout/target":
+
+    def _encoded(self, topic: str, convert: Any, t: float, obj: object) -> int | None:
+        """Write one object of a per-tick topic (``convert``: its converter); returns its
+        log time, ns (None: it could not be converted, counted)."""
+        try:
+            log_ns = max(int(t * 1e9), 0)
+            data = dumps(convert(obj, None))
+        except Exception as exc:
+            self._failed_item(topic, exc)
+            return None
+        self._add(topic, log_ns, log_ns, data)
+        self.written += 1
+        return log_ns
+
+    def _write_target(self, t: float, obj: Any) -> None:
+        """``/washout/target`` and its ``/tf/platform``."""
+        log_ns = self._encoded(TARGET_TOPIC, _CONVERT_TARGET, t, obj)
+        if log_ns is not None:
             self._target = obj
             if self.frame_transforms:
-                self._derived(TF_TOPIC, log_ns, frame_transform, obj)
-        elif topic == "/rig/state":
+                self._derived(TF_TOPIC, log_ns, frame_transform_json, obj)
+
+    def _write_rig_state(self, t: float, obj: Any) -> None:
+        """``/rig/state`` and its ``/tf/plant``."""
+        log_ns = self._encoded(RIG_STATE_TOPIC, _CONVERT_RIG_STATE, t, obj)
+        if log_ns is not None:
             self._rig_state = obj
             if self.frame_transforms:
-                self._derived(TF_PLANT_TOPIC, log_ns, plant_transform, obj)
-        elif topic == "/cdpr/setpoint" and self.robot is not None:
+                self._derived(TF_PLANT_TOPIC, log_ns, plant_transform_json, obj)
+
+    def _write_setpoint(self, t: float, obj: Any) -> None:
+        """``/cdpr/setpoint``; with a robot, a ``/scene/rig`` when one is due."""
+        log_ns = self._encoded(SETPOINT_TOPIC, _CONVERT_SETPOINT, t, obj)
+        if log_ns is not None and self.robot is not None:
             self._setpoint, self._setpoint_ns = obj, log_ns
             if log_ns >= self._next_scene_ns:
                 self._scene_due = True
@@ -531,13 +670,12 @@ class McapRecorder:
 
     def _derived(self, topic: str, log_ns: int, make: Any, obj: object) -> None:
         try:
-            msg = make(log_ns, obj)
+            data = make(log_ns, obj)
         except Exception as exc:
-            self.errors += 1
-            self.last_error = f"{topic}: {type(exc).__name__}: {exc}"
+            self._failed_item(topic, exc)
             return
-        if msg is not None:
-            self._add(topic, log_ns, log_ns, dumps(msg))
+        if data is not None:
+            self._add(topic, log_ns, log_ns, data)
             self.transforms += 1
 
     def warm_up(self) -> None:
@@ -606,6 +744,26 @@ class McapRecorder:
         else:
             self._dropped_writer += 1
 
+    def _write_some(self, n: int) -> None:
+        """Write up to ``n`` queued items (:meth:`_write_one` without a call per item)."""
+        q = self._queue
+        popleft, hot = q.popleft, self._hot
+        for _ in range(min(n, len(q))):
+            topic, t, obj = popleft()
+            if self.failed is not None:
+                self._dropped_writer += 1
+                continue
+            try:
+                write = hot.get(topic)
+                if write is None:
+                    self._write(topic, t, obj)
+                else:
+                    write(t, obj)
+            except Exception as exc:  # the file failed (disk full...)
+                self.failed = exc
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                self._dropped_writer += 1
+
     def _idle_window(self) -> None:
         """Scheduled mode: wait for a tick's end, write until shortly before the next."""
         period = self.period_s
@@ -645,15 +803,11 @@ class McapRecorder:
         q = self._queue
         last_size = self._file.tell()
         last_chunk = time.monotonic()
-        count = 0
         sleep = time.sleep
         try:
             while True:
                 if q and (self.period_s is None or self._closing):
-                    self._write_one()
-                    count += 1
-                    if count % _YIELD_EVERY:
-                        continue
+                    self._write_some(_YIELD_EVERY)
                     sleep(0)  # let the real-time loop take the GIL
                 elif self._closing:
                     if self._scene_due:
@@ -664,13 +818,15 @@ class McapRecorder:
                 else:
                     sleep(self.poll_s)
                 now = time.monotonic()
+                if self._writer.compressed:
+                    self._writer.complete()
                 size = self._file.tell()
                 if size != last_size:  # a chunk was finished
-                    last_size, last_chunk, self._unflushed = size, now, 0
-                elif (self._unflushed and self.flush_interval_s > 0 and self.failed is None
+                    last_size, last_chunk = size, now
+                elif (self._writer.pending and self.flush_interval_s > 0 and self.failed is None
                       and now - last_chunk >= self.flush_interval_s):
                     self._writer.flush()
-                    last_size, last_chunk, self._unflushed = self._file.tell(), now, 0
+                    last_size, last_chunk = self._file.tell(), now
         finally:
             self._finish()
 
@@ -687,7 +843,9 @@ class McapRecorder:
             self.failed = exc
             self.last_error = f"{type(exc).__name__}: {exc}"
         finally:
+            self._writer.shutdown()
             self._file.close()
+            self.writer_cpu_s = time.thread_time()
             self._closing = True
             self._closed.set()
 
