@@ -94,6 +94,7 @@ from cdpr.rotation import (
 from cdpr.setpoint import CableSetpoint
 from cdpr.tension import distribute
 from replays import plant_kernel as pk
+from replays.plant_stats import StreamWatch
 from replays.winch import (
     DRIVES,
     WINCH_DAMPING,
@@ -127,6 +128,9 @@ DEFAULT_SIZE = (0.2, 0.2, 0.2)
 """Box (m) drawn for robots without a cabin ``size``."""
 DEFAULT_ESTIMATE_EVERY = 10
 """Control steps between forward-kinematics pose estimates (100 Hz at 1 kHz)."""
+_apply_force, _apply_torque = pb.applyExternalForce, pb.applyExternalTorque
+_step_simulation = pb.stepSimulation
+_base_pose, _base_velocity = pb.getBasePositionAndOrientation, pb.getBaseVelocity
 
 
 class Target(Protocol):
@@ -268,8 +272,29 @@ class CablePlant:
         self._steps = 0
         self.estimate_failures = 0
         self.rejected_setpoints = 0
+        # the watch of the setpoints taken and the tensions read (attach_watch); unwatched:
+        # throw-away arrays of the same kinds, so that one compiled call serves both
+        self._watch: StreamWatch | None = None
+        self._watch_sp: tuple[FloatArray, FloatArray, float] = (
+            np.zeros(14), np.zeros((5, n)), 1.0)
+        self._watch_pl: tuple[FloatArray, NDArray[np.int64], FloatArray, FloatArray,
+                              FloatArray, float, float] = (
+            np.zeros(14), np.zeros(1, dtype=np.int64), np.zeros(n), np.zeros(n), np.zeros(n),
+            1.0, 1.0)
         self.reset()
         self._warm_up()
+
+    def attach_watch(self, watch: StreamWatch) -> None:
+        """Feed ``watch`` (:class:`replays.plant_stats.StreamWatch` of this robot's cables)
+        from the plant's own kernels: each setpoint :meth:`step` is given is its
+        ``setpoint``, each :meth:`state` read its ``plant`` (one state read per setpoint,
+        as :class:`PybulletRig` reads it)."""
+        if watch.setpoint_arrays[1].shape[1] != self._n:
+            raise ValueError(f"the watch is for {watch.setpoint_arrays[1].shape[1]} cables, "
+                             f"the plant has {self._n}")
+        self._watch = watch
+        self._watch_sp = watch.setpoint_arrays
+        self._watch_pl = watch.plant_arrays
 
     # ------------------------------------------------------------------ pose helpers
 
@@ -366,6 +391,21 @@ class CablePlant:
         pk.track(self._points, self._geo, ws, self._estimate.copy(),
                  self._estimate_rotation.copy(), 1e-3, 4, 1e-10)
         pk.set_target(self._target.copy(), np.eye(3), self._staged_target)
+        x = np.zeros(self._n)
+        acc, rows, inv = self._watch_sp
+        for watch in (False, True):
+            pk.take_setpoint(ws, x, x, x, True, x.copy(), watch, acc.copy(), rows.copy(), inv)
+            pk.read_feedback(self._geo, ws, self._com_in, self._qt, com, quat,
+                             np.empty((2, self._n)), np.empty(12), self._estimate, True,
+                             watch, acc.copy(), np.zeros(4, dtype=np.int64), x, x, x, 1.0,
+                             1.0)
+        v = np.zeros(3)
+        pk.set_target_from(self._target.copy(), np.eye(3), self._staged_target, v, v, v, v)
+        for fn in (pk.take_setpoint, pk.read_feedback, pk.set_target_from):
+            if getattr(fn, "signatures", None):
+                # a step never compiles: arrays of other kinds (lists, float32, read-only,
+                # strided) raise TypeError and take the checked Python way
+                fn.disable_compile()
 
     def step(self, setpoint: CableSetpoint | None = None, target: Target | None = None
              ) -> None:
@@ -383,23 +423,45 @@ class CablePlant:
             self._control_tensions()
         cid, body, code = self._client, self._body, self._code
         geo, ws, par = self._geo, self._ws, self._par
-        apply_force, apply_torque, world = pb.applyExternalForce, pb.applyExternalTorque, \
-            pb.WORLD_FRAME
-        for _ in range(self.substeps):
-            com, quat, vel, omega = self._read
-            fx, fy, fz, tx, ty, tz = pk.physics_step(code, geo, ws, par, com, quat, vel, omega)
-            apply_force(body, -1, (fx, fy, fz), com, world, physicsClientId=cid)
-            apply_torque(body, -1, (tx, ty, tz), world, physicsClientId=cid)
-            pb.stepSimulation(physicsClientId=cid)
-            self._read_body()
+        world, physics_step = pb.WORLD_FRAME, pk.physics_step
+        com, quat, vel, omega = self._read
+        for _ in range(self.substeps):  # pybullet's arguments positional: ~0.3 us each less
+            fx, fy, fz, tx, ty, tz = physics_step(code, geo, ws, par, com, quat, vel, omega)
+            _apply_force(body, -1, (fx, fy, fz), com, world, cid)
+            _apply_torque(body, -1, (tx, ty, tz), world, cid)
+            _step_simulation(cid)
+            com, quat = _base_pose(body, cid)
+            vel, omega = _base_velocity(body, cid)
+        self._read = (com, quat, vel, omega)
         self.t += self.dt
         self._steps += 1
         if self.estimate_every and self._steps % self.estimate_every == 0:
             self.estimated_pose()
 
     def _take(self, setpoint: CableSetpoint, target: Target | None) -> None:
-        """Stage the setpoint's command and take it if complete and finite (robust-pid:
-        with its tensions and the target), else count it rejected."""
+        """Take the setpoint's command if complete and finite (robust-pid: with its
+        tensions and the target), else count it rejected; the attached watch sees it.
+
+        One :func:`replays.plant_kernel.take_setpoint` call on the setpoint's own arrays;
+        arrays the kernel was not built for (lists, other dtypes or layouts) take
+        :meth:`_take_checked`."""
+        try:
+            ok = pk.take_setpoint(self._ws, setpoint.lengths, setpoint.velocities,
+                                  setpoint.tensions, self._pid, self._ff_tensions,
+                                  self._watch is not None, *self._watch_sp)
+        except TypeError:
+            self._take_checked(setpoint, target)
+            return
+        if not ok:
+            self.rejected_setpoints += 1
+        elif self._pid:
+            self._set_target(setpoint, target)
+
+    def _take_checked(self, setpoint: CableSetpoint, target: Target | None) -> None:
+        """:meth:`_take` of a setpoint whose fields are not float64 arrays: staged as
+        arrays, checked, then taken by :func:`replays.plant_kernel.take_command`."""
+        if self._watch is not None:
+            self._watch.setpoint(setpoint.lengths, setpoint.tensions)
         cmd, shape = self._cmd, (self._n,)
         try:
             lengths = np.asarray(setpoint.lengths, dtype=float)
@@ -428,6 +490,16 @@ class CablePlant:
         """Desired pose/twist: ``target`` if given, else FK of the commanded lengths."""
         if target is not None:
             staged = self._staged_target
+            try:
+                taken = pk.set_target_from(self._target, self._target_rotation, staged,
+                                           target.position, target.rpy, target.velocity,
+                                           target.angular_velocity)
+            except (AttributeError, TypeError):  # not float64 arrays: the checked way
+                taken = -1
+            if taken >= 0:
+                if not taken:
+                    self.rejected_setpoints += 1  # keep the previous target
+                return
             try:
                 for k, name in enumerate(("position", "rpy", "velocity", "angular_velocity")):
                     value = np.asarray(getattr(target, name), dtype=float)
@@ -499,17 +571,16 @@ class CablePlant:
 
     def state(self) -> RigState:
         """Encoder lengths L0, tensions, the pose estimate (position/rpy: the latest FK
-        estimate, or the true pose when ``estimate_every`` is 0) and the true pose (one
-        :func:`replays.plant_kernel.read_state` call)."""
+        estimate, or the true pose when ``estimate_every`` is 0) and the true pose; the
+        tensions also go to the attached watch (one
+        :func:`replays.plant_kernel.read_feedback` call)."""
         cables, pose = np.empty((2, self._n)), np.empty(12)
         com, quat, _, _ = self._read
-        pk.read_state(self._geo, self._ws, self._com_in, self._qt, com, quat, cables, pose)
-        if self.estimate_every:
-            pose[:6] = self._estimate
-        else:
-            pose[:6] = pose[6:]
-        return RigState(self.t, cables[0], cables[1], pose[0:3], pose[3:6],
-                        true_position=pose[6:9], true_rpy=pose[9:12])
+        pk.read_feedback(self._geo, self._ws, self._com_in, self._qt, com, quat, cables, pose,
+                         self._estimate, self.estimate_every != 0, self._watch is not None,
+                         *self._watch_pl)
+        return RigState(self.t, cables[0], cables[1], pose[0:3], pose[3:6], pose[6:9],
+                        pose[9:12])
 
     def estimated_pose(self, residual_tol: float = 1e-3) -> FloatArray:
         """Pose by forward kinematics of the stretch-corrected encoder lengths L0 (1 + T/EA),
@@ -599,15 +670,24 @@ class PybulletRig:
         n = round((t - last) / self.plant.dt)
         return min(max(n, 1), self._max_steps)
 
+    def watch(self, watch: StreamWatch) -> None:
+        """Feed ``watch`` with every setpoint sent and the state read after it, inside the
+        plant's kernels (:meth:`CablePlant.attach_watch`; a replay's statistics)."""
+        self.plant.attach_watch(watch)
+
     def send(self, setpoint: CableSetpoint, target: Target | None = None) -> None:
         """Step the plant with ``setpoint`` (and the desired platform state ``target``,
         used by the robust-pid drive) for the time it stands for (see the class)."""
-        n = self._periods(float(setpoint.t))
-        self.plant.step(setpoint, target)
-        for _ in range(n - 1):
-            self.plant.step(None)
-        self.catch_up_steps += n - 1
-        self._latest = self.plant.state()
+        plant = self.plant
+        if self.follow_clock:
+            n = self._periods(float(setpoint.t))
+            plant.step(setpoint, target)
+            for _ in range(n - 1):
+                plant.step(None)
+            self.catch_up_steps += n - 1
+        else:  # one dt per setpoint
+            plant.step(setpoint, target)
+        self._latest = plant.state()
 
     def feedback(self) -> RigState | None:
         """The state after the last :meth:`send` (None before the first, and once read)."""

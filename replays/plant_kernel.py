@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from cdpr.jit import kernel
 from cdpr.kinematics import straight_ik
+from replays.plant_stats import HAVE_L1, HAVE_L2, HAVE_SENT, watch_plant, watch_setpoint
 
 FloatArray = NDArray[np.float64]
 
@@ -193,6 +194,54 @@ def take_command(ws: FloatArray, cmd: FloatArray, use_tensions: bool) -> bool:
     for i in range(ws.shape[0]):
         ws[i, CMD_L] = cmd[0, i]
         ws[i, CMD_V] = cmd[1, i]
+    return True
+
+
+@kernel
+def take_setpoint(ws: FloatArray, lengths: FloatArray, velocities: FloatArray,
+                  tensions: FloatArray, use_tensions: bool, ff_tensions: FloatArray,
+                  watch: bool, acc: FloatArray, rows: FloatArray, inv: float) -> bool:
+    """A setpoint's own arrays (m,) into the plant, and into its watch: one call per
+    setpoint (:meth:`replays.plant.CablePlant._take`).
+
+    With ``watch``: :func:`replays.plant_stats.watch_setpoint` of the lengths and
+    tensions (``acc``, ``rows``, ``inv`` = 1 / period; lengths or tensions of another
+    size reset its rate history, as :meth:`~replays.plant_stats.StreamWatch.setpoint`
+    does). Then :func:`take_command`'s test and copy (the tensions too, into
+    ``ff_tensions``, when ``use_tensions``): False (the last command holds) for arrays of
+    another size or a non-finite entry."""
+    n = ws.shape[0]
+    m = rows.shape[1]
+    if watch:
+        if lengths.shape[0] == m and tensions.shape[0] == m:
+            for i in range(m):
+                rows[0, i] = lengths[i]
+                rows[3, i] = tensions[i]
+            watch_setpoint(acc, rows, inv)
+        else:
+            acc[HAVE_L1] = 0.0
+            acc[HAVE_L2] = 0.0
+            acc[HAVE_SENT] = 0.0
+    if lengths.shape[0] != n or velocities.shape[0] != n:
+        return False
+    if use_tensions and tensions.shape[0] != n:
+        return False
+    total = 0.0  # take_command's order: lengths, velocities, tensions
+    for i in range(n):
+        total += lengths[i]
+    for i in range(n):
+        total += velocities[i]
+    if use_tensions:
+        for i in range(n):
+            total += tensions[i]
+    if not math.isfinite(total):
+        return False
+    for i in range(n):
+        ws[i, CMD_L] = lengths[i]
+        ws[i, CMD_V] = velocities[i]
+    if use_tensions:
+        for i in range(n):
+            ff_tensions[i] = tensions[i]
     return True
 
 
@@ -380,6 +429,45 @@ def read_state(geo: FloatArray, ws: FloatArray, com_in: FloatArray, qt: FloatArr
     pose[9] = math.atan2(r21, r22)
     pose[10] = math.asin(min(1.0, max(-1.0, -r20)))
     pose[11] = math.atan2(r10, r00)
+
+
+@kernel
+def read_feedback(geo: FloatArray, ws: FloatArray, com_in: FloatArray, qt: FloatArray,
+                  com: tuple[float, float, float], quat: tuple[float, float, float, float],
+                  cables: FloatArray, pose: FloatArray, estimate: FloatArray,
+                  use_estimate: bool, watch: bool, acc: FloatArray,
+                  hist: NDArray[np.int64], lo: FloatArray, hi: FloatArray,
+                  sent: FloatArray, slack: float, bin_n: float) -> None:
+    """:meth:`replays.plant.CablePlant.state` in one call: :func:`read_state`, then
+    ``pose[0:6]`` = ``estimate`` (``use_estimate``) or the true pose, and with ``watch``
+    the tensions into the watch (:func:`replays.plant_stats.watch_plant`: ``acc``,
+    ``hist``, limits ``lo``/``hi``, the tensions ``sent``, thresholds ``slack``, ``bin_n``)."""
+    read_state(geo, ws, com_in, qt, com, quat, cables, pose)
+    if use_estimate:
+        for i in range(6):
+            pose[i] = estimate[i]
+    else:
+        for i in range(6):
+            pose[i] = pose[6 + i]
+    if watch:
+        watch_plant(acc, hist, cables[1], lo, hi, sent, slack, bin_n)
+
+
+@kernel
+def set_target_from(target: FloatArray, Rd: FloatArray, staged: FloatArray,
+                    position: FloatArray, rpy: FloatArray, velocity: FloatArray,
+                    angular_velocity: FloatArray) -> int:
+    """:func:`set_target` of a target's own arrays (3,): 1 taken, 0 not finite (both
+    kept), -1 an array of another size (nothing staged: the caller's slow path)."""
+    if (position.shape[0] != 3 or rpy.shape[0] != 3 or velocity.shape[0] != 3
+            or angular_velocity.shape[0] != 3):
+        return -1
+    for i in range(3):
+        staged[0, i] = position[i]
+        staged[1, i] = rpy[i]
+        staged[2, i] = velocity[i]
+        staged[3, i] = angular_velocity[i]
+    return 1 if set_target(target, Rd, staged) else 0
 
 
 @kernel

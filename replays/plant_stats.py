@@ -51,10 +51,12 @@ def tension_error_summary(rms: float | None, p99: float | None, top: float | Non
 # StreamWatch accumulators (one float64 array, so that one compiled call updates them)
 (_SQ, _N, _MAX_ERR, _LOW, _HIGH, _COUNT, _SLACK, _BELOW, _ABOVE, _SPEED, _ACCEL, _HAVE_L1,
  _HAVE_L2, _HAVE_SENT) = range(14)
+HAVE_L1, HAVE_L2, HAVE_SENT = _HAVE_L1, _HAVE_L2, _HAVE_SENT
+"""The rate-history flags of the accumulators (a caller's kernel resets them)."""
 
 
 @kernel
-def _watch_setpoint(acc: FloatArray, rows: FloatArray, inv: float) -> None:
+def watch_setpoint(acc: FloatArray, rows: FloatArray, inv: float) -> None:
     """A setpoint (rows[0] lengths, rows[3] tensions, staged): the speed and acceleration
     maxima against the previous two (rows 1, 2), then shift them. Python's max semantics
     (a later value replaces only when greater), as the interpreted form had."""
@@ -87,7 +89,7 @@ def _watch_setpoint(acc: FloatArray, rows: FloatArray, inv: float) -> None:
 
 
 @kernel
-def _watch_plant(acc: FloatArray, hist: NDArray[np.int64], t: FloatArray, lo: FloatArray,
+def watch_plant(acc: FloatArray, hist: NDArray[np.int64], t: FloatArray, lo: FloatArray,
                  hi: FloatArray, sent: FloatArray, slack: float, bin_n: float) -> None:
     """The plant's tensions ``t`` after the last setpoint: range, slack / below / above
     ticks, and the error against ``sent`` (sum of squares, max, histogram)."""
@@ -131,7 +133,7 @@ def _watch_plant(acc: FloatArray, hist: NDArray[np.int64], t: FloatArray, lo: Fl
 
 class StreamWatch:
     """Tick-by-tick accumulation of the module's statistics (bounded memory), two
-    compiled calls per tick (:func:`_watch_setpoint`, :func:`_watch_plant`).
+    compiled calls per tick (:func:`watch_setpoint`, :func:`watch_plant`).
 
     Parameters
     ----------
@@ -155,10 +157,10 @@ class StreamWatch:
             f()
 
     def _warm_setpoint(self) -> None:
-        _watch_setpoint(np.zeros(14), self._rows.copy(), 1.0)
+        watch_setpoint(np.zeros(14), self._rows.copy(), 1.0)
 
     def _warm_plant(self) -> None:
-        _watch_plant(np.zeros(14), np.zeros(4, dtype=np.int64), self._t, self._lo, self._hi,
+        watch_plant(np.zeros(14), np.zeros(4, dtype=np.int64), self._t, self._lo, self._hi,
                      self._t, SLACK_THRESHOLD_N, ERROR_BIN_N)
 
     def setpoint(self, lengths: ArrayLike, tensions: ArrayLike) -> None:
@@ -171,7 +173,7 @@ class StreamWatch:
         rows = self._rows
         rows[0] = lengths
         rows[3] = tensions
-        _watch_setpoint(self._acc, rows, 1.0 / self.period)
+        watch_setpoint(self._acc, rows, 1.0 / self.period)
 
     def plant(self, tensions: ArrayLike) -> None:
         """The plant's tensions (N) after the last setpoint."""
@@ -179,8 +181,22 @@ class StreamWatch:
         if t.shape != (self._m,) or self._m == 0:
             return
         self._t[:] = t
-        _watch_plant(self._acc, self._hist, self._t, self._lo, self._hi, self._rows[4],
+        watch_plant(self._acc, self._hist, self._t, self._lo, self._hi, self._rows[4],
                      SLACK_THRESHOLD_N, ERROR_BIN_N)
+
+    @property
+    def setpoint_arrays(self) -> tuple[FloatArray, FloatArray, float]:
+        """(acc, rows, 1 / period): what :func:`watch_setpoint` updates, for a caller's
+        kernel that watches the setpoints it takes (:mod:`replays.plant_kernel`)."""
+        return self._acc, self._rows, 1.0 / self.period
+
+    @property
+    def plant_arrays(self) -> tuple[FloatArray, NDArray[np.int64], FloatArray, FloatArray,
+                                    FloatArray, float, float]:
+        """(acc, hist, lo, hi, sent, slack, bin): the arguments of :func:`watch_plant`
+        but the plant's tensions, for a caller's kernel that reads them."""
+        return (self._acc, self._hist, self._lo, self._hi, self._rows[4],
+                SLACK_THRESHOLD_N, ERROR_BIN_N)
 
     @property
     def count(self) -> int:

@@ -588,7 +588,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
                             SetpointGenerator(robot, method), rig, Supervisor(),
                             recorder=sink, rate_hz=rate_hz, clock=clock)
         tension = _TensionWatch(rig, robot, 1.0 / rate_hz)
-        loop.rig = tension  # type: ignore[assignment]
+        if tension.inside is None:  # a rig that cannot feed the watch itself: wrapped
+            loop.rig = tension  # type: ignore[assignment]
         stats = run_schedule(loop, source, t0, t_end, rate_hz, speed, estops, recorder,
                              progress)
     finally:
@@ -634,13 +635,23 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
 class _TensionWatch:
     """The rig, watched: what it was sent against the tensions it reports
     (:class:`replays.plant_stats.StreamWatch`: plant tension range and error, slack ticks,
-    cable speed and acceleration of the setpoint stream)."""
+    cable speed and acceleration of the setpoint stream).
+
+    A rig with a ``watch(stream)`` method (the pybullet plant) feeds the watch from its own
+    kernels (``inside`` is then the rig, and the loop keeps the rig itself: no wrapper
+    call and no second pass over the arrays per tick); any other is wrapped by this
+    object's :meth:`send` and :meth:`feedback`."""
 
     def __init__(self, rig: Any, robot: Robot, period: float) -> None:
         self.rig = rig
         self.url = rig.url
         self.takes_target = bool(getattr(rig, "takes_target", False))
         self.watch = StreamWatch(robot.tension_min, robot.tension_max, period)
+        feed = getattr(rig, "watch", None)
+        self.inside: Any = None
+        if callable(feed):
+            feed(self.watch)
+            self.inside = rig
 
     def send(self, setpoint: Any, *args: Any, **kwargs: Any) -> None:
         self.rig.send(setpoint, *args, **kwargs)

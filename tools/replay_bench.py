@@ -3,7 +3,7 @@
 Usage::
 
     python -m tools.replay_bench [--seconds S] [--drive servo,robust-pid,double-loop]
-        [--session FILE] [--profile] [--json]
+        [--session FILE] [--no-out] [--profile] [--json]
 
 The session is the shared DiRT Rally 2.0 stage (``../shared/data/telemetry/
 dr2_noorinbee_descent.npz``, ~202 s): its datagrams (:func:`bridge.send.read_capture`) go
@@ -21,7 +21,9 @@ speed on an otherwise idle core), the schedule's own x real time (the summary's
 serialisation) CPU us per tick, and the loop's per-stage main-thread CPU us per tick
 (decode, washout, setpoint, rig = the plant's send + feedback, record). The box is
 shared: compare the rows of one run, not runs of different times. ``--profile`` prints
-cProfile's top functions of the first drive's replay.
+cProfile's top functions of the first drive's replay. ``--no-out`` replays without
+recording (``cablesim replay --speed max`` without ``--out``: the main thread alone, no
+writer thread taking the GIL).
 """
 
 from __future__ import annotations
@@ -60,7 +62,7 @@ def make_session(path: Path, robot: str = "vrms8", seconds: float = math.inf) ->
     return path
 
 
-def bench_drive(session: Path, drive: str, out: Path) -> dict[str, Any]:
+def bench_drive(session: Path, drive: str, out: Path | None) -> dict[str, Any]:
     """One ``replay --speed max --out`` of ``session`` with ``drive``: the summary's
     speed keys."""
     from replays.replay import replay_session
@@ -98,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=math.inf, help="session length, s")
     p.add_argument("--drive", default="servo,robust-pid,double-loop")
     p.add_argument("--session", type=Path, help="an existing session MCAP (vrms8)")
+    p.add_argument("--no-out", action="store_true", help="replay without recording")
     p.add_argument("--profile", action="store_true", help="cProfile the first drive")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
@@ -112,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(folder)
         session = args.session or make_session(tmp / "session.mcap", seconds=args.seconds)
         for k, drive in enumerate(drives):
-            out = tmp / f"replay-{drive}.mcap"
+            out = None if args.no_out else tmp / f"replay-{drive}.mcap"
             if args.profile and k == 0:
                 import cProfile
                 import pstats
