@@ -94,12 +94,15 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from bridge.decoders.base import DecodeError, Decoder
 from bridge.fastpath import CompiledTick, shape_setpoint
 from bridge.payload import PayloadMonitor
 from bridge.rigs.base import RigDriver, RigState
 from bridge.supervisor import Event, Supervisor
+from cdpr.fastinit import slot_filler
+from cdpr.jit import kernel
 from cdpr.setpoint import CableSetpoint, SetpointGenerator
 from cdpr.shaper import CableShaper
 from washout.limiter import substeps
@@ -143,6 +146,42 @@ class LoopTiming:
     stages: tuple[float, ...]
 
 
+_new_timing = slot_filler(LoopTiming)
+"""``LoopTiming(...)`` without the frozen ``__init__`` (:mod:`cdpr.fastinit`)."""
+
+
+@kernel
+def account_kernel(tensions: NDArray[np.float64], position: NDArray[np.float64],
+                   rpy: NDArray[np.float64], lo: NDArray[np.float64],
+                   hi: NDArray[np.float64], home: NDArray[np.float64], offset: float
+                   ) -> tuple[float, float, int, float]:
+    """A tick's setpoint and target for :class:`LoopStats`: (min and max tension, N;
+    1 if the pose (position, rpy) is inside the box [lo, hi] (6,) else 0; the larger of
+    ``offset`` and the largest |pose - home|, m or rad). Python's ``min``/``max``
+    semantics (a later value replaces only when smaller / greater), so NaN behaves as the
+    interpreted form's. -1 (nothing computed) for vectors of other sizes."""
+    if (tensions.shape[0] == 0 or position.shape[0] != 3 or rpy.shape[0] != 3
+            or lo.shape[0] != 6 or hi.shape[0] != 6 or home.shape[0] != 6):
+        return 0.0, 0.0, -1, offset
+    tmin = tensions[0]
+    tmax = tensions[0]
+    for i in range(1, tensions.shape[0]):
+        x = tensions[i]
+        if x < tmin:
+            tmin = x
+        if x > tmax:
+            tmax = x
+    inside = 1
+    for i in range(6):
+        p = position[i] if i < 3 else rpy[i - 3]
+        if not (lo[i] <= p and p <= hi[i]):
+            inside = 0
+        d = abs(p - home[i])
+        if d > offset:
+            offset = d
+    return tmin, tmax, inside, offset
+
+
 class PacketSource(Protocol):
     """What the loop needs of a listener: ``poll()`` -> packets with ``data``, ``t_recv``."""
 
@@ -158,30 +197,56 @@ class Recorder(Protocol):
 class StageTable:
     """A bounded window of per-tick rows of floats (s), one column per name, in one flat
     ``array('d')`` (one slice write per tick, no per-sample objects), plus each column's
-    all-time maximum."""
+    all-time maximum (:attr:`maxima`), folded from the rows in blocks of
+    :data:`FOLD_ROWS` (one numpy max per block instead of a Python loop per row: ~1.5 ->
+    ~0.6 us a tick) and when read."""
 
-    __slots__ = ("_buf", "_i", "_n", "maxima", "names", "size")
+    __slots__ = ("_buf", "_folded", "_i", "_k", "_maxima", "_n", "names", "size")
+    FOLD_ROWS = 1024
 
     def __init__(self, names: tuple[str, ...], size: int = WINDOW_TICKS) -> None:
         self.names = names
         self.size = size
+        self._k = len(names)
         self._buf = array("d", bytes(8 * size * len(names)))
         self._i = 0
         self._n = 0
-        self.maxima = [0.0] * len(names)
+        self._folded = 0  # rows appended since the last fold (the ones before _i)
+        self._maxima = [0.0] * len(names)
 
     def append(self, row: tuple[float, ...]) -> None:
         """One tick's values, in :attr:`names` order (a shorter row fills the first ones)."""
-        k = len(self.names)
+        k = self._k
         i = self._i
         self._buf[i * k:i * k + len(row)] = array("d", row)
-        maxima = self.maxima
-        for j, value in enumerate(row):
-            if value > maxima[j]:
-                maxima[j] = value
         self._i = 0 if i + 1 == self.size else i + 1
         if self._n < self.size:
             self._n += 1
+        self._folded += 1
+        if self._folded >= self.FOLD_ROWS:
+            self._fold()
+
+    def _fold(self) -> None:
+        """The rows appended since the last fold into :attr:`maxima`."""
+        count, self._folded = min(self._folded, self.size), 0
+        if count == 0:
+            return
+        k = self._k
+        table = np.frombuffer(self._buf, dtype=np.float64).reshape(self.size, k)
+        start = self._i - count
+        block = table[start:self._i] if start >= 0 else \
+            np.concatenate([table[start:], table[:self._i]])
+        top = block.max(axis=0).tolist()
+        maxima = self._maxima
+        for j, value in enumerate(top):
+            if value > maxima[j]:
+                maxima[j] = value
+
+    @property
+    def maxima(self) -> list[float]:
+        """Each column's all-time maximum (s; 0 if never positive)."""
+        self._fold()
+        return self._maxima
 
     def __len__(self) -> int:
         return self._n
@@ -459,6 +524,13 @@ class RealTimeLoop:
         self._home = washout.robot.home_pose
         self._lo_list, self._hi_list = lo.tolist(), hi.tolist()
         self._home_list = np.asarray(self._home, dtype=float).tolist()
+        self._home_arr = np.array(self._home_list)
+        self._lo, self._hi = np.array(self._lo_list), np.array(self._hi_list)
+        n = washout.robot.n_cables
+        account_kernel(np.zeros(n), np.zeros(3), np.zeros(3), self._lo, self._hi,
+                       self._home_arr, 0.0)  # compiled (or loaded) now, never in a tick
+        if getattr(account_kernel, "signatures", None):
+            account_kernel.disable_compile()  # other array kinds: _account_checked
 
     def enable_wake_on_input(self, min_spacing: float = 0.25,
                              dt_quantum_s: float | None = None,
@@ -598,8 +670,8 @@ class RealTimeLoop:
         c5 = clock()
         compute = c5 - c0
         age = math.inf if state is None else t - state.t_recv
-        timing = LoopTiming(t, compute, late_s, late_s + compute <= self.period, age,
-                            (c1 - c0, c2 - c1, c3 - c2, c4 - c3, c5 - c4))
+        timing = _new_timing(t, compute, late_s, late_s + compute <= self.period, age,
+                             (c1 - c0, c2 - c1, c3 - c2, c4 - c3, c5 - c4))
         record("/loop/timing", t, timing)
         self._account(target, setpoint, timing)
         self.target, self.setpoint = target, setpoint
@@ -646,15 +718,31 @@ class RealTimeLoop:
             s.late_ticks += 1
         if not setpoint.feasible:
             s.infeasible_setpoints += 1
-        # plain floats: a few numpy reductions on 6- and 8-vectors cost more than the loops
-        tensions = setpoint.tensions.tolist()
-        tmin, tmax = min(tensions), max(tensions)
+        try:  # one compiled call (~0.9 us; the interpreted loops below ~2.6 us)
+            tmin, tmax, inside, offset = account_kernel(
+                setpoint.tensions, target.position, target.rpy, self._lo, self._hi,
+                self._home_arr, s.max_abs_pose_offset)
+            if inside < 0:
+                raise TypeError("not a tick's sizes")
+        except TypeError:  # arrays of another kind than the kernel's (read-only, lists)
+            tmin, tmax, inside, offset = self._account_checked(target, setpoint)
         if tmin < s.tension_min:
             s.tension_min = tmin
         if tmax > s.tension_max:
             s.tension_max = tmax
-        pose = target.position.tolist() + target.rpy.tolist()  # no concatenate
-        inside, offset = True, s.max_abs_pose_offset
+        if not inside:
+            s.outside_box += 1
+        s.max_abs_pose_offset = offset
+        if target.limited:
+            s.limits.update(target.limited)
+
+    def _account_checked(self, target: PlatformTarget, setpoint: CableSetpoint
+                         ) -> tuple[float, float, int, float]:
+        """:func:`account_kernel` in Python (plain floats), for arrays it was not built for."""
+        tensions = np.asarray(setpoint.tensions, dtype=float).tolist()
+        pose = np.asarray(target.position, dtype=float).tolist() + \
+            np.asarray(target.rpy, dtype=float).tolist()
+        inside, offset = True, self.stats.max_abs_pose_offset
         for p, lo, hi, home in zip(pose, self._lo_list, self._hi_list, self._home_list,
                                    strict=True):
             if not lo <= p <= hi:
@@ -662,11 +750,7 @@ class RealTimeLoop:
             d = abs(p - home)
             if d > offset:
                 offset = d
-        if not inside:
-            s.outside_box += 1
-        s.max_abs_pose_offset = offset
-        if target.limited:
-            s.limits.update(target.limited)
+        return min(tensions), max(tensions), int(inside), offset
 
     def _note_miss(self, timing: LoopTiming) -> None:
         """Keep a missed tick's account for the summary's ``missed_ticks``: its time (s,

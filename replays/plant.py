@@ -84,6 +84,7 @@ from bridge.rigs.base import RigState
 from cdpr.control import RobustPID
 from cdpr.dynamics import static_wrench
 from cdpr.errors import ForwardKinematicsError
+from cdpr.fastinit import slot_filler
 from cdpr.forward import forward_kinematics
 from cdpr.kinematics import PoseKinematics, inverse_kinematics_rotation
 from cdpr.robot import Robot
@@ -128,6 +129,8 @@ DEFAULT_SIZE = (0.2, 0.2, 0.2)
 """Box (m) drawn for robots without a cabin ``size``."""
 DEFAULT_ESTIMATE_EVERY = 10
 """Control steps between forward-kinematics pose estimates (100 Hz at 1 kHz)."""
+_new_rig_state = slot_filler(RigState)
+"""``RigState(...)`` without the frozen ``__init__`` (:mod:`cdpr.fastinit`; ~2.9 -> ~1 us)."""
 _apply_force, _apply_torque = pb.applyExternalForce, pb.applyExternalTorque
 _step_simulation = pb.stepSimulation
 _base_pose, _base_velocity = pb.getBasePositionAndOrientation, pb.getBaseVelocity
@@ -579,8 +582,8 @@ class CablePlant:
         pk.read_feedback(self._geo, self._ws, self._com_in, self._qt, com, quat, cables, pose,
                          self._estimate, self.estimate_every != 0, self._watch is not None,
                          *self._watch_pl)
-        return RigState(self.t, cables[0], cables[1], pose[0:3], pose[3:6], pose[6:9],
-                        pose[9:12])
+        return _new_rig_state(self.t, cables[0], cables[1], pose[0:3], pose[3:6], pose[6:9],
+                              pose[9:12])
 
     def estimated_pose(self, residual_tol: float = 1e-3) -> FloatArray:
         """Pose by forward kinematics of the stretch-corrected encoder lengths L0 (1 + T/EA),
