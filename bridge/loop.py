@@ -197,11 +197,13 @@ class Recorder(Protocol):
 class StageTable:
     """A bounded window of per-tick rows of floats (s), one column per name, in one flat
     ``array('d')`` (one slice write per tick, no per-sample objects), plus each column's
-    all-time maximum (:attr:`maxima`), folded from the rows in blocks of
-    :data:`FOLD_ROWS` (one numpy max per block instead of a Python loop per row: ~1.5 ->
-    ~0.6 us a tick) and when read."""
+    all-time maximum (:attr:`maxima`) and sum (:attr:`sums`, for the means of a replay),
+    folded from the rows in blocks of :data:`FOLD_ROWS` (one numpy max and sum per block
+    instead of a Python loop per row: ~1.5 -> ~0.6 us a tick) and when read. A row
+    shorter than the names is padded with zeros."""
 
-    __slots__ = ("_buf", "_folded", "_i", "_k", "_maxima", "_n", "names", "size")
+    __slots__ = ("_buf", "_folded", "_i", "_k", "_maxima", "_n", "_pad", "_sums", "names",
+                 "size")
     FOLD_ROWS = 1024
 
     def __init__(self, names: tuple[str, ...], size: int = WINDOW_TICKS) -> None:
@@ -213,12 +215,17 @@ class StageTable:
         self._n = 0
         self._folded = 0  # rows appended since the last fold (the ones before _i)
         self._maxima = [0.0] * len(names)
+        self._sums = [0.0] * len(names)
+        self._pad = (0.0,) * len(names)
 
     def append(self, row: tuple[float, ...]) -> None:
-        """One tick's values, in :attr:`names` order (a shorter row fills the first ones)."""
+        """One tick's values, in :attr:`names` order (a shorter row fills the first ones,
+        zeros the rest)."""
         k = self._k
         i = self._i
-        self._buf[i * k:i * k + len(row)] = array("d", row)
+        if len(row) != k:
+            row = (*row, *self._pad)[:k]
+        self._buf[i * k:i * k + k] = array("d", row)
         self._i = 0 if i + 1 == self.size else i + 1
         if self._n < self.size:
             self._n += 1
@@ -241,12 +248,20 @@ class StageTable:
         for j, value in enumerate(top):
             if value > maxima[j]:
                 maxima[j] = value
+        for j, value in enumerate(block.sum(axis=0).tolist()):
+            self._sums[j] += value
 
     @property
     def maxima(self) -> list[float]:
         """Each column's all-time maximum (s; 0 if never positive)."""
         self._fold()
         return self._maxima
+
+    @property
+    def sums(self) -> list[float]:
+        """Each column's sum over every row appended (s; pairwise within each block)."""
+        self._fold()
+        return list(self._sums)
 
     def __len__(self) -> int:
         return self._n
@@ -256,6 +271,14 @@ class StageTable:
         k = len(self.names)
         table = np.frombuffer(self._buf, dtype=np.float64, count=self._n * k)
         return table.reshape(self._n, k)[:, self.names.index(name)].copy()
+
+    def medians(self) -> np.ndarray:
+        """Each column's median over the window (s; zeros when empty)."""
+        k = self._k
+        if self._n == 0:
+            return np.zeros(k)
+        table = np.frombuffer(self._buf, dtype=np.float64, count=self._n * k)
+        return np.median(table.reshape(self._n, k), axis=0)
 
     def percentiles_us(self, name: str) -> dict[str, float]:
         """p50 / p99 over the window and the all-time max of a column, us."""
@@ -710,7 +733,12 @@ class RealTimeLoop:
         s.compute_s.append(timing.compute_s)
         if timing.compute_s > s.compute_max_s:
             s.compute_max_s = timing.compute_s
-        self._account_stages(timing)
+        row = (*timing.stages, timing.late_s)
+        if self._parts:
+            parts = self.washout.last_stage_s  # type: ignore[attr-defined]
+            if parts is not None and len(parts) == len(WASHOUT_PARTS):
+                row = (*row, *parts)
+        s.stages.append(row)
         if not timing.deadline_met:
             s.deadline_misses += 1
             self._note_miss(timing)
@@ -734,7 +762,9 @@ class RealTimeLoop:
             s.outside_box += 1
         s.max_abs_pose_offset = offset
         if target.limited:
-            s.limits.update(target.limited)
+            limits = s.limits
+            for name in target.limited:  # Counter.update's checks cost ~0.15 us more
+                limits[name] += 1
 
     def _account_checked(self, target: PlatformTarget, setpoint: CableSetpoint
                          ) -> tuple[float, float, int, float]:
@@ -767,14 +797,6 @@ class RealTimeLoop:
         self.stats.missed.append({"t": timing.t, "late_us": round(timing.late_s * 1e6, 1),
                                   "compute_us": round(timing.compute_s * 1e6, 1),
                                   "mode": self.supervisor.mode.value, "stages_us": stages})
-
-    def _account_stages(self, timing: LoopTiming) -> None:
-        row = (*timing.stages, timing.late_s)
-        if self._parts:
-            parts = getattr(self.washout, "last_stage_s", None)
-            if parts is not None and len(parts) == len(WASHOUT_PARTS):
-                row = (*row, *parts)
-        self.stats.stages.append(row)
 
     # ------------------------------------------------------------------ scheduling
 

@@ -55,7 +55,7 @@ import numpy as np
 from mcap.records import Channel, Metadata
 
 from bridge.decoders import make_decoder
-from bridge.loop import HOLD_POLICY, STAGES, LoopTiming, RealTimeLoop
+from bridge.loop import HOLD_POLICY, STAGES, RealTimeLoop
 from bridge.supervisor import Supervisor
 from cdpr.payload import plant_robot
 from cdpr.robot import DEFAULT_ROBOT, Robot, load, parse, resolve_robot_path
@@ -83,10 +83,7 @@ QUEUE_SIZE = 50_000
 PARK_MARGIN_S = 0.1
 """A replay with recorded e-stops may run this long past the last message (s) to finish
 its park (it stops as soon as the supervisor has)."""
-MEDIAN_TICKS = 200_000
-"""Ticks whose stage times are kept for the medians (the means use every tick)."""
-_CHECK_EVERY = 32
-_FOLD_EVERY = 4096  # ticks between recorder-queue checks and progress reports
+_CHECK_EVERY = 32  # ticks between recorder-queue checks and progress reports
 ProgressCallback = Callable[[float, float, float], None]
 """progress(simulated s done, simulated s in total, wall s so far)."""
 
@@ -381,7 +378,13 @@ def _make_rig(robot: Robot, rate_hz: float, drive: str | None, gui: bool = False
 class ScheduleStats:
     """What :func:`run_schedule` measured: ticks, simulated and wall seconds, seconds
     spent per loop stage (:data:`bridge.loop.STAGES`) and per washout stage (where the
-    washout reports ``last_stage_s``), and the time spent waiting for the recorder."""
+    washout reports ``last_stage_s``), their medians per tick, and the time spent waiting
+    for the recorder.
+
+    The stage times are the loop's own per-tick rows (:class:`bridge.loop.StageTable`,
+    ``loop.stats.stages``; no second copy per tick here): the sums over this run's ticks,
+    the medians over the loop's window (its last :data:`bridge.loop.WINDOW_TICKS`
+    ticks)."""
 
     ticks: int = 0
     sim_s: float = 0.0
@@ -423,24 +426,13 @@ def run_schedule(loop: RealTimeLoop, source: ReplaySource, t0: float, t_end: flo
     n = max(math.floor((t_end - t0) * rate_hz + 1e-9) + 1, 1)
     stats = ScheduleStats()
     pending = list(estops)
+    next_estop = pending[0][0] if pending else math.inf
     total = (n - 1) * period
-    washout = loop.washout
-    loop_block: list[tuple[float, ...]] = []  # per-tick stage times, folded every block
-    wash_block: list[tuple[float, ...]] = []
-    kept_loop: list[np.ndarray] = []
-    kept_wash: list[np.ndarray] = []
-    sums: dict[str, np.ndarray] = {}
-
-    def fold() -> None:
-        for name, block, kept in (("loop", loop_block, kept_loop),
-                                  ("washout", wash_block, kept_wash)):
-            if not block:
-                continue
-            arr = np.array(block, dtype=float)
-            sums[name] = sums[name] + arr.sum(axis=0) if name in sums else arr.sum(axis=0)
-            if stats.ticks <= MEDIAN_TICKS:
-                kept.append(arr)
-            block.clear()
+    table = loop.stats.stages  # the loop's per-tick stage rows (ScheduleStats)
+    sums0 = np.array(table.sums)
+    supervisor, tick, advance = loop.supervisor, loop.tick, source.advance
+    paced = math.isfinite(speed)
+    ticks = 0
 
     gc.collect()
     gc.freeze()  # the loaded session is long-lived: keep it out of the collections
@@ -449,18 +441,16 @@ def run_schedule(loop: RealTimeLoop, source: ReplaySource, t0: float, t_end: flo
     try:
         for k in range(n):
             t = t0 + k * period
-            source.advance(t)
-            timing: LoopTiming = loop.tick(t)
-            loop_block.append(timing.stages)
-            last = getattr(washout, "last_stage_s", None)
-            if last is not None:
-                wash_block.append(last)
-            stats.ticks += 1
-            while pending and pending[0][0] <= t:
-                loop.supervisor.estop(t, pending.pop(0)[1])
-            if loop.supervisor.stopped:
+            advance(t)
+            tick(t)
+            ticks += 1
+            if t >= next_estop:
+                while pending and pending[0][0] <= t:
+                    supervisor.estop(t, pending.pop(0)[1])
+                next_estop = pending[0][0] if pending else math.inf
+            if supervisor.stopped:
                 break
-            if math.isfinite(speed):
+            if paced:
                 ahead = start + (k + 1) * period / speed - time.perf_counter()
                 if ahead > 0.0:
                     time.sleep(ahead)
@@ -470,19 +460,19 @@ def run_schedule(loop: RealTimeLoop, source: ReplaySource, t0: float, t_end: flo
                     stats.recorder_wait_s += _wait_for_writer(recorder)
                 if progress is not None:
                     progress(t - t0, total, time.perf_counter() - start)
-                if len(loop_block) >= _FOLD_EVERY:
-                    fold()
     finally:
         gc.unfreeze()
+        stats.ticks = ticks
     stats.wall_s = time.perf_counter() - start
     stats.main_cpu_s = time.thread_time() - cpu_start
-    fold()
     stats.sim_s = stats.ticks * period
-    if "loop" in sums:
-        stats.stage_s = sums["loop"]
-    stats.washout_stage_s = sums.get("washout")
-    stats.loop_p50_s = np.median(np.vstack(kept_loop), axis=0) if kept_loop else None
-    stats.washout_p50_s = np.median(np.vstack(kept_wash), axis=0) if kept_wash else None
+    if stats.ticks:
+        sums = np.array(table.sums) - sums0
+        medians = table.medians()
+        k = len(STAGES)
+        stats.stage_s, stats.loop_p50_s = sums[:k], medians[:k]
+        if loop.stats.washout_parts:  # columns: STAGES, jitter, the washout's parts
+            stats.washout_stage_s, stats.washout_p50_s = sums[k + 1:], medians[k + 1:]
     if progress is not None:  # the end (a stop before t_end included): 100 %
         progress(stats.sim_s, stats.sim_s, stats.wall_s)
     return stats
