@@ -472,6 +472,10 @@ class RealTimeLoop:
         it stays off unless a rig PC has a core to give.
     compiled_tick : bool
         Use the compiled tick where it applies (default; :meth:`use_compiled_tick`).
+    prepared_steps : int
+        The washout's filter matrices are built now for steps of 1 to this many periods
+        (default :data:`SKIP_AHEAD_PREPARED`; a replay on its simulated clock, whose
+        ticks are always one period apart, needs 1: ~0.2 s less set-up per replay).
     """
 
     def __init__(self, listener: PacketSource, decoder: Decoder, washout: Washout,
@@ -481,7 +485,8 @@ class RealTimeLoop:
                  wake_on_input: bool = False, wake_min_spacing: float = 0.25,
                  dt_quantum_s: float | None = None, busy_poll_s: float = 0.0,
                  compiled_tick: bool = True, payload: bool = True,
-                 payload_kg: float | None = None) -> None:
+                 payload_kg: float | None = None,
+                 prepared_steps: int = SKIP_AHEAD_PREPARED) -> None:
         if not (math.isfinite(busy_poll_s) and 0.0 <= busy_poll_s <= 1.0):
             raise ValueError(f"busy_poll_s must be within 0-1 s, got {busy_poll_s}")
         self.busy_poll_s = float(busy_poll_s)
@@ -503,7 +508,7 @@ class RealTimeLoop:
             # and for the steps after a late tick: the schedule skips ahead by whole
             # periods, and a first-seen dt of 2 periods cost 1.3 ms of matrix building in
             # the very next tick (a second deadline miss, seen in a 5-minute soak)
-            prepare(*(k / rate_hz for k in range(1, SKIP_AHEAD_PREPARED + 1)))
+            prepare(*(k / rate_hz for k in range(1, max(int(prepared_steps), 1) + 1)))
         self.supervisor = supervisor
         self.recorder = recorder or NullRecorder()
         self.period = 1.0 / rate_hz

@@ -434,8 +434,10 @@ def run_schedule(loop: RealTimeLoop, source: ReplaySource, t0: float, t_end: flo
     paced = math.isfinite(speed)
     ticks = 0
 
-    gc.collect()
-    gc.freeze()  # the loaded session is long-lived: keep it out of the collections
+    # the loaded session is long-lived: keep it out of the collections (no collect
+    # first: a full collection of the loaded session cost ~0.15-0.2 s of every replay;
+    # garbage frozen with it is collected after the unfreeze)
+    gc.freeze()
     start = time.perf_counter()
     cpu_start = time.thread_time()
     try:
@@ -576,7 +578,8 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
             washout.cueing.set_preview(preview)  # type: ignore[attr-defined]
         loop = RealTimeLoop(source, decoder, washout,
                             SetpointGenerator(robot, method), rig, Supervisor(),
-                            recorder=sink, rate_hz=rate_hz, clock=clock)
+                            recorder=sink, rate_hz=rate_hz, clock=clock,
+                            prepared_steps=1)  # simulated ticks: one period apart
         tension = _TensionWatch(rig, robot, 1.0 / rate_hz)
         if tension.inside is None:  # a rig that cannot feed the watch itself: wrapped
             loop.rig = tension  # type: ignore[assignment]
