@@ -61,11 +61,17 @@ reported. An estimate is a few compiled Gauss-Newton steps from the previous one
 :func:`cdpr.forward.forward_kinematics` (~0.3 ms) as the fallback.
 
 Cost: the plant's state lives in a few float64 arrays (:mod:`replays.plant_kernel`); a
-control step with one substep is one compiled call (the drive's update and the cables' net
-wrench, summed in cable order) and five pybullet calls (the wrench as one force at the com
-and one torque, stepSimulation, and the state read that the next step, the robust PID and
-:meth:`state` share), plus one compiled call per state read and, for robust-pid, one for
-the control law (the box QP only when the internal-force solution leaves the box).
+control step with one substep of a length-following drive is one compiled call (the
+setpoint's arrays taken as they are, the drive's update and the cables' net wrench, summed
+in cable order: :func:`~replays.plant_kernel.take_and_step`) and five pybullet calls
+(positional arguments: the wrench as one force at the com and one torque,
+stepSimulation, and the state read that the next step, the robust PID and :meth:`state`
+share), plus one compiled call per state read; robust-pid takes the setpoint and its
+target in one call and runs the control law in one more (the box QP only when the
+internal-force solution leaves the box). A replay's statistics
+(:class:`replays.plant_stats.StreamWatch`, :meth:`CablePlant.attach_watch`) are updated
+inside those same calls. Measured in a replay of 10 s of the shared DiRT stage (servo,
+no recording, main-thread CPU, same run): the rig stage 37-38 -> 28-31 us a tick.
 Trajectories equal the interpreted plant's (main 460d222) to round-off: bit-identical for
 servo and double-loop, 2e-13 N for robust-pid (``tests/test_plant_reference.py``).
 """
@@ -402,9 +408,12 @@ class CablePlant:
                              np.empty((2, self._n)), np.empty(12), self._estimate, True,
                              watch, acc.copy(), np.zeros(4, dtype=np.int64), x, x, x, 1.0,
                              1.0)
+        for code in (pk.SERVO, pk.DOUBLE_LOOP):
+            pk.take_and_step(code, self._geo, ws.copy(), self._par, com, quat, vel, omega, x,
+                             x, x, x.copy(), True, acc.copy(), rows.copy(), inv)
         v = np.zeros(3)
         pk.set_target_from(self._target.copy(), np.eye(3), self._staged_target, v, v, v, v)
-        for fn in (pk.take_setpoint, pk.read_feedback, pk.set_target_from):
+        for fn in (pk.take_setpoint, pk.read_feedback, pk.set_target_from, pk.take_and_step):
             if getattr(fn, "signatures", None):
                 # a step never compiles: arrays of other kinds (lists, float32, read-only,
                 # strided) raise TypeError and take the checked Python way
@@ -418,18 +427,29 @@ class CablePlant:
         counted in ``rejected_setpoints``: the loop never sees an exception from here.
 
         Per physics step one kernel call (:func:`replays.plant_kernel.physics_step`: the
-        drive and the net cable wrench) and five pybullet calls (the wrench at the com as
-        one force and one torque, the step, the state read the next step uses)."""
-        if setpoint is not None:
-            self._take(setpoint, target)
-        if self._pid:
-            self._control_tensions()
+        drive and the net cable wrench; a length-following drive's first one takes the
+        setpoint too, :func:`replays.plant_kernel.take_and_step`) and five pybullet calls
+        (the wrench at the com as one force and one torque, the step, the state read the
+        next step uses)."""
         cid, body, code = self._client, self._body, self._code
         geo, ws, par = self._geo, self._ws, self._par
         world, physics_step = pb.WORLD_FRAME, pk.physics_step
         com, quat, vel, omega = self._read
+        first = None
+        if setpoint is not None:
+            if self._pid:
+                self._take(setpoint, target)
+            else:
+                first = self._take_and_step(setpoint)
+        if self._pid:
+            self._control_tensions()
         for _ in range(self.substeps):  # pybullet's arguments positional: ~0.3 us each less
-            fx, fy, fz, tx, ty, tz = physics_step(code, geo, ws, par, com, quat, vel, omega)
+            if first is None:
+                fx, fy, fz, tx, ty, tz = physics_step(code, geo, ws, par, com, quat, vel,
+                                                      omega)
+            else:
+                fx, fy, fz, tx, ty, tz = first
+                first = None
             _apply_force(body, -1, (fx, fy, fz), com, world, cid)
             _apply_torque(body, -1, (tx, ty, tz), world, cid)
             _step_simulation(cid)
@@ -440,6 +460,24 @@ class CablePlant:
         self._steps += 1
         if self.estimate_every and self._steps % self.estimate_every == 0:
             self.estimated_pose()
+
+    def _take_and_step(self, setpoint: CableSetpoint
+                       ) -> tuple[float, float, float, float, float, float] | None:
+        """A length-following drive's :meth:`_take` and first physics step in one
+        :func:`replays.plant_kernel.take_and_step` call: that step's wrench, or None when
+        the setpoint took the checked way (the step is then the caller's)."""
+        com, quat, vel, omega = self._read
+        try:
+            answer = pk.take_and_step(self._code, self._geo, self._ws, self._par, com, quat,
+                                      vel, omega, setpoint.lengths, setpoint.velocities,
+                                      setpoint.tensions, self._ff_tensions,
+                                      self._watch is not None, *self._watch_sp)
+        except TypeError:
+            self._take_checked(setpoint, None)
+            return None
+        if not answer[0]:
+            self.rejected_setpoints += 1
+        return answer[1:]  # type: ignore[no-any-return]
 
     def _take(self, setpoint: CableSetpoint, target: Target | None) -> None:
         """Take the setpoint's command if complete and finite (robust-pid: with its

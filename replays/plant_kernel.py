@@ -2,12 +2,16 @@
 
 :class:`replays.plant.CablePlant` keeps its state in a few float64 arrays and calls one
 kernel per physics step (:func:`physics_step`: the drive's update and the cables' net
-wrench at the com, so pybullet gets one force and one torque call), one per control step
-of the robust-pid drive (:func:`pid_step`), one per pose estimate (:func:`track`) and one
-per state read (:func:`read_state`). The equations are those of :mod:`replays.plant` and
-:mod:`replays.winch` (their docstrings give them with the papers' equation numbers),
-written in the same order of operations, so that the trajectories equal the interpreted
-plant's to round-off (``tests/test_plant_reference.py``).
+wrench at the com, so pybullet gets one force and one torque call; the first one of a
+length-following drive's step also takes the setpoint, :func:`take_and_step`), one per
+setpoint of the robust-pid drive (:func:`take_setpoint`, :func:`set_target_from`) and
+per its control step (:func:`pid_step`), one per pose estimate (:func:`track`) and one
+per state read (:func:`read_feedback`). A replay's
+:class:`replays.plant_stats.StreamWatch` is updated inside the take and the read. The
+equations are those of :mod:`replays.plant` and :mod:`replays.winch` (their docstrings
+give them with the papers' equation numbers), written in the same order of operations,
+so that the trajectories equal the interpreted plant's to round-off
+(``tests/test_plant_reference.py``).
 
 Layouts (``n`` cables; column indices below):
 
@@ -243,6 +247,22 @@ def take_setpoint(ws: FloatArray, lengths: FloatArray, velocities: FloatArray,
         for i in range(n):
             ff_tensions[i] = tensions[i]
     return True
+
+
+@kernel
+def take_and_step(drive: int, geo: FloatArray, ws: FloatArray, par: FloatArray,
+                  com: tuple[float, float, float], quat: tuple[float, float, float, float],
+                  vel: tuple[float, float, float], omega: tuple[float, float, float],
+                  lengths: FloatArray, velocities: FloatArray, tensions: FloatArray,
+                  ff_tensions: FloatArray, watch: bool, acc: FloatArray, rows: FloatArray,
+                  inv: float) -> tuple[bool, float, float, float, float, float, float]:
+    """:func:`take_setpoint` (without the tensions: a length-following drive) then the
+    first :func:`physics_step`, in one call: (taken, the net force N and torque N m).
+    The physics step runs whether or not the setpoint was taken (the last command holds)."""
+    taken = take_setpoint(ws, lengths, velocities, tensions, False, ff_tensions, watch, acc,
+                          rows, inv)
+    fx, fy, fz, tx, ty, tz = physics_step(drive, geo, ws, par, com, quat, vel, omega)
+    return taken, fx, fy, fz, tx, ty, tz
 
 
 @kernel

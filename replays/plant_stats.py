@@ -133,7 +133,10 @@ def watch_plant(acc: FloatArray, hist: NDArray[np.int64], t: FloatArray, lo: Flo
 
 class StreamWatch:
     """Tick-by-tick accumulation of the module's statistics (bounded memory), two
-    compiled calls per tick (:func:`watch_setpoint`, :func:`watch_plant`).
+    compiled calls per tick (:func:`watch_setpoint`, :func:`watch_plant`), or none of
+    its own when the pybullet plant feeds it from its kernels
+    (:meth:`replays.plant.CablePlant.attach_watch`, with :attr:`setpoint_arrays` and
+    :attr:`plant_arrays`).
 
     Parameters
     ----------

@@ -19,7 +19,11 @@ included), x real time (sim / wall), process CPU s and its x real time (sim / CP
 speed on an otherwise idle core), the schedule's own x real time (the summary's
 ``speed_up``: the ticks only), main-thread and writer-thread (the recorder's
 serialisation) CPU us per tick, and the loop's per-stage main-thread CPU us per tick
-(decode, washout, setpoint, rig = the plant's send + feedback, record). The box is
+(decode, washout, setpoint, rig = the tick's target and setpoint objects, built before
+the send since the plant lends no message rows, and the plant's send + feedback, record;
+the washout's parts in parentheses: the sanitizer's plan and kernel, the cueing, the
+limiter's tracking, the gate's kinematics and tensions, from the compiled tick's clock).
+The box is
 shared: compare the rows of one run, not runs of different times. ``--profile`` prints
 cProfile's top functions of the first drive's replay. ``--no-out`` replays without
 recording (``cablesim replay --speed max`` without ``--out``: the main thread alone, no
@@ -78,7 +82,8 @@ def bench_drive(session: Path, drive: str, out: Path | None) -> dict[str, Any]:
             "main_cpu_us": 1e6 * s["cpu_s"]["main"] / ticks,
             "writer_cpu_us": 1e6 * s["cpu_s"]["other_threads"] / ticks,
             "recorder_wait_s": s["recorder_wait_s"],
-            "stage_us": s["stage_us"], "us_per_tick": 1e6 * wall / ticks,
+            "stage_us": s["stage_us"], "washout_us": s.get("washout_us") or {},
+            "us_per_tick": 1e6 * wall / ticks,
             "plant_tension_min_n": s["plant_tension_min_n"],
             "plant_tension_max_n": s["plant_tension_max_n"],
             "slack_ticks": s["plant_slack_ticks"]}
@@ -86,6 +91,9 @@ def bench_drive(session: Path, drive: str, out: Path | None) -> dict[str, Any]:
 
 def format_row(r: dict[str, Any]) -> str:
     stages = "  ".join(f"{k} {v:5.1f}" for k, v in r["stage_us"].items())
+    parts = " ".join(f"{k} {v:.1f}" for k, v in r.get("washout_us", {}).items())
+    if parts:
+        stages += f" (washout: {parts})"
     return (f"{r['drive']:<11} {r['robot']:<6} {r['sim_s']:6.1f} s in {r['wall_s']:6.2f} s "
             f"= x{r['x_real_time']:5.1f} real time ({r['us_per_tick']:5.1f} us/tick; process "
             f"CPU {r['cpu_s']:.1f} s = x{r['cpu_x_real_time']:5.1f}; loop x"
