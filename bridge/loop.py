@@ -202,8 +202,8 @@ class StageTable:
     instead of a Python loop per row: ~1.5 -> ~0.6 us a tick) and when read. A row
     shorter than the names is padded with zeros."""
 
-    __slots__ = ("_buf", "_folded", "_i", "_k", "_maxima", "_n", "_pad", "_sums", "names",
-                 "size")
+    __slots__ = ("_buf", "_fold_at", "_folded", "_i", "_k", "_maxima", "_n", "_pad", "_sums",
+                 "names", "size")
     FOLD_ROWS = 1024
 
     def __init__(self, names: tuple[str, ...], size: int = WINDOW_TICKS) -> None:
@@ -214,6 +214,7 @@ class StageTable:
         self._i = 0
         self._n = 0
         self._folded = 0  # rows appended since the last fold (the ones before _i)
+        self._fold_at = min(self.FOLD_ROWS, size)  # before a row not folded is overwritten
         self._maxima = [0.0] * len(names)
         self._sums = [0.0] * len(names)
         self._pad = (0.0,) * len(names)
@@ -230,7 +231,7 @@ class StageTable:
         if self._n < self.size:
             self._n += 1
         self._folded += 1
-        if self._folded >= self.FOLD_ROWS:
+        if self._folded >= self._fold_at:
             self._fold()
 
     def _fold(self) -> None:
