@@ -61,11 +61,17 @@ reported. An estimate is a few compiled Gauss-Newton steps from the previous one
 :func:`cdpr.forward.forward_kinematics` (~0.3 ms) as the fallback.
 
 Cost: the plant's state lives in a few float64 arrays (:mod:`replays.plant_kernel`); a
-control step with one substep is one compiled call (the drive's update and the cables' net
-wrench, summed in cable order) and five pybullet calls (the wrench as one force at the com
-and one torque, stepSimulation, and the state read that the next step, the robust PID and
-:meth:`state` share), plus one compiled call per state read and, for robust-pid, one for
-the control law (the box QP only when the internal-force solution leaves the box).
+control step with one substep of a length-following drive is one compiled call (the
+setpoint's arrays taken as they are, the drive's update and the cables' net wrench, summed
+in cable order: :func:`~replays.plant_kernel.take_and_step`) and five pybullet calls
+(positional arguments: the wrench as one force at the com and one torque,
+stepSimulation, and the state read that the next step, the robust PID and :meth:`state`
+share), plus one compiled call per state read; robust-pid takes the setpoint and its
+target in one call and runs the control law in one more (the box QP only when the
+internal-force solution leaves the box). A replay's statistics
+(:class:`replays.plant_stats.StreamWatch`, :meth:`CablePlant.attach_watch`) are updated
+inside those same calls. Measured in a replay of 10 s of the shared DiRT stage (servo,
+no recording, main-thread CPU, same run): the rig stage 37-38 -> 28-31 us a tick.
 Trajectories equal the interpreted plant's (main 460d222) to round-off: bit-identical for
 servo and double-loop, 2e-13 N for robust-pid (``tests/test_plant_reference.py``).
 """
@@ -84,6 +90,7 @@ from bridge.rigs.base import RigState
 from cdpr.control import RobustPID
 from cdpr.dynamics import static_wrench
 from cdpr.errors import ForwardKinematicsError
+from cdpr.fastinit import slot_filler
 from cdpr.forward import forward_kinematics
 from cdpr.kinematics import PoseKinematics, inverse_kinematics_rotation
 from cdpr.robot import Robot
@@ -94,6 +101,7 @@ from cdpr.rotation import (
 from cdpr.setpoint import CableSetpoint
 from cdpr.tension import distribute
 from replays import plant_kernel as pk
+from replays.plant_stats import StreamWatch
 from replays.winch import (
     DRIVES,
     WINCH_DAMPING,
@@ -127,6 +135,11 @@ DEFAULT_SIZE = (0.2, 0.2, 0.2)
 """Box (m) drawn for robots without a cabin ``size``."""
 DEFAULT_ESTIMATE_EVERY = 10
 """Control steps between forward-kinematics pose estimates (100 Hz at 1 kHz)."""
+_new_rig_state = slot_filler(RigState)
+"""``RigState(...)`` without the frozen ``__init__`` (:mod:`cdpr.fastinit`; ~2.9 -> ~1 us)."""
+_apply_force, _apply_torque = pb.applyExternalForce, pb.applyExternalTorque
+_step_simulation = pb.stepSimulation
+_base_pose, _base_velocity = pb.getBasePositionAndOrientation, pb.getBaseVelocity
 
 
 class Target(Protocol):
@@ -268,8 +281,29 @@ class CablePlant:
         self._steps = 0
         self.estimate_failures = 0
         self.rejected_setpoints = 0
+        # the watch of the setpoints taken and the tensions read (attach_watch); unwatched:
+        # throw-away arrays of the same kinds, so that one compiled call serves both
+        self._watch: StreamWatch | None = None
+        self._watch_sp: tuple[FloatArray, FloatArray, float] = (
+            np.zeros(14), np.zeros((5, n)), 1.0)
+        self._watch_pl: tuple[FloatArray, NDArray[np.int64], FloatArray, FloatArray,
+                              FloatArray, float, float] = (
+            np.zeros(14), np.zeros(1, dtype=np.int64), np.zeros(n), np.zeros(n), np.zeros(n),
+            1.0, 1.0)
         self.reset()
         self._warm_up()
+
+    def attach_watch(self, watch: StreamWatch) -> None:
+        """Feed ``watch`` (:class:`replays.plant_stats.StreamWatch` of this robot's cables)
+        from the plant's own kernels: each setpoint :meth:`step` is given is its
+        ``setpoint``, each :meth:`state` read its ``plant`` (one state read per setpoint,
+        as :class:`PybulletRig` reads it)."""
+        if watch.setpoint_arrays[1].shape[1] != self._n:
+            raise ValueError(f"the watch is for {watch.setpoint_arrays[1].shape[1]} cables, "
+                             f"the plant has {self._n}")
+        self._watch = watch
+        self._watch_sp = watch.setpoint_arrays
+        self._watch_pl = watch.plant_arrays
 
     # ------------------------------------------------------------------ pose helpers
 
@@ -366,6 +400,24 @@ class CablePlant:
         pk.track(self._points, self._geo, ws, self._estimate.copy(),
                  self._estimate_rotation.copy(), 1e-3, 4, 1e-10)
         pk.set_target(self._target.copy(), np.eye(3), self._staged_target)
+        x = np.zeros(self._n)
+        acc, rows, inv = self._watch_sp
+        for watch in (False, True):
+            pk.take_setpoint(ws, x, x, x, True, x.copy(), watch, acc.copy(), rows.copy(), inv)
+            pk.read_feedback(self._geo, ws, self._com_in, self._qt, com, quat,
+                             np.empty((2, self._n)), np.empty(12), self._estimate, True,
+                             watch, acc.copy(), np.zeros(4, dtype=np.int64), x, x, x, 1.0,
+                             1.0)
+        for code in (pk.SERVO, pk.DOUBLE_LOOP):
+            pk.take_and_step(code, self._geo, ws.copy(), self._par, com, quat, vel, omega, x,
+                             x, x, x.copy(), True, acc.copy(), rows.copy(), inv)
+        v = np.zeros(3)
+        pk.set_target_from(self._target.copy(), np.eye(3), self._staged_target, v, v, v, v)
+        for fn in (pk.take_setpoint, pk.read_feedback, pk.set_target_from, pk.take_and_step):
+            if getattr(fn, "signatures", None):
+                # a step never compiles: arrays of other kinds (lists, float32, read-only,
+                # strided) raise TypeError and take the checked Python way
+                fn.disable_compile()
 
     def step(self, setpoint: CableSetpoint | None = None, target: Target | None = None
              ) -> None:
@@ -375,31 +427,82 @@ class CablePlant:
         counted in ``rejected_setpoints``: the loop never sees an exception from here.
 
         Per physics step one kernel call (:func:`replays.plant_kernel.physics_step`: the
-        drive and the net cable wrench) and five pybullet calls (the wrench at the com as
-        one force and one torque, the step, the state read the next step uses)."""
-        if setpoint is not None:
-            self._take(setpoint, target)
-        if self._pid:
-            self._control_tensions()
+        drive and the net cable wrench; a length-following drive's first one takes the
+        setpoint too, :func:`replays.plant_kernel.take_and_step`) and five pybullet calls
+        (the wrench at the com as one force and one torque, the step, the state read the
+        next step uses)."""
         cid, body, code = self._client, self._body, self._code
         geo, ws, par = self._geo, self._ws, self._par
-        apply_force, apply_torque, world = pb.applyExternalForce, pb.applyExternalTorque, \
-            pb.WORLD_FRAME
-        for _ in range(self.substeps):
-            com, quat, vel, omega = self._read
-            fx, fy, fz, tx, ty, tz = pk.physics_step(code, geo, ws, par, com, quat, vel, omega)
-            apply_force(body, -1, (fx, fy, fz), com, world, physicsClientId=cid)
-            apply_torque(body, -1, (tx, ty, tz), world, physicsClientId=cid)
-            pb.stepSimulation(physicsClientId=cid)
-            self._read_body()
+        world, physics_step = pb.WORLD_FRAME, pk.physics_step
+        com, quat, vel, omega = self._read
+        first = None
+        if setpoint is not None:
+            if self._pid:
+                self._take(setpoint, target)
+            else:
+                first = self._take_and_step(setpoint)
+        if self._pid:
+            self._control_tensions()
+        for _ in range(self.substeps):  # pybullet's arguments positional: ~0.3 us each less
+            if first is None:
+                fx, fy, fz, tx, ty, tz = physics_step(code, geo, ws, par, com, quat, vel,
+                                                      omega)
+            else:
+                fx, fy, fz, tx, ty, tz = first
+                first = None
+            _apply_force(body, -1, (fx, fy, fz), com, world, cid)
+            _apply_torque(body, -1, (tx, ty, tz), world, cid)
+            _step_simulation(cid)
+            com, quat = _base_pose(body, cid)
+            vel, omega = _base_velocity(body, cid)
+        self._read = (com, quat, vel, omega)
         self.t += self.dt
         self._steps += 1
         if self.estimate_every and self._steps % self.estimate_every == 0:
             self.estimated_pose()
 
+    def _take_and_step(self, setpoint: CableSetpoint
+                       ) -> tuple[float, float, float, float, float, float] | None:
+        """A length-following drive's :meth:`_take` and first physics step in one
+        :func:`replays.plant_kernel.take_and_step` call: that step's wrench, or None when
+        the setpoint took the checked way (the step is then the caller's)."""
+        com, quat, vel, omega = self._read
+        try:
+            answer = pk.take_and_step(self._code, self._geo, self._ws, self._par, com, quat,
+                                      vel, omega, setpoint.lengths, setpoint.velocities,
+                                      setpoint.tensions, self._ff_tensions,
+                                      self._watch is not None, *self._watch_sp)
+        except TypeError:
+            self._take_checked(setpoint, None)
+            return None
+        if not answer[0]:
+            self.rejected_setpoints += 1
+        return answer[1:]  # type: ignore[no-any-return]
+
     def _take(self, setpoint: CableSetpoint, target: Target | None) -> None:
-        """Stage the setpoint's command and take it if complete and finite (robust-pid:
-        with its tensions and the target), else count it rejected."""
+        """Take the setpoint's command if complete and finite (robust-pid: with its
+        tensions and the target), else count it rejected; the attached watch sees it.
+
+        One :func:`replays.plant_kernel.take_setpoint` call on the setpoint's own arrays;
+        arrays the kernel was not built for (lists, other dtypes or layouts) take
+        :meth:`_take_checked`."""
+        try:
+            ok = pk.take_setpoint(self._ws, setpoint.lengths, setpoint.velocities,
+                                  setpoint.tensions, self._pid, self._ff_tensions,
+                                  self._watch is not None, *self._watch_sp)
+        except TypeError:
+            self._take_checked(setpoint, target)
+            return
+        if not ok:
+            self.rejected_setpoints += 1
+        elif self._pid:
+            self._set_target(setpoint, target)
+
+    def _take_checked(self, setpoint: CableSetpoint, target: Target | None) -> None:
+        """:meth:`_take` of a setpoint whose fields are not float64 arrays: staged as
+        arrays, checked, then taken by :func:`replays.plant_kernel.take_command`."""
+        if self._watch is not None:
+            self._watch.setpoint(setpoint.lengths, setpoint.tensions)
         cmd, shape = self._cmd, (self._n,)
         try:
             lengths = np.asarray(setpoint.lengths, dtype=float)
@@ -428,6 +531,16 @@ class CablePlant:
         """Desired pose/twist: ``target`` if given, else FK of the commanded lengths."""
         if target is not None:
             staged = self._staged_target
+            try:
+                taken = pk.set_target_from(self._target, self._target_rotation, staged,
+                                           target.position, target.rpy, target.velocity,
+                                           target.angular_velocity)
+            except (AttributeError, TypeError):  # not float64 arrays: the checked way
+                taken = -1
+            if taken >= 0:
+                if not taken:
+                    self.rejected_setpoints += 1  # keep the previous target
+                return
             try:
                 for k, name in enumerate(("position", "rpy", "velocity", "angular_velocity")):
                     value = np.asarray(getattr(target, name), dtype=float)
@@ -499,17 +612,16 @@ class CablePlant:
 
     def state(self) -> RigState:
         """Encoder lengths L0, tensions, the pose estimate (position/rpy: the latest FK
-        estimate, or the true pose when ``estimate_every`` is 0) and the true pose (one
-        :func:`replays.plant_kernel.read_state` call)."""
+        estimate, or the true pose when ``estimate_every`` is 0) and the true pose; the
+        tensions also go to the attached watch (one
+        :func:`replays.plant_kernel.read_feedback` call)."""
         cables, pose = np.empty((2, self._n)), np.empty(12)
         com, quat, _, _ = self._read
-        pk.read_state(self._geo, self._ws, self._com_in, self._qt, com, quat, cables, pose)
-        if self.estimate_every:
-            pose[:6] = self._estimate
-        else:
-            pose[:6] = pose[6:]
-        return RigState(self.t, cables[0], cables[1], pose[0:3], pose[3:6],
-                        true_position=pose[6:9], true_rpy=pose[9:12])
+        pk.read_feedback(self._geo, self._ws, self._com_in, self._qt, com, quat, cables, pose,
+                         self._estimate, self.estimate_every != 0, self._watch is not None,
+                         *self._watch_pl)
+        return _new_rig_state(self.t, cables[0], cables[1], pose[0:3], pose[3:6], pose[6:9],
+                              pose[9:12])
 
     def estimated_pose(self, residual_tol: float = 1e-3) -> FloatArray:
         """Pose by forward kinematics of the stretch-corrected encoder lengths L0 (1 + T/EA),
@@ -599,15 +711,24 @@ class PybulletRig:
         n = round((t - last) / self.plant.dt)
         return min(max(n, 1), self._max_steps)
 
+    def watch(self, watch: StreamWatch) -> None:
+        """Feed ``watch`` with every setpoint sent and the state read after it, inside the
+        plant's kernels (:meth:`CablePlant.attach_watch`; a replay's statistics)."""
+        self.plant.attach_watch(watch)
+
     def send(self, setpoint: CableSetpoint, target: Target | None = None) -> None:
         """Step the plant with ``setpoint`` (and the desired platform state ``target``,
         used by the robust-pid drive) for the time it stands for (see the class)."""
-        n = self._periods(float(setpoint.t))
-        self.plant.step(setpoint, target)
-        for _ in range(n - 1):
-            self.plant.step(None)
-        self.catch_up_steps += n - 1
-        self._latest = self.plant.state()
+        plant = self.plant
+        if self.follow_clock:
+            n = self._periods(float(setpoint.t))
+            plant.step(setpoint, target)
+            for _ in range(n - 1):
+                plant.step(None)
+            self.catch_up_steps += n - 1
+        else:  # one dt per setpoint
+            plant.step(setpoint, target)
+        self._latest = plant.state()
 
     def feedback(self) -> RigState | None:
         """The state after the last :meth:`send` (None before the first, and once read)."""

@@ -3,7 +3,7 @@
 Usage::
 
     python -m tools.replay_bench [--seconds S] [--drive servo,robust-pid,double-loop]
-        [--session FILE] [--profile] [--json]
+        [--session FILE] [--no-out] [--profile] [--json]
 
 The session is the shared DiRT Rally 2.0 stage (``../shared/data/telemetry/
 dr2_noorinbee_descent.npz``, ~202 s): its datagrams (:func:`bridge.send.read_capture`) go
@@ -22,9 +22,15 @@ CPU less the main thread's during the ticks: the recorder's threads, and the set
 and session load), the recorder's own threads measured in them (writer thread,
 zstd compressor thread: ``writer_cpu_s`` / ``compress_cpu_s`` of its statistics), the
 output file's size, and the loop's per-stage main-thread CPU us per tick (decode,
-washout, setpoint, rig = the plant's send + feedback, record). The box is
+washout, setpoint, rig = the tick's target and setpoint objects, built before the send
+since the plant lends no message rows, and the plant's send + feedback, record; the
+washout's parts in parentheses: the sanitizer's plan and kernel, the cueing, the
+limiter's tracking, the gate's kinematics and tensions, from the compiled tick's clock).
+The box is
 shared: compare the rows of one run, not runs of different times. ``--profile`` prints
-cProfile's top functions of the first drive's replay.
+cProfile's top functions of the first drive's replay. ``--no-out`` replays without
+recording (``cablesim replay --speed max`` without ``--out``: the main thread alone, no
+writer thread taking the GIL).
 """
 
 from __future__ import annotations
@@ -63,7 +69,7 @@ def make_session(path: Path, robot: str = "vrms8", seconds: float = math.inf) ->
     return path
 
 
-def bench_drive(session: Path, drive: str, out: Path) -> dict[str, Any]:
+def bench_drive(session: Path, drive: str, out: Path | None) -> dict[str, Any]:
     """One ``replay --speed max --out`` of ``session`` with ``drive``: the summary's
     speed keys."""
     from replays.replay import replay_session
@@ -83,7 +89,8 @@ def bench_drive(session: Path, drive: str, out: Path) -> dict[str, Any]:
             "compress_cpu_us": 1e6 * rec.get("compress_cpu_s", math.nan) / ticks,
             "out_mb": out.stat().st_size / 1e6 if out.exists() else math.nan,
             "recorder_wait_s": s["recorder_wait_s"],
-            "stage_us": s["stage_us"], "us_per_tick": 1e6 * wall / ticks,
+            "stage_us": s["stage_us"], "washout_us": s.get("washout_us") or {},
+            "us_per_tick": 1e6 * wall / ticks,
             "plant_tension_min_n": s["plant_tension_min_n"],
             "plant_tension_max_n": s["plant_tension_max_n"],
             "slack_ticks": s["plant_slack_ticks"]}
@@ -91,6 +98,9 @@ def bench_drive(session: Path, drive: str, out: Path) -> dict[str, Any]:
 
 def format_row(r: dict[str, Any]) -> str:
     stages = "  ".join(f"{k} {v:5.1f}" for k, v in r["stage_us"].items())
+    parts = " ".join(f"{k} {v:.1f}" for k, v in r.get("washout_us", {}).items())
+    if parts:
+        stages += f" (washout: {parts})"
     return (f"{r['drive']:<11} {r['robot']:<6} {r['sim_s']:6.1f} s in {r['wall_s']:6.2f} s "
             f"= x{r['x_real_time']:5.1f} real time ({r['us_per_tick']:5.1f} us/tick; process "
             f"CPU {r['cpu_s']:.1f} s = x{r['cpu_x_real_time']:5.1f}; loop x"
@@ -106,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=math.inf, help="session length, s")
     p.add_argument("--drive", default="servo,robust-pid,double-loop")
     p.add_argument("--session", type=Path, help="an existing session MCAP (vrms8)")
+    p.add_argument("--no-out", action="store_true", help="replay without recording")
     p.add_argument("--profile", action="store_true", help="cProfile the first drive")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
@@ -120,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(folder)
         session = args.session or make_session(tmp / "session.mcap", seconds=args.seconds)
         for k, drive in enumerate(drives):
-            out = tmp / f"replay-{drive}.mcap"
+            out = None if args.no_out else tmp / f"replay-{drive}.mcap"
             if args.profile and k == 0:
                 import cProfile
                 import pstats
