@@ -27,7 +27,9 @@ Stages, per tick (names reported in ``PlatformTarget.limited``):
 * ``"velocity"``, ``"acceleration"``, ``"jerk"``: the per-axis tracking filter
   :meth:`SafetyLimiter._track_axis` (a jerk-limited triple integrator following the
   saturated target) clipped one of them.
-* ``"feasibility"``: the gate backed off along the tracker's path (bisection in time).
+* ``"feasibility"``: the candidate was not admissible (or had no tensions the brake band
+  inside the bounds): the limiter eased (accelerations to zero, velocity kept), braked,
+  or backed off along the tracker's path (bisection in time).
 * ``"interference"``: the same, because the candidate's cables came closer to the cabin or
   to each other than the robot file's ``[interference]`` clearances
   (:mod:`cdpr.interference`; the gate rejects such a pose before any tension solve).
@@ -674,6 +676,16 @@ class SafetyLimiter:
         the per-axis velocity and acceleration limits are scaled by
         :func:`cable_rate_scale` (:attr:`cable_scale`), so that the setpoint stream keeps
         them without the final shaper (:mod:`cdpr.shaper`) acting.
+    tension_rate, brake_band : float, optional
+        The gate's tension rate bound (N/s) and brake band (N) (:class:`cdpr.gate.Gate`;
+        default the robot file's ``[tension] max_rate`` and ``brake_band``).
+    ease : bool
+        When the candidate is not admissible, first try the ease (:meth:`_ease`: the
+        accelerations to zero at the jerk limit, the velocity kept) before the brake to
+        rest. Where the feasible tension set gets thin because of the accelerations (a
+        heavy payload: the static margin is still ~150 N), this is the manoeuvre that
+        widens it (the largest margin is concave in the wrench, the static wrench has
+        it), while stopping needs more acceleration, not less.
 
     Attributes
     ----------
@@ -700,7 +712,7 @@ class SafetyLimiter:
                  angular_jerk: float | None = None, bandwidth: float = 30.0,
                  brake_fraction: float = 0.5, tension_margin: float = 1.0,
                  cable_limits: bool = True, tension_rate: float | None = None,
-                 brake_band: float | None = None) -> None:
+                 brake_band: float | None = None, ease: bool = True) -> None:
         if not 0.0 < soft_margin <= 0.5:
             raise ValueError(f"soft_margin must be in (0, 0.5], got {soft_margin}")
         if bisection_steps < 0:
@@ -752,6 +764,7 @@ class SafetyLimiter:
         self.gate_checks = 0
         self._t = 0.0
         self._copy_inputs = False  # the target's arrays are copied before the kernel call
+        self.ease = bool(ease)
         self._warm_up()
         self.reset()
 
@@ -966,8 +979,9 @@ class SafetyLimiter:
         """After the gate of the candidate (not committed): brake, back off, fall back;
         commits the chosen state and returns its flags.
 
-        Order: the brake; with a tension rate bound (:func:`cdpr.gate.open_tick`) that
-        the brake cannot keep, the candidate and then the brake again with the tension
+        Order: the ease (:meth:`_ease`), the brake; with a tension rate bound
+        (:func:`cdpr.gate.open_tick`) that neither can keep, the candidate and then the
+        brake again with the tension
         box alone (:meth:`cdpr.gate.Gate.widen`: the bound smooths the tensions while the
         brake acts, it never makes the limiter back off in time, whose pose steps the
         cables cannot follow); then the back-off along the path and the fallbacks."""
@@ -977,8 +991,10 @@ class SafetyLimiter:
         if not admissible:
             flags = _INTERF if self._gate.interfering else _FEAS
             gate_ = self._gate
-            relaxed = gate_.relax(n_sub * h)  # inside the brake band: brake
-            found = self._brake(n_sub, h)
+            relaxed = gate_.relax(n_sub * h)  # inside the brake band: ease, brake
+            found = self._ease(n_sub, h) if self.ease else -1
+            if found < 0:
+                found = self._brake(n_sub, h)
             if found < 0 and relaxed and self._admissible(self._views[_CAND]):
                 found = _CAND
             if found < 0 and gate_.widen():
@@ -988,6 +1004,19 @@ class SafetyLimiter:
                 found = self._back_off(n_sub, h)
             src = found if found >= 0 else self._fall_back()
         return flags | _commit(P, S, src, self._gate.W, self._out)
+
+    def _ease(self, n_sub: int, h: float) -> int:
+        """The ease: keep the current velocity and take every acceleration to zero at the
+        jerk limit (references: the pose the velocity reaches at the tick's end, the
+        velocity as feed-forward, no acceleration); its offset in S when admissible, else
+        -1."""
+        S = self._S
+        T = n_sub * h
+        S[_HREFS:_HREFS + 6] = S[_X0:_X0 + 6] + T * S[_X0 + 6:_X0 + 12]
+        S[_HREFS + 6:_HREFS + 12] = S[_X0 + 6:_X0 + 12]
+        S[_HREFS + 12:_HREFS + 18] = 0.0
+        _run(self._P, S, _HREFS, _HPATH, _HCAND, n_sub, h)
+        return _HCAND if self._admissible(self._views[_HCAND]) else -1
 
     def _brake(self, n_sub: int, h: float) -> int:
         """The brake: track the current pose at rest (jerk-limited, consistent); its
