@@ -52,18 +52,21 @@ def test_plant_tensions_inside_the_limits(vrms8: Robot, capture: str, drive: str
 
 
 PAYLOAD_CASES = {
-    # true payload (kg), --plant-com (m, F_p; None: the file's), DiRT window (start, s)
-    "heavy-150kg-com-5cm": (150.0, "0.02,0.05,0.55", 10.0, 25.0),
-    "light-60kg": (60.0, None, 122.0, 10.0),
+    # true payload (kg), --plant-com (m, F_p; None: the file's), DiRT window (start, s),
+    # and the plant's measured tension range there (N): min, max
+    "heavy-150kg-com-5cm": (150.0, "0.02,0.05,0.55", 10.0, 25.0, (109.9, 749.3)),
+    "light-60kg": (60.0, None, 122.0, 10.0, (87.0, 598.6)),
 }
 """Issue 18's second aim on the stage's hardest windows for each payload. Without the
 tension rate bound and the brake band (main before them; rate inf, band 0 here) the servo
 drive's plant went to 53..849 N (91 ticks above 800 N) at 150 kg with the com 5 cm off,
 and to 11 N (18 ticks below 40 N) at 60 kg: the distribution's tensions jumped (up to
 264 N in one tick) where the feasible tension set got thin, and the limiter's back-off
-stopped the pose within a tick. vrms8's 8000 N/s and 40 N give 125..868 N (18 ticks
-above) and 6 N (21 below): the aim is open (a 6000 N/s, 80 N gate holds both windows but
-brakes on half the ticks at 60 kg, roll/pitch correlation 0.52/0.63 -> 0.31/0.39)."""
+stopped the pose within a tick. vrms8's 8000 N/s and 40 N gave 125..868 N (18 ticks
+above) and 6 N (21 below). The set got thin from the accelerations (the static margin at
+the same poses stayed ~150 N), where the brake to rest needs more of them: with the
+limiter's ease first (accelerations to zero at the jerk limit, velocity kept) the plant
+stays at 109.9..749.3 N and 87.0..598.6 N (measured; the last entry of each case)."""
 
 
 def _payload_run(vrms8: Robot, case: str, **gate: float) -> dict:
@@ -73,7 +76,7 @@ def _payload_run(vrms8: Robot, case: str, **gate: float) -> dict:
 
     shared_data(FILES["dirt"])
     robot = dataclasses.replace(vrms8, **gate) if gate else vrms8
-    mass, com, start, seconds = PAYLOAD_CASES[case]
+    mass, com, start, seconds, _ = PAYLOAD_CASES[case]
     row = run_one(robot, "dirt", "servo", start, seconds, plant=plant_robot(robot, mass, com))
     assert row["seconds"] >= seconds - 0.1
     assert row["payload_kg"] == pytest.approx(mass, abs=1.5)  # the estimate is in use
@@ -96,12 +99,27 @@ def test_the_brake_band_and_rate_bound_cut_the_heavy_payloads_excursions(vrms8: 
     assert after["limits"].get("feasibility", 0) > before["limits"].get("feasibility", 0)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 18 aim 2 open: the plant leaves [40, 800] N "
-                   "at 150 kg (18 ticks, 868 N) and 60 kg (21 ticks, 6 N) on these windows")
 @pytest.mark.parametrize("case", sorted(PAYLOAD_CASES))
 def test_plant_tensions_inside_the_limits_at_the_payload_extremes(vrms8: Robot,
                                                                    case: str) -> None:
+    """The aim: inside [40, 800] N at 150 kg (com 5 cm off) and 60 kg, no slack, with
+    the room the measured range leaves (10 N of slack for a rerun's round-off)."""
     row = _payload_run(vrms8, case)
     lo, hi = float(vrms8.tension_min.min()), float(vrms8.tension_max.max())
+    measured_lo, measured_hi = PAYLOAD_CASES[case][4]
     assert row["below_min_ticks"] == 0 and row["above_max_ticks"] == 0, row
     assert lo <= row["plant_tension_min_n"] and row["plant_tension_max_n"] <= hi, row
+    assert row["plant_tension_min_n"] >= measured_lo - 10.0, row
+    assert row["plant_tension_max_n"] <= measured_hi + 10.0, row
+
+
+def test_without_the_ease_the_heavy_payload_leaves_the_limits(
+        vrms8: Robot, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same 150 kg window with the limiter's ease never admissible (the brake to rest
+    first, as before it): the plant goes above 800 N (measured 18 ticks, 868 N), so the
+    window holds what the ease fixes (the test above is not vacuous)."""
+    from washout.limiter import SafetyLimiter
+
+    monkeypatch.setattr(SafetyLimiter, "_ease", lambda self, n_sub, h: -1)
+    row = _payload_run(vrms8, "heavy-150kg-com-5cm")
+    assert row["above_max_ticks"] >= 5 and row["plant_tension_max_n"] > 820.0, row
