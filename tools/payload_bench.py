@@ -13,7 +13,9 @@ pipeline into the pybullet plant (:func:`tools.tension_bench.run_one`,
 in the soft start (:mod:`bridge.payload`) and uses the estimate from then on. A row per
 run: the estimate, the plant's tension range, slack ticks and ticks outside the robot's
 limits, the plant-minus-setpoint error (rms, p99, max; and ``in use``: from the tick
-the estimate is in use on, the aim's error), the limiter's back-off
+the estimate is in use on, the aim's error; and ``running``: from the supervisor's
+``running`` event after it, the soft start over, i.e. without the plant's bounce that
+weighing a payload other than the file's sets off), the limiter's back-off
 (``feasibility``) and the final shaper's (``cable-rate``) action counts, and the cueing
 correlations of fx, fy, roll and pitch (:func:`washout.evaluate.evaluate` of the targets
 recorded to a temporary MCAP file and read back).
@@ -82,19 +84,26 @@ def recorded(path: Path, robot: Robot) -> dict[str, Any]:
                        robot=robot)
     corr = dict(zip(metrics.axes, metrics.correlation, strict=True))
     rig, setp = s["/rig/state"], s["/cdpr/setpoint"]
-    t_use = None
+    t_use = t_run = None
     with open(path, "rb") as f:
         for _, _, message in make_reader(f).iter_messages(topics=["/events"]):
-            if str(json.loads(message.data).get("reason", "")).endswith("in use"):
+            event = json.loads(message.data)
+            if t_use is None and str(event.get("reason", "")).endswith("in use"):
                 t_use = message.log_time
+            if t_use is not None and event.get("mode") == "running":
+                t_run = message.log_time
                 break
     n = robot.n_cables
     plant_t, sp_t = rig.array("tensions", n), setp.array("tensions", n)
     k = min(len(plant_t), len(sp_t))
-    start = 0 if t_use is None else int(np.searchsorted(np.array(setp.ns[:k]), t_use))
+    ns = np.array(setp.ns[:k])
+    start = 0 if t_use is None else int(np.searchsorted(ns, t_use))
+    run = None if t_run is None else int(np.searchsorted(ns, t_run))
     return {"cueing_correlation": {axis: corr[axis] for axis in CUE_AXES},
             "estimate_in_use_s": None if t_use is None else (t_use - setp.ns[0]) * 1e-9,
-            "error_in_use_n": tension_error(plant_t[start:k], sp_t[start:k])}
+            "error_in_use_n": tension_error(plant_t[start:k], sp_t[start:k]),
+            "error_running_n": None if run is None or run >= k else
+            tension_error(plant_t[run:k], sp_t[run:k])}
 
 
 def run_payload(robot: Robot, spec: str, drive: str, start: float, seconds: float,
@@ -107,7 +116,8 @@ def run_payload(robot: Robot, spec: str, drive: str, start: float, seconds: floa
         row = run_one(robot, "dirt", drive, start, seconds, plant=plant, out=out,
                       record_topics=TOPICS if out else None)
         row.update(recorded(out, robot) if out is not None else
-                   {"cueing_correlation": None, "error_in_use_n": None})
+                   {"cueing_correlation": None, "error_in_use_n": None,
+                    "error_running_n": None})
     limits = row.get("limits") or {}
     row.update({"payload": spec, "plant_mass_kg": mass, "plant_com": com,
                 "backoff_actions": int(limits.get("feasibility", 0)),
@@ -123,6 +133,10 @@ def format_row(r: dict[str, Any]) -> str:
     use = r.get("error_in_use_n")
     use_s = "" if not use else (f"  in use {f(use['rms'], '4.1f')}/{f(use['p99'], '4.1f')}/"
                                 f"{f(use['max'], '5.1f')} N")
+    run = r.get("error_running_n")
+    if run:
+        use_s += (f"  running {f(run['rms'], '4.1f')}/{f(run['p99'], '4.1f')}/"
+                  f"{f(run['max'], '5.1f')} N")
     return (f"{r['payload']:<9} {r['drive']:<10} {f(r['seconds'], '5.1f')} s  est "
             f"{f(r['payload_kg'], '5.1f')} kg  plant {f(r['plant_tension_min_n'], '5.1f')}"
             f"..{f(r['plant_tension_max_n'], '5.1f')} N  slack {r['slack_ticks']}  out "
