@@ -504,3 +504,53 @@ def test_planar_robot_gate_checks_its_reduced_wrench(planar4) -> None:
         out = lim.apply(moved, 1e-3)
     assert out.position[0] == pytest.approx(planar4.home_pose[0] + 0.01, abs=1e-4)
     assert "feasibility" not in out.limited
+
+
+@pytest.mark.parametrize("mass", [60.0, 110.0, 150.0])
+def test_a_heavier_payload_lowers_the_translational_jerk_limits(mass: float) -> None:
+    """At a payload above the nominal 110 kg the translational jerk limits become
+    J (110 / m)^PAYLOAD_JERK, and the tracker keeps to them (they bind on a step to a far
+    target); rotations and lighter payloads keep the file's limits."""
+    from washout.limiter import PAYLOAD_JERK
+
+    lim = SafetyLimiter(VRMS8)
+    file_jerk = lim.j_max.copy()
+    lim.robot = VRMS8.with_payload(mass, (0.02, 0.05, 0.55))
+    scale = (VRMS8.mass / mass) ** PAYLOAD_JERK if mass > VRMS8.mass else 1.0
+    np.testing.assert_allclose(lim.j_max[:3], file_jerk[:3] * scale, rtol=1e-12)
+    np.testing.assert_array_equal(lim.j_max[3:], file_jerk[3:])
+    assert lim.robot.mass == mass
+    dt = 1e-3
+    tgt = target([0.25, -0.25, 1.1, 0.0, 0.0, 0.0])
+    a_prev = np.zeros(6)
+    jerk = np.zeros(6)
+    for _ in range(1500):
+        lim.apply(tgt, dt)
+        _, _, a = lim.state
+        jerk = np.maximum(jerk, np.abs(a - a_prev) / dt)
+        a_prev = a
+    assert np.all(jerk[:3] <= lim.j_max[:3] * (1 + 1e-9)), (jerk, lim.j_max)
+    assert jerk[0] >= 0.99 * lim.j_max[0] and jerk[1] >= 0.99 * lim.j_max[1]  # it binds
+    assert lim.hard_clamps == 0
+
+
+def test_the_ease_lowers_the_acceleration_and_keeps_the_velocity() -> None:
+    """When the candidate is refused, the ease (accelerations to zero at the jerk limit,
+    the velocity kept) is tried before the brake to rest: one tick of it from a moving,
+    accelerating state takes every acceleration one jerk step towards zero and changes
+    the velocity by no more than that acceleration's integral."""
+    lim = SafetyLimiter(VRMS8)
+    dt = 1e-3
+    for _ in range(60):  # moving and accelerating towards a far target
+        lim.apply(target([0.4, 0.3, 1.2, 0.1, -0.1, 0.05]), dt)
+    _, v0, a0 = lim.state
+    assert np.all(np.abs(v0) > 0.02) and np.all(np.abs(a0) > 1.0), (v0, a0)
+    lim._gate.relax(dt)
+    found = lim._ease(1, dt)
+    assert found >= 0
+    S = lim._S
+    cand = S[found:found + 18]
+    v1, a1 = cand[6:12], cand[12:18]
+    # far from zero (|a| > J tau_j), the full jerk step towards it on every axis
+    np.testing.assert_allclose(np.abs(a0) - np.abs(a1), lim.j_max * dt, rtol=1e-9)
+    assert np.all(np.abs(v1 - v0) <= np.abs(a0) * dt + 1e-12)

@@ -54,7 +54,7 @@ def test_plant_tensions_inside_the_limits(vrms8: Robot, capture: str, drive: str
 PAYLOAD_CASES = {
     # true payload (kg), --plant-com (m, F_p; None: the file's), DiRT window (start, s),
     # and the plant's measured tension range there (N): min, max
-    "heavy-150kg-com-5cm": (150.0, "0.02,0.05,0.55", 10.0, 25.0, (109.9, 749.3)),
+    "heavy-150kg-com-5cm": (150.0, "0.02,0.05,0.55", 10.0, 25.0, (177.5, 738.6)),
     "light-60kg": (60.0, None, 122.0, 10.0, (87.0, 598.6)),
 }
 """Issue 18's second aim on the stage's hardest windows for each payload. Without the
@@ -66,7 +66,9 @@ stopped the pose within a tick. vrms8's 8000 N/s and 40 N gave 125..868 N (18 ti
 above) and 6 N (21 below). The set got thin from the accelerations (the static margin at
 the same poses stayed ~150 N), where the brake to rest needs more of them: with the
 limiter's ease first (accelerations to zero at the jerk limit, velocity kept) the plant
-stays at 109.9..749.3 N and 87.0..598.6 N (measured; the last entry of each case)."""
+stays at 109.9..749.3 N and 87.0..598.6 N; with its payload-aware jerk as well (the
+translational jerk limits x (110 / 150)^3 at 150 kg) at 177.5..738.6 N at 150 kg
+(measured; the last entry of each case)."""
 
 
 def _payload_run(vrms8: Robot, case: str, **gate: float) -> dict:
@@ -86,10 +88,21 @@ def _payload_run(vrms8: Robot, case: str, **gate: float) -> dict:
     return row
 
 
-def test_the_brake_band_and_rate_bound_cut_the_heavy_payloads_excursions(vrms8: Robot
-                                                                        ) -> None:
-    """150 kg, com 5 cm off, DiRT 10-35 s: above 800 N on 91 ticks (to 849 N) without the
-    gate's rate bound and brake band, on at most 25 (to < 880 N) with vrms8's."""
+def _before_the_ease(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The limiter as it was before the ease: its ease never admissible (the brake to rest
+    first) and the file's jerk limits at every payload."""
+    from washout.limiter import SafetyLimiter
+
+    monkeypatch.setattr(SafetyLimiter, "_ease", lambda self, n_sub, h: -1)
+    monkeypatch.setattr("washout.limiter.PAYLOAD_JERK", 0.0)
+
+
+def test_the_brake_band_and_rate_bound_cut_the_heavy_payloads_excursions(
+        vrms8: Robot, monkeypatch: pytest.MonkeyPatch) -> None:
+    """150 kg, com 5 cm off, DiRT 10-35 s, the limiter before the ease: above 800 N on 91
+    ticks (to 849 N) without the gate's rate bound and brake band, on at most 25 (to
+    < 880 N) with vrms8's."""
+    _before_the_ease(monkeypatch)
     case = "heavy-150kg-com-5cm"
     before = _payload_run(vrms8, case, tension_max_rate=math.inf, tension_brake_band=0.0)
     after = _payload_run(vrms8, case)
@@ -115,11 +128,9 @@ def test_plant_tensions_inside_the_limits_at_the_payload_extremes(vrms8: Robot,
 
 def test_without_the_ease_the_heavy_payload_leaves_the_limits(
         vrms8: Robot, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The same 150 kg window with the limiter's ease never admissible (the brake to rest
-    first, as before it): the plant goes above 800 N (measured 18 ticks, 868 N), so the
-    window holds what the ease fixes (the test above is not vacuous)."""
-    from washout.limiter import SafetyLimiter
-
-    monkeypatch.setattr(SafetyLimiter, "_ease", lambda self, n_sub, h: -1)
+    """The same 150 kg window with the limiter before the ease (:func:`_before_the_ease`):
+    the plant goes above 800 N (measured 18 ticks, 868 N), so the window holds what the
+    ease fixes (the test above is not vacuous)."""
+    _before_the_ease(monkeypatch)
     row = _payload_run(vrms8, "heavy-150kg-com-5cm")
     assert row["above_max_ticks"] >= 5 and row["plant_tension_max_n"] > 820.0, row

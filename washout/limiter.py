@@ -605,6 +605,10 @@ def substeps(dt: object) -> tuple[float, int, float, int]:
 # --------------------------------------------------------------------------- the limiter
 
 
+PAYLOAD_JERK = 3.0
+"""Exponent of the jerk limits' payload scaling, ``J (m0 / m)^PAYLOAD_JERK`` above the
+robot file's nominal mass m0 (:attr:`SafetyLimiter.robot`; measured, class docstring)."""
+
 CABLE_MARGIN = 0.95
 """The limiter plans to this fraction of the cable rate limits (the bounds of
 :func:`cdpr.shaper.cable_rate_bounds` hold on a grid of the box; the compensated lengths
@@ -686,6 +690,23 @@ class SafetyLimiter:
         heavy payload: the static margin is still ~150 N), this is the manoeuvre that
         widens it (the largest margin is concave in the wrench, the static wrench has
         it), while stopping needs more acceleration, not less.
+    payload_jerk : float, optional
+        Exponent p (default :data:`PAYLOAD_JERK`) of the payload-aware jerk: when
+        :attr:`robot` is given a platform heavier than the one the limiter was built with
+        (m0; the payload estimate, :mod:`bridge.payload`), the translational jerk limits
+        become ``J (m0 / m)^p`` (0: never). The plant's tension error is the platform
+        ringing on its elastic cables and position-servoed winches at 6-15 Hz (the servo
+        drive's w_n is 10 Hz), set off by the jerk-limited tracker's acceleration swings
+        (the limit binds on the DiRT stage most of the time) and proportional to m times
+        them: on the whole DiRT stage at 150 kg, com 5 cm off (servo), error RMS/p99
+        with the estimate in use 18.8/52.8 N with J kept, 16.1/44.5 N with p = 1 on all
+        axes (roll/pitch correlation 0.47/0.59 -> 0.43/0.54), 12.8/35.1 N with p = 2 on
+        all axes (0.37/0.45); on the translations alone 14.4/40.1 N with p = 2 and 12.1/33.9 N
+        with p = 3 (0.50/0.64: the tilt cues keep their rotational jerk), against
+        14.2/39.4 N at the nominal 110 kg (main's roll/pitch 0.49/0.61). Lighter payloads
+        keep the file's limits (their error is below the nominal one already). The new
+        limits take effect at once: the payload changes while the cabin is parked at
+        rest, where the tracker's invariants hold for any jerk limit.
 
     Attributes
     ----------
@@ -712,7 +733,8 @@ class SafetyLimiter:
                  angular_jerk: float | None = None, bandwidth: float = 30.0,
                  brake_fraction: float = 0.5, tension_margin: float = 1.0,
                  cable_limits: bool = True, tension_rate: float | None = None,
-                 brake_band: float | None = None, ease: bool = True) -> None:
+                 brake_band: float | None = None, ease: bool = True,
+                 payload_jerk: float | None = None) -> None:
         if not 0.0 < soft_margin <= 0.5:
             raise ValueError(f"soft_margin must be in (0, 0.5], got {soft_margin}")
         if bisection_steps < 0:
@@ -720,7 +742,8 @@ class SafetyLimiter:
         if not bandwidth > 0.0 or not 0.0 < brake_fraction <= 1.0:
             raise ValueError("bandwidth must be > 0 and brake_fraction in (0, 1]")
         ws = robot.workspace
-        self.robot = robot
+        self._robot = robot
+        self._nominal_mass = float(robot.mass)
         self.feasibility_method = feasibility_method
         self.lower = np.array(ws.lower, dtype=float)
         self.upper = np.array(ws.upper, dtype=float)
@@ -745,6 +768,12 @@ class SafetyLimiter:
                 bf * self.a_max[i], bf * self.j_max[i], self.margin[i])
         P[_BANDWIDTH] = self.bandwidth
         self._P = P
+        self._jerk = self.j_max.copy()  # the file's, at the nominal payload
+        if payload_jerk is None:
+            payload_jerk = PAYLOAD_JERK
+        if not payload_jerk >= 0.0:
+            raise ValueError(f"payload_jerk must be >= 0, got {payload_jerk}")
+        self.payload_jerk = float(payload_jerk)
         self._S = np.zeros(_S_LEN)
         self._out = np.zeros(_OUT_LEN)
         self._X = self._S[_X0:_X0 + 18]  # views of S's states, passed to the gate
@@ -767,6 +796,28 @@ class SafetyLimiter:
         self.ease = bool(ease)
         self._warm_up()
         self.reset()
+
+    @property
+    def robot(self) -> Robot:
+        """The robot (with the payload in use)."""
+        return self._robot
+
+    @robot.setter
+    def robot(self, robot: Robot) -> None:
+        """Use ``robot``'s payload (:mod:`bridge.payload` rebinds it): above the file's
+        nominal mass m0 the jerk limits become ``J (m0 / m)^payload_jerk`` (see the class
+        docstring); the kernels read them from P, rewritten in place."""
+        self._robot = robot
+        mass = float(robot.mass)
+        scale = 1.0
+        if self.payload_jerk > 0.0 and mass > self._nominal_mass:
+            scale = (self._nominal_mass / mass) ** self.payload_jerk
+        self.j_max = self._jerk.copy()
+        self.j_max[:3] *= scale
+        P, bf = self._P, self.brake_fraction
+        for i in range(6):
+            P[_AXIS * i + 4] = self.j_max[i]
+            P[_AXIS * i + 6] = bf * self.j_max[i]
 
     def _warm_up(self) -> None:
         """Call every kernel once on throw-away copies (compile, or load the cache), then
