@@ -351,7 +351,7 @@ class SlowRig:
 
 def test_missed_ticks_are_kept_with_the_stage_that_took_the_time(vrms8: Robot) -> None:
     loop = build_loop(vrms8, "udp://127.0.0.1:0", "native", "none")
-    loop.rig = SlowRig(3e-3, every=50)
+    loop.rig = SlowRig(3e-3, every=10)
     try:
         loop.run(duration=0.6)
     finally:
@@ -359,7 +359,11 @@ def test_missed_ticks_are_kept_with_the_stage_that_took_the_time(vrms8: Robot) -
     s = loop.stats.summary([])
     missed = s["missed_ticks"]
     slow = [m for m in missed if m["stages_us"]["publish"] >= 3000.0]
-    assert s["deadline_misses"] >= len(slow) >= 5  # every 50th of ~600 ticks, at least
+    # every 10th send stalls 3 ms (> the 1 ms period): each is a miss, and of the last 20
+    # misses kept at least 5 are those (with every 50th, a loaded box's other late ticks
+    # filled the kept window: 1 of 20 in a fresh clone's make test)
+    assert s["deadline_misses"] >= loop.rig.sent // 10
+    assert s["deadline_misses"] >= len(slow) >= 5
     assert len(missed) == min(s["deadline_misses"], 20)
     for m in slow:
         assert m["compute_us"] >= m["stages_us"]["publish"] >= 3000.0
