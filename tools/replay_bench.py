@@ -87,7 +87,7 @@ def bench_drive(session: Path, drive: str, out: Path | None) -> dict[str, Any]:
             "writer_cpu_us": 1e6 * s["cpu_s"]["other_threads"] / ticks,
             "recorder_cpu_us": 1e6 * rec.get("writer_cpu_s", math.nan) / ticks,
             "compress_cpu_us": 1e6 * rec.get("compress_cpu_s", math.nan) / ticks,
-            "out_mb": out.stat().st_size / 1e6 if out.exists() else math.nan,
+            "out_mb": out.stat().st_size / 1e6 if out is not None and out.exists() else math.nan,
             "recorder_wait_s": s["recorder_wait_s"],
             "stage_us": s["stage_us"], "washout_us": s.get("washout_us") or {},
             "us_per_tick": 1e6 * wall / ticks,
