@@ -549,12 +549,9 @@ class RealTimeLoop:
                                                           washout.limiter], gate,
                                           override=payload_kg)
         lo, hi = washout.robot.workspace.lower, washout.robot.workspace.upper
-        self._lo, self._hi = lo, hi
         self._home = washout.robot.home_pose
-        self._lo_list, self._hi_list = lo.tolist(), hi.tolist()
-        self._home_list = np.asarray(self._home, dtype=float).tolist()
-        self._home_arr = np.array(self._home_list)
-        self._lo, self._hi = np.array(self._lo_list), np.array(self._hi_list)
+        self._home_arr = np.array(self._home, dtype=float)
+        self._lo, self._hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
         n = washout.robot.n_cables
         account_kernel(np.zeros(n), np.zeros(3), np.zeros(3), self._lo, self._hi,
                        self._home_arr, 0.0)  # compiled (or loaded) now, never in a tick
@@ -752,14 +749,18 @@ class RealTimeLoop:
             s.late_ticks += 1
         if not setpoint.feasible:
             s.infeasible_setpoints += 1
-        try:  # one compiled call (~0.9 us; the interpreted loops below ~2.6 us)
+        tensions, position, rpy = setpoint.tensions, target.position, target.rpy
+        try:  # one compiled call (~0.9 us; interpreted loops ~2.6 us)
             tmin, tmax, inside, offset = account_kernel(
-                setpoint.tensions, target.position, target.rpy, self._lo, self._hi,
-                self._home_arr, s.max_abs_pose_offset)
-            if inside < 0:
-                raise TypeError("not a tick's sizes")
+                tensions, position, rpy, self._lo, self._hi, self._home_arr,
+                s.max_abs_pose_offset)
         except TypeError:  # arrays of another kind than the kernel's (read-only, lists)
-            tmin, tmax, inside, offset = self._account_checked(target, setpoint)
+            tmin, tmax, inside, offset = account_kernel(
+                *(np.array(v, dtype=float).reshape(-1) for v in (tensions, position, rpy)),
+                self._lo, self._hi, self._home_arr, s.max_abs_pose_offset)
+        if inside < 0:
+            raise ValueError(f"a tick of {np.size(tensions)} tensions and a pose of "
+                             f"{np.size(position)} + {np.size(rpy)} values")
         if tmin < s.tension_min:
             s.tension_min = tmin
         if tmax > s.tension_max:
@@ -771,22 +772,6 @@ class RealTimeLoop:
             limits = s.limits
             for name in target.limited:  # Counter.update's checks cost ~0.15 us more
                 limits[name] += 1
-
-    def _account_checked(self, target: PlatformTarget, setpoint: CableSetpoint
-                         ) -> tuple[float, float, int, float]:
-        """:func:`account_kernel` in Python (plain floats), for arrays it was not built for."""
-        tensions = np.asarray(setpoint.tensions, dtype=float).tolist()
-        pose = np.asarray(target.position, dtype=float).tolist() + \
-            np.asarray(target.rpy, dtype=float).tolist()
-        inside, offset = True, self.stats.max_abs_pose_offset
-        for p, lo, hi, home in zip(pose, self._lo_list, self._hi_list, self._home_list,
-                                   strict=True):
-            if not lo <= p <= hi:
-                inside = False
-            d = abs(p - home)
-            if d > offset:
-                offset = d
-        return min(tensions), max(tensions), int(inside), offset
 
     def _note_miss(self, timing: LoopTiming) -> None:
         """Keep a missed tick's account for the summary's ``missed_ticks``: its time (s,

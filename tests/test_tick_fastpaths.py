@@ -19,7 +19,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bridge.loop import RealTimeLoop, StageTable, account_kernel
+from bridge.loop import StageTable, account_kernel
 from cdpr.robot import load
 from cdpr.setpoint import CableSetpoint
 from replays.plant import PybulletRig, static_tensions
@@ -114,9 +114,13 @@ def test_account_kernel_equals_the_interpreted_form(tensions: list[float],
         [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
     setpoint = SimpleNamespace(tensions=np.array(tensions))
     target = SimpleNamespace(position=np.array(pose[:3]), rpy=np.array(pose[3:]))
-    me = SimpleNamespace(stats=SimpleNamespace(max_abs_pose_offset=offset), _lo_list=lo,
-                         _hi_list=hi, _home_list=home)
-    want = RealTimeLoop._account_checked(me, target, setpoint)  # type: ignore[arg-type]
+    inside, worst = True, offset  # the interpreted form: Python's min/max, plain floats
+    for p, a, b, h in zip(pose, lo, hi, home, strict=True):
+        if not a <= p <= b:
+            inside = False
+        if abs(p - h) > worst:
+            worst = abs(p - h)
+    want = (min(tensions), max(tensions), int(inside), worst)
     got = account_kernel(setpoint.tensions, target.position, target.rpy, np.array(lo),
                          np.array(hi), np.array(home), offset)
     for g, w in zip(got, want, strict=True):
