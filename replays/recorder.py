@@ -71,19 +71,18 @@ from collections.abc import Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
-from io import BytesIO
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 import orjson
 import zstandard
-from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Chunk, ChunkIndex, Message, MessageIndex, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
+from replays.mcap_scan import ScanError, scan
 from replays.schemas import (
     CONVERTERS,
     SCENE_TOPIC,
@@ -901,28 +900,6 @@ def iter_records(path: str | os.PathLike[str], allow_truncated: bool = False
             yield record
 
 
-def _chunk_bytes(chunk: Chunk) -> bytes:
-    """A chunk's records, decompressed and checked against its CRC (as mcap's reader)."""
-    if chunk.compression == "zstd":
-        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
-    elif chunk.compression == "":
-        data = bytes(chunk.data)
-    else:
-        from mcap.stream_reader import get_chunk_data_stream
-
-        stream, _ = get_chunk_data_stream(chunk, validate_crc=True)
-        return stream.read(chunk.uncompressed_size)  # type: ignore[no-any-return]
-    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
-        raise ValueError(f"chunk CRC mismatch (expected {chunk.uncompressed_crc})")
-    return data
-
-
-_RECORD_HEAD = struct.Struct("<BQ")  # opcode, record length
-_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_CHANNEL_ID = struct.Struct("<H")
-_OPCODE_CHANNEL = 0x04
-
-
 @dataclass
 class MessageStats:
     """What :func:`iter_messages` counts of every message: per channel id the message
@@ -948,83 +925,21 @@ def iter_messages(path: str | os.PathLike[str], allow_truncated: bool = False,
     What :func:`iter_records` reads (the same checks: chunk CRCs, truncation, corruption
     as :class:`RecordingError`), but a message is yielded as ``(channel_id, log_time_ns,
     data)`` and only when its channel's topic is in ``topics`` (all when None); every
-    message is counted in ``stats``. The records inside a chunk are walked with ``struct``
-    instead of mcap's per-record reader objects, the log-time span taken from the chunk
-    headers: a replay's session load reads a 1 kHz session (~10 messages per tick) for
-    its input topics only (the 202 s DiRT session, 2.0 M messages: 3.0 s CPU against
-    10.0 s with mcap's reader, in one run). Other records (Header, Schema, indexes, ...)
-    are skipped.
+    message is counted in ``stats`` (the log-time span taken from the chunk headers).
+    :mod:`replays.mcap_scan` does the reading: the top-level records by length, the
+    chunks decompressed in threads and walked by one compiled call each (the 202 s DiRT
+    session, 213 MB, 2.0 M messages, for a replay's input topics: see that module).
     """
     wanted = None if topics is None else frozenset(topics)
     stats = stats if stats is not None else MessageStats()
-    counts = stats.counts
-    keep: dict[int, bool] = {}
-    unpack_head, unpack_msg = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
-    unpack_cid = _CHANNEL_ID.unpack_from
-    head, fixed = _RECORD_HEAD.size, _MESSAGE_HEAD.size
     try:
-        size = os.path.getsize(path)
-        f = open(path, "rb")  # noqa: SIM115 - closed below
+        yield from scan(path, wanted, stats)
     except OSError as exc:
         raise RecordingError(f"{path}: cannot open ({exc})") from exc
-    with f:
-        records = StreamReader(f, validate_crcs=True, emit_chunks=True).records
-        while True:
-            try:
-                record = next(records)
-                if isinstance(record, Chunk):
-                    data = _chunk_bytes(record)
-                    length = len(data)
-                    out: list[Any] = []
-                    at = messages = 0
-                    while at < length:
-                        opcode, n = unpack_head(data, at)
-                        at += head
-                        end = at + n
-                        if end > length:
-                            raise ValueError(f"record of {n} bytes past the chunk's end")
-                        if opcode == _OPCODE_MESSAGE:
-                            (cid,) = unpack_cid(data, at)
-                            take = keep.get(cid)
-                            if take is None:
-                                raise ValueError(f"message on unknown channel {cid}")
-                            counts[cid] += 1
-                            messages += 1
-                            if take:
-                                _, _, log_time, _ = unpack_msg(data, at)
-                                out.append((cid, log_time, data[at + fixed:end]))
-                        elif opcode == _OPCODE_CHANNEL:
-                            channel = Channel.read(ReadDataStream(BytesIO(data[at:end])))
-                            keep[channel.id] = wanted is None or channel.topic in wanted
-                            counts.setdefault(channel.id, 0)
-                            out.append(channel)
-                        at = end
-                    if messages:  # the chunk header's span of its messages' log times
-                        stats.span(record.message_start_time, record.message_end_time)
-                    yield from out
-                    continue
-            except StopIteration:
-                return
-            except Exception as exc:
-                at_end = isinstance(exc, EndOfFile) or f.tell() >= size
-                if at_end and allow_truncated:
-                    return
-                raise _read_error(path, exc, at_end) from exc
-            if isinstance(record, Channel):
-                keep[record.id] = wanted is None or record.topic in wanted
-                counts.setdefault(record.id, 0)
-                yield record
-            elif isinstance(record, Metadata):
-                yield record
-            elif isinstance(record, Message):
-                take = keep.get(record.channel_id)
-                if take is None:
-                    raise RecordingError(f"{path}: corrupt MCAP (message on unknown channel "
-                                         f"{record.channel_id})")
-                counts[record.channel_id] += 1
-                stats.span(record.log_time, record.log_time)
-                if take:
-                    yield record.channel_id, record.log_time, record.data
+    except ScanError as exc:
+        if exc.at_end and allow_truncated:
+            return
+        raise _read_error(path, exc.cause, exc.at_end) from exc
 
 
 def read_session(path: str | os.PathLike[str], allow_truncated: bool = False,

@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
+import orjson
 from mcap.records import Channel, Metadata
 
 from bridge.decoders import make_decoder
@@ -280,7 +281,10 @@ def load_session(path: str | Path, allow_truncated: bool = False) -> Session:
             if isinstance(record, tuple):
                 cid, _, raw = record
                 topic = channels[cid]
-                msg = json.loads(raw)
+                try:  # orjson: 5x json's speed; json for what it refuses (NaN, big ints)
+                    msg = orjson.loads(raw)
+                except orjson.JSONDecodeError:
+                    msg = json.loads(raw)
                 if topic == RAW_TOPIC:
                     data = base64.b64decode(msg["data"], validate=True)
                     session.raw.append(ReplayPacket(data, float(msg["t_recv"]),
