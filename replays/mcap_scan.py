@@ -35,12 +35,10 @@ from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from io import BytesIO
 from typing import Any
 
 import numpy as np
 import zstandard
-from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded
 from mcap.records import Channel, Metadata
 from mcap.stream_reader import CRCValidationError
@@ -160,9 +158,11 @@ def chunk_data(buf: Any, chunk: Chunk, spare: bytearray | None = None
     """A chunk's records, decompressed and checked against its CRC when set (as mcap's
     ``get_chunk_data_stream``: an unknown compression is taken as none).
 
-    A zstd frame that states its size is decompressed into ``spare`` (or a new buffer when
-    that is too small; returned for the next chunk): a fresh 1 MiB object per chunk costs
-    its page faults (0.48 against 0.61 s CPU for the 676 MB of the DiRT stage's chunks).
+    A zstd frame that states its size, of a chunk with a CRC, is decompressed into
+    ``spare`` (or a new buffer when that is too small; returned for the next chunk): a
+    fresh 1 MiB object per chunk costs its page faults (0.48 against 0.61 s CPU for the
+    676 MB of the DiRT stage's chunks). The stream reader does not check that the frame
+    ends (mcap's one-shot call does): the CRC vouches for the records instead.
 
     Returns (records as bytes or a memoryview of the buffer, the buffer or None).
     """
@@ -175,7 +175,7 @@ def chunk_data(buf: Any, chunk: Chunk, spare: bytearray | None = None
             n = zstandard.frame_content_size(compressed)
         except zstandard.ZstdError:
             n = -1  # the one-shot call below says what is wrong with the frame
-        if n < 0:
+        if n < 0 or chunk.crc == 0:  # no stated size, or no CRC to vouch for the frame
             data: Any = dctx.decompress(compressed, max_output_size=chunk.size)
         else:
             if spare is None or len(spare) < n:
@@ -187,6 +187,8 @@ def chunk_data(buf: Any, chunk: Chunk, spare: bytearray | None = None
                 if not k:
                     raise zstandard.ZstdError(f"frame of {n} bytes ends after {got}")
                 got += k
+            if reader.read(1):  # the frame's end: zstd checks its stated size there
+                raise zstandard.ZstdError(f"frame longer than its stated {n} bytes")
     elif chunk.compression == "lz4":
         import lz4.frame
 
@@ -210,13 +212,53 @@ def _chunk_job(buf: Any, chunk: Chunk, spare: bytearray | None
     return data, out[:rows], status, spare
 
 
-def _parse(cls: Any, body: bytes) -> Any:
-    """An mcap record of type ``cls`` from its body alone (a field past the body's end is a
-    corrupt record, not a truncated file)."""
-    try:
-        return cls.read(ReadDataStream(BytesIO(body)))
-    except EndOfFile as exc:
-        raise ValueError(f"{cls.__name__} fields past the record's end") from exc
+class _Fields:
+    """The fields of one record body, read in order with bounds checks (MCAP spec
+    "Serialization": little-endian integers, u32-prefixed UTF-8 strings, u32-byte-length
+    maps): a field past the body's end is a corrupt record (mcap's reader reads on into
+    the next records)."""
+
+    def __init__(self, body: bytes, what: str) -> None:
+        self.body, self.at, self.what = body, 0, what
+
+    def take(self, n: int) -> bytes:
+        end = self.at + n
+        if end > len(self.body):
+            raise ValueError(f"{self.what} fields past the record's end")
+        out, self.at = self.body[self.at:end], end
+        return out
+
+    def u16(self) -> int:
+        return int.from_bytes(self.take(2), "little")
+
+    def u32(self) -> int:
+        return int.from_bytes(self.take(4), "little")
+
+    def string(self) -> str:
+        return self.take(self.u32()).decode()
+
+    def map(self) -> dict[str, str]:
+        end = self.u32() + self.at
+        out: dict[str, str] = {}
+        while self.at < end:
+            key = self.string()
+            out[key] = self.string()
+        if self.at != end:
+            raise ValueError(f"{self.what} map past its length")
+        return out
+
+
+def parse_channel(body: bytes) -> Channel:
+    """A Channel record from its body (id u16, schema id u16, topic, encoding, metadata)."""
+    f = _Fields(body, "Channel")
+    return Channel(id=f.u16(), schema_id=f.u16(), topic=f.string(),
+                   message_encoding=f.string(), metadata=f.map())
+
+
+def parse_metadata(body: bytes) -> Metadata:
+    """A Metadata record from its body (name, metadata)."""
+    f = _Fields(body, "Metadata")
+    return Metadata(name=f.string(), metadata=f.map())
 
 
 def _checked(future: Future[Any], at_end: bool) -> Any:
@@ -341,11 +383,11 @@ def _top_record(buf: memoryview, op: int, body: int, end: int, channel: Any,
                 ) -> Iterator[Channel | Metadata | tuple[int, int, bytes]]:
     """A Channel, Metadata, Message or DataEnd record outside the chunks."""
     if op == OP_CHANNEL:
-        record = _parse(Channel, bytes(buf[body:end]))
+        record = parse_channel(bytes(buf[body:end]))
         channel(record)
         yield record
     elif op == OP_METADATA:
-        yield _parse(Metadata, bytes(buf[body:end]))
+        yield parse_metadata(bytes(buf[body:end]))
     elif op == OP_MESSAGE:
         if end - body < _MESSAGE.size:
             raise ValueError("Message fields past the record's end")
@@ -382,7 +424,7 @@ def _chunk_records(data: Any, rows: np.ndarray, status: int, keep: np.ndarray,
     for part in parts:  # [messages], or [messages], [channel, messages...], ...
         if part.shape[0] and part[0, 0] == OP_CHANNEL:
             _, _, _, a, b = part[0].tolist()
-            record = _parse(Channel, bytes(data[a + 9:b]))
+            record = parse_channel(bytes(data[a + 9:b]))
             channel(record)
             got.append(record)
             part = part[1:]
