@@ -208,6 +208,51 @@ class CableShaper:
         return acted
 
 
+_GEOMETRY: dict[tuple[bytes, int], tuple[FloatArray, ...]] = {}
+_GEOMETRY_SIZE = 8
+
+
+def _box_geometry(robot: Robot, points: int) -> tuple[FloatArray, ...]:
+    """The rate-independent part of :func:`cable_rate_bounds` on the ``points``-per-axis
+    grid of the box: ``|u|``, ``|E^T (Rb x u)|``, ``|E|``, the lengths, ``|Rb|`` and
+    ``|Rb x u|`` per pose and cable. Cached by the geometry's bytes (box, anchors,
+    attachments, dof): the safety limiter asks for three bounds of the same robot, and a
+    grid of 5^6 poses costs ~50 ms to build. The arrays are shared: read only."""
+    lo, hi = robot.workspace.lower, robot.workspace.upper
+    key = (b"".join(np.ascontiguousarray(x, float).tobytes() for x in
+                    (lo, hi, robot.anchors, robot.attachments)) + bytes([robot.dof]), points)
+    got = _GEOMETRY.get(key)
+    if got is not None:
+        return got
+    axes = [np.linspace(lo[k], hi[k], points) if hi[k] > lo[k] else np.array([lo[k]])
+            for k in range(6)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 6)
+    R = matrix_from_rpy(grid[:, 3:])
+    arms = np.einsum("njk,ik->nij", R, robot.attachments)  # (n, m, 3)
+    to_anchor = robot.anchors[None, :, :] - (grid[:, None, :3] + arms)
+    lengths = np.linalg.norm(to_anchor, axis=-1)
+    u = to_anchor / lengths[..., None]
+    moment = np.cross(arms, u)  # Rb x u
+    b, g = grid[:, 4], grid[:, 5]
+    cb, sb, cg, sg = np.cos(b), np.sin(b), np.cos(g), np.sin(g)
+    E = np.zeros((grid.shape[0], 3, 3))
+    E[:, 0, 0], E[:, 0, 1] = cg * cb, -sg
+    E[:, 1, 0], E[:, 1, 1] = sg * cb, cg
+    E[:, 2, 0], E[:, 2, 2] = -sb, 1.0
+    if robot.dof != 6:  # planar: rotation about z only, its rate is omega_z
+        E = np.zeros_like(E)
+        E[:, 2, 2] = 1.0
+    rot = np.abs(np.einsum("nji,nmj->nmi", E, moment))  # |E^T (Rb x u)|, (n, m, 3)
+    arm = np.linalg.norm(arms, axis=-1)
+    got = (np.abs(u), rot, np.abs(E), lengths, arm, np.linalg.norm(moment, axis=-1))
+    for x in got:
+        x.flags.writeable = False
+    if len(_GEOMETRY) >= _GEOMETRY_SIZE:
+        del _GEOMETRY[next(iter(_GEOMETRY))]
+    _GEOMETRY[key] = got
+    return got
+
+
 def cable_rate_bounds(robot: Robot, velocity: FloatArray, acceleration: FloatArray,
                       points: int = 5) -> tuple[FloatArray, FloatArray]:
     """Upper bounds of every cable's speed (m/s) and acceleration (m/s^2) over the safe
@@ -229,35 +274,15 @@ def cable_rate_bounds(robot: Robot, velocity: FloatArray, acceleration: FloatArr
     The maxima over the grid poses, per cable (a grid, as ``cablesim workspace``; between
     grid points the bound is not proven, the caller keeps a margin).
     """
-    lo, hi = robot.workspace.lower, robot.workspace.upper
-    axes = [np.linspace(lo[k], hi[k], points) if hi[k] > lo[k] else np.array([lo[k]])
-            for k in range(6)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 6)
-    R = matrix_from_rpy(grid[:, 3:])
-    arms = np.einsum("njk,ik->nij", R, robot.attachments)  # (n, m, 3)
-    to_anchor = robot.anchors[None, :, :] - (grid[:, None, :3] + arms)
-    lengths = np.linalg.norm(to_anchor, axis=-1)
-    u = to_anchor / lengths[..., None]
-    moment = np.cross(arms, u)  # Rb x u
-    b, g = grid[:, 4], grid[:, 5]
-    cb, sb, cg, sg = np.cos(b), np.sin(b), np.cos(g), np.sin(g)
-    E = np.zeros((grid.shape[0], 3, 3))
-    E[:, 0, 0], E[:, 0, 1] = cg * cb, -sg
-    E[:, 1, 0], E[:, 1, 1] = sg * cb, cg
-    E[:, 2, 0], E[:, 2, 2] = -sb, 1.0
-    if robot.dof != 6:  # planar: rotation about z only, its rate is omega_z
-        E = np.zeros_like(E)
-        E[:, 2, 2] = 1.0
-    rot = np.abs(np.einsum("nji,nmj->nmi", E, moment))  # |E^T (Rb x u)|, (n, m, 3)
+    abs_u, rot, abs_e, lengths, arm, moment_norm = _box_geometry(robot, points)
     v, w = np.asarray(velocity[:3], float), np.asarray(velocity[3:], float)
     a, al = np.asarray(acceleration[:3], float), np.asarray(acceleration[3:], float)
-    speed = np.abs(u) @ v + rot @ w
-    arm = np.linalg.norm(arms, axis=-1)
-    omega = np.linalg.norm(np.abs(E) @ w, axis=-1)[:, None]  # |omega| <= |E| w per axis
+    speed = abs_u @ v + rot @ w
+    omega = np.linalg.norm(abs_e @ w, axis=-1)[:, None]  # |omega| <= |E| w per axis
     wa, wb, wg = w
     e1 = wa * wb + wa * wg + wg * wb
     e_dot = math.sqrt(2.0 * e1 * e1 + (wa * wb) ** 2) if robot.dof == 6 else 0.0
     v_b = np.linalg.norm(v) + omega * arm
-    accel = (np.abs(u) @ a + rot @ al + np.linalg.norm(moment, axis=-1) * e_dot
+    accel = (abs_u @ a + rot @ al + moment_norm * e_dot
              + omega * omega * arm + v_b * v_b / lengths)
     return speed.max(axis=0), accel.max(axis=0)
