@@ -108,6 +108,26 @@ def series(*tfs: tuple[ArrayLike, ArrayLike]) -> tuple[FloatArray, FloatArray]:
 # --------------------------------------------------------------------------- the filter
 
 
+_POWERS: dict[tuple[bytes, int], FloatArray] = {}
+_POWERS_SIZE = 256
+
+
+def _power(X: FloatArray, j: int) -> FloatArray:
+    """``expm(X 2^j us)``, shared by every filter of the same generator ``X`` (the cueing
+    channels of one profile repeat theirs, and every Washout of a process, as a sweep's
+    or a test's, asks again): only the powers of the set bits of a dt are computed (the
+    loop's 1 ms sets 6 of its 10 bits). Read only."""
+    key = (X.shape[0].to_bytes(4, "little") + X.tobytes(), j)
+    P = _POWERS.get(key)
+    if P is None:
+        P = expm(X * ((1 << j) * DT_RESOLUTION))
+        P.flags.writeable = False
+        if len(_POWERS) >= _POWERS_SIZE:
+            del _POWERS[next(iter(_POWERS))]
+        _POWERS[key] = P
+    return P
+
+
 class LtiFilter:
     """A continuous LTI model ``x' = A x + B u, y = C x + D u`` stepped with exact FOH.
 
@@ -143,7 +163,7 @@ class LtiFilter:
         foh_step(np.zeros((n + 2 * m + p, n + 2 * m), order="F"), np.zeros((2, n + 2 * m + p)))
         self._cache: dict[int, FloatArray] = {}
         self._last_key: int | None = None  # the most recently used cache key
-        self._powers: list[FloatArray] = []  # expm(X 2^j us), j = 0, 1, ...
+        self._powers: dict[int, FloatArray] = {}  # expm(X 2^j us) by j, as needed
 
     def _set_buffer(self, buf: FloatArray) -> None:
         n, m = self.n_states, self.n_inputs
@@ -264,10 +284,11 @@ class LtiFilter:
         E: FloatArray | None = None
         j = 0
         while key >> j:
-            if j == len(powers):
-                powers.append(expm(self._generator() * ((1 << j) * DT_RESOLUTION)))
             if (key >> j) & 1:
-                E = powers[j] if E is None else E @ powers[j]
+                P = powers.get(j)
+                if P is None:
+                    P = powers[j] = _power(self._generator(), j)
+                E = P if E is None else E @ P
             j += 1
         assert E is not None
         return E
