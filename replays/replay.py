@@ -246,7 +246,8 @@ def check_mcap(path: str | Path) -> Path:
     return path
 
 
-def load_session(path: str | Path, allow_truncated: bool = False) -> Session:
+def load_session(path: str | Path, allow_truncated: bool = False, vehicle: bool = True
+                 ) -> Session:
     """Read the input of a replay from a session file, in one pass.
 
     Parameters
@@ -254,6 +255,10 @@ def load_session(path: str | Path, allow_truncated: bool = False) -> Session:
     path : str or Path
     allow_truncated : bool
         Use a file whose writer was killed up to its last complete chunk.
+    vehicle : bool
+        Decode the ``/vehicle/state`` messages (False: ``vehicle`` stays empty, their
+        count is in ``topics``; a replay from ``/game/raw`` does not need them: 12 k
+        messages, ~0.15 s CPU of the DiRT stage's load).
 
     Returns
     -------
@@ -274,7 +279,7 @@ def load_session(path: str | Path, allow_truncated: bool = False) -> Session:
     path = check_mcap(path)
     session = Session(path, {})
     channels: dict[int, str] = {}
-    wanted = {RAW_TOPIC, VEHICLE_TOPIC, EVENTS_TOPIC}
+    wanted = {RAW_TOPIC, EVENTS_TOPIC} | ({VEHICLE_TOPIC} if vehicle else set())
     stats = MessageStats()
     try:
         for record in iter_messages(path, allow_truncated, wanted, stats):
@@ -757,12 +762,13 @@ def replay_session(path: str | Path, *, out: str | Path | None = None,
     """
     if source not in SOURCES:
         raise ValueError(f"--from must be raw or vehicle, got {source!r}")
-    session = load_session(path, allow_truncated)
+    session = load_session(path, allow_truncated, vehicle=source == "vehicle")
     p = session.path
     meta = session.metadata
     if source == "raw" and not session.raw:
-        hint = (f"; it has {len(session.vehicle)} /vehicle/state messages: use --from vehicle"
-                if session.vehicle else "")
+        vehicles = session.topics[VEHICLE_TOPIC]
+        hint = (f"; it has {vehicles} /vehicle/state messages: use --from vehicle"
+                if vehicles else "")
         raise RecordingError(f"{p}: no /game/raw messages to replay{hint}")
     if source == "vehicle" and not session.vehicle:
         raise RecordingError(f"{p}: no /vehicle/state messages to replay")
