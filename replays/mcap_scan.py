@@ -43,6 +43,7 @@ from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded
 from mcap.records import Channel, Metadata
 from mcap.stream_reader import CRCValidationError
 
+from bridge.warmup import warmer
 from cdpr.jit import kernel
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -118,6 +119,18 @@ def walk_chunk(data: np.ndarray, out: np.ndarray) -> tuple[int, int]:
             rows += 1
         at = end
     return DONE, rows
+
+
+@warmer
+def _warm_walk(loop: object = None) -> None:
+    """Compile (or load) :func:`walk_chunk` for both kinds of chunk buffer (read-only
+    bytes, a writable reused buffer). Not a tick's kernel: registered so that
+    ``cablesim warmup`` (``make install``) puts it in the cache and a newcomer's first
+    replay loads it (ms) instead of compiling it (~1 s)."""
+    record = bytes([OP_MESSAGE]) + (22).to_bytes(8, "little") + bytes(22)
+    out = np.empty((2, 5), np.uint64)
+    for data in (np.frombuffer(record, np.uint8), np.frombuffer(bytearray(record), np.uint8)):
+        walk_chunk(data, out)
 
 
 @dataclass
