@@ -448,8 +448,9 @@ def _chunk_records(data: Any, rows: np.ndarray, status: int, keep: np.ndarray,
         if not take.all():
             cid = int(cids[np.argmin(take != 0)])
             raise ValueError(f"message on unknown channel {cid}")
-        for cid, n in zip(*np.unique(cids, return_counts=True), strict=True):
-            stats.counts[int(cid)] += int(n)
+        per_channel = np.bincount(cids)
+        for cid in np.flatnonzero(per_channel).tolist():
+            stats.counts[cid] += int(per_channel[cid])
         got.extend([(cid, t, bytes(data[a:b]))
                     for _, cid, t, a, b in part[take == 2].tolist()])
     if status == PAST_END:
