@@ -30,7 +30,6 @@ import mmap
 import os
 import struct
 import threading
-import zlib
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -45,6 +44,11 @@ from mcap.stream_reader import CRCValidationError
 
 from bridge.warmup import warmer
 from cdpr.jit import kernel
+
+try:  # zlib-ng's CRC-32 (SIMD): 13x zlib 1.2's (600 MiB: 12 against 162 ms), same values
+    from zlib_ng.zlib_ng import crc32
+except ImportError:  # pragma: no cover - a dependency; zlib's is the same function
+    from zlib import crc32
 
 MAGIC = b"\x89MCAP0\r\n"
 RECORD_LIMIT = 4 * 2**30
@@ -209,7 +213,7 @@ def chunk_data(buf: Any, chunk: Chunk, spare: bytearray | None = None
     else:
         data = bytes(compressed)
     if chunk.crc != 0:
-        crc = zlib.crc32(data)
+        crc = crc32(data)
         if crc != chunk.crc:
             raise CRCValidationError(expected=chunk.crc, actual=crc, record=chunk)
     return data, spare
@@ -415,7 +419,7 @@ def _top_record(buf: memoryview, op: int, body: int, end: int, channel: Any,
     elif end - body >= 4:  # DataEnd: the data section's CRC, when set
         (crc,) = struct.unpack_from("<I", buf, body)
         if crc:
-            got = zlib.crc32(buf[:body - 9])
+            got = crc32(buf[:body - 9])
             if got != crc:
                 raise CRCValidationError(expected=crc, actual=got, record=DataEnd(crc))
 

@@ -13,6 +13,7 @@ length (mcap reads records field by field and takes the length as a hint).
 
 from __future__ import annotations
 
+import zlib
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -23,9 +24,10 @@ from hypothesis import strategies as st
 from mcap.records import Channel, Message, Metadata
 from mcap.writer import CompressionType, Writer
 
-from replays.mcap_scan import OP_CHUNK, _records
+from replays.mcap_scan import OP_CHUNK, OP_DATA_END, _records
 from replays.recorder import MessageStats, RecordingError, iter_messages, iter_records
 
+OP_MESSAGE_INDEX = 0x07
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
 WANTED = frozenset({"/a", "/c"})
@@ -221,3 +223,21 @@ def test_flip_in_chunk_records_is_refused(files: dict[str, bytes], tmp_path: Pat
                 tried += 1
                 assert _outcome(_reference, path)[0] == "corrupt" or got == want
         assert tried > 500 and refused > 0.9 * tried, (name, refused, tried)
+
+
+def test_data_section_crc_is_checked(files: dict[str, bytes], tmp_path: Path) -> None:
+    """A file whose DataEnd states the data section's CRC (mcap's Python writer writes 0):
+    read as with mcap; a flip in a MessageIndex (a record we skip unparsed) is refused by
+    both through that CRC."""
+    data = bytearray(files["zstd"])
+    (body,) = [b for op, b, _ in _records(memoryview(data), len(data)) if op == OP_DATA_END]
+    data[body:body + 4] = zlib.crc32(data[:body - 9]).to_bytes(4, "little")
+    path = tmp_path / "crc.mcap"
+    path.write_bytes(bytes(data))
+    ref = _outcome(_reference, path)
+    assert ref[0] == "ok" and _outcome(_ours, path) == ref
+    index = next(b for op, b, _ in _records(memoryview(data), len(data))
+                 if op == OP_MESSAGE_INDEX)
+    data[index + 12] ^= 0x10  # an entry's log time
+    path.write_bytes(bytes(data))
+    assert _outcome(_reference, path)[0] == "corrupt" == _outcome(_ours, path)[0]
