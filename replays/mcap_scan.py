@@ -10,11 +10,17 @@ of the replay (issue 16). Here
   "Records"): Chunk, Channel, Metadata, Message, DataEnd and Footer are read, every other
   record (Header, Schema, MessageIndex, ChunkIndex, Statistics, summary offsets, ...) is
   skipped by its length without being parsed;
-* a chunk is decompressed (zstd, lz4 or none) and CRC-checked in a thread pool (both
-  release the GIL), a few chunks ahead of the walk;
-* inside a decompressed chunk, :func:`walk_chunk` (one compiled call per chunk) counts the
-  messages per channel and returns the offsets and log times of the wanted channels' ones;
-  it stops at each Channel record for Python to parse (a handful per file).
+* a chunk is decompressed (zstd, lz4 or none), CRC-checked (zlib-ng's SIMD CRC-32) and
+  walked by :func:`walk_chunk` (one compiled call: a row per Message and Channel record)
+  in a pool of :data:`WORKERS` threads (all three release the GIL), :data:`PREFETCH`
+  chunks ahead of the caller;
+* the caller's thread parses the chunk's Channel records (a handful per file), checks
+  and counts its messages per channel and slices out the wanted ones with a few numpy
+  calls per chunk.
+
+Measured on the whole DiRT stage (645 chunks, 676 MB decompressed, 1.25 M messages;
+``tools/load_bench.py``, a loaded 2-core box): the pool's CPU ~0.5 s (zstd ~0.45 of
+it), the caller's ~0.12 s; ``load_session`` ~0.66 s of wall.
 
 The checks are mcap's stream reader's (``validate_crcs=True``): the magic at both ends, a
 record that ends past the end of the file (:class:`~mcap.exceptions.EndOfFile`), a record
@@ -61,6 +67,7 @@ _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish tim
 PREFETCH = 4
 """Chunks decompressed ahead of the walk (~1 MiB each)."""
 WORKERS = 2
+"""Threads that decompress, check and walk chunks (this box's cores)."""
 
 # walk_chunk's status codes
 DONE, PAST_END, SHORT_MESSAGE = 0, 1, 2
@@ -323,7 +330,10 @@ def scan(path: str | os.PathLike[str], wanted: frozenset[str] | None, stats: Any
     """
     with open(path, "rb") as f:
         size = os.fstat(f.fileno()).st_size
-        buf: Any = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if size else b""
+        try:
+            buf: Any = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if size else b""
+        except ValueError as exc:  # not a regular file
+            raise OSError(f"cannot map it ({exc})") from exc
     view = memoryview(buf)
     pool = ThreadPoolExecutor(WORKERS, thread_name_prefix="mcap-scan")
     try:
