@@ -78,7 +78,7 @@ from typing import TYPE_CHECKING, Any
 import orjson
 import zstandard
 from mcap.exceptions import EndOfFile
-from mcap.records import Channel, Chunk, ChunkIndex, Message, MessageIndex, Metadata, Schema
+from mcap.records import Channel, Chunk, ChunkIndex, MessageIndex, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
@@ -966,25 +966,21 @@ def read_session(path: str | os.PathLike[str], allow_truncated: bool = False,
     Raises
     ------
     RecordingError
-        Corrupt or truncated file (see :func:`iter_records`), undecodable message.
+        Corrupt or truncated file (see :func:`iter_messages`, which reads it),
+        undecodable message.
     """
-    wanted = None if topics is None else set(topics)
     channels: dict[int, str] = {}
-    for record in iter_records(path, allow_truncated):
-        if isinstance(record, Channel):
-            channels[record.id] = record.topic
-        elif isinstance(record, Message):
-            topic = channels.get(record.channel_id)
-            if topic is None:
-                raise RecordingError(f"{path}: corrupt MCAP (message on unknown channel "
-                                     f"{record.channel_id})")
-            if wanted is not None and topic not in wanted:
-                continue
+    for record in iter_messages(path, allow_truncated, topics):
+        if isinstance(record, tuple):
+            cid, log_time, data = record
+            topic = channels[cid]
             try:
-                msg = json.loads(record.data)
+                msg = json.loads(data)
             except ValueError as exc:
                 raise RecordingError(f"{path}: corrupt message on {topic} ({exc})") from exc
-            yield topic, record.log_time * 1e-9, msg
+            yield topic, log_time * 1e-9, msg
+        elif isinstance(record, Channel):
+            channels[record.id] = record.topic
 
 
 def read_metadata(path: str | os.PathLike[str], allow_truncated: bool = False
