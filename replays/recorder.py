@@ -974,10 +974,14 @@ def read_session(path: str | os.PathLike[str], allow_truncated: bool = False,
         if isinstance(record, tuple):
             cid, log_time, data = record
             topic = channels[cid]
-            try:
-                msg = json.loads(data)
-            except ValueError as exc:
-                raise RecordingError(f"{path}: corrupt message on {topic} ({exc})") from exc
+            try:  # orjson (5x); json for what it refuses (NaN, big ints) and its errors
+                msg = orjson.loads(data)
+            except orjson.JSONDecodeError:
+                try:
+                    msg = json.loads(data)
+                except ValueError as exc:
+                    raise RecordingError(f"{path}: corrupt message on {topic} ({exc})"
+                                         ) from exc
             yield topic, log_time * 1e-9, msg
         elif isinstance(record, Channel):
             channels[record.id] = record.topic
