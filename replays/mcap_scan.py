@@ -182,7 +182,7 @@ def chunk_data(buf: Any, chunk: Chunk, spare: bytearray | None = None
     """A chunk's records, decompressed and checked against its CRC when set (as mcap's
     ``get_chunk_data_stream``: an unknown compression is taken as none).
 
-    A zstd frame that states its size, of a chunk with a CRC, is decompressed into
+    A zstd frame that states the chunk's size, of a chunk with a CRC, is decompressed into
     ``spare`` (or a new buffer when that is too small; returned for the next chunk): a
     fresh 1 MiB object per chunk costs its page faults (0.48 against 0.61 s CPU for the
     676 MB of the DiRT stage's chunks). The stream reader does not check that the frame
@@ -199,7 +199,7 @@ def chunk_data(buf: Any, chunk: Chunk, spare: bytearray | None = None
             n = zstandard.frame_content_size(compressed)
         except zstandard.ZstdError:
             n = -1  # the one-shot call below says what is wrong with the frame
-        if n < 0 or chunk.crc == 0:  # no stated size, or no CRC to vouch for the frame
+        if n != chunk.size or chunk.crc == 0:  # sizes disagree, or no CRC to vouch for it
             data: Any = dctx.decompress(compressed, max_output_size=chunk.size)
         else:
             if spare is None or len(spare) < n:
