@@ -86,3 +86,14 @@ def test_session_load_checks_the_chunk_crc(recording: Path, tmp_path: Path) -> N
     assert 0 < sum(partial.topics.values()) < sum(full.topics.values())
     assert partial.t_first == full.t_first and partial.t_last < full.t_last
     assert [p.data for p in partial.raw] == [p.data for p in full.raw[:len(partial.raw)]]
+
+
+def test_load_without_vehicle_states(recording: Path) -> None:
+    """A raw replay's load (vehicle=False): the same raw packets, e-stops and counts, no
+    decoded /vehicle/state (still counted)."""
+    full, raw_only = load_session(recording), load_session(recording, vehicle=False)
+    assert full.vehicle and not raw_only.vehicle
+    assert raw_only.topics == full.topics and raw_only.topics["/vehicle/state"] >= 90
+    assert [p.data for p in raw_only.raw] == [p.data for p in full.raw]
+    assert (raw_only.t_first, raw_only.t_last, raw_only.estops, raw_only.metadata) == \
+        (full.t_first, full.t_last, full.estops, full.metadata)
