@@ -1001,7 +1001,7 @@ def read_metadata(path: str | os.PathLike[str], allow_truncated: bool = False
     dict of str to dict of str to str
     """
     out: dict[str, dict[str, str]] = {}
-    for record in iter_records(path, allow_truncated):
+    for record in iter_messages(path, allow_truncated, topics=()):  # no message decoded
         if isinstance(record, Metadata):
             out[record.name] = dict(record.metadata)
     return out
