@@ -76,6 +76,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import orjson
 import zstandard
 from mcap.data_stream import ReadDataStream
@@ -84,6 +85,7 @@ from mcap.records import Channel, Chunk, ChunkIndex, Message, MessageIndex, Meta
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
+from replays.columns import TF_OF, Splicer
 from replays.schemas import (
     CONVERTERS,
     SCENE_TOPIC,
@@ -119,6 +121,18 @@ TARGET_TOPIC, SETPOINT_TOPIC = "/washout/target", "/cdpr/setpoint"
 RIG_STATE_TOPIC, TIMING_TOPIC = "/rig/state", "/loop/timing"
 _CONVERT_TARGET, _CONVERT_SETPOINT = CONVERTERS[TARGET_TOPIC], CONVERTERS[SETPOINT_TOPIC]
 _CONVERT_RIG_STATE = CONVERTERS[RIG_STATE_TOPIC]
+_COLUMN_TOPICS = (TARGET_TOPIC, SETPOINT_TOPIC, RIG_STATE_TOPIC, TIMING_TOPIC)
+"""The column-encoded topics, by slot (:mod:`replays.columns`)."""
+_TF_MAKERS = {TF_TOPIC: frame_transform_json, TF_PLANT_TOPIC: plant_transform_json}
+BLOCK_ITEMS = 1024
+"""Items per column block without ``period_s`` (a replay: ~250 ticks of the loop's four
+per-tick topics): the block's fixed costs (~40 numpy and orjson calls, the kernel calls)
+spread over 1024 items. Measured writer thread, us per tick (tools/recorder_bench.py, 5 s
+of DiRT, one run): per message 53, blocks of 256 47, 1024 29, 2048 34."""
+LIVE_BLOCK_ITEMS = 32
+"""Items per column block with ``period_s`` (``cablesim live``): a block is written in one
+go, GIL held for its gathering and orjson call, so it must fit in the loop's idle window
+(~8 ticks: ~0.1 ms)."""
 
 
 class RecordingError(Exception):
@@ -242,6 +256,35 @@ class _FastWriter(Writer):
         flat.append(offset)
         if offset + 31 + n > self._chunk_limit:
             self._Writer__finalize_chunk()
+
+    def chunk_tell(self) -> int:
+        """Bytes in the unfinished chunk (the next record's offset in it)."""
+        return int(self._chunk.record_writer._buffer.tell())
+
+    @property
+    def chunk_limit(self) -> int:
+        """The chunk size: a chunk ends after the message that ends past it."""
+        return int(self._chunk_limit)
+
+    def add_records(self, data: Any, index: Any, counts: Any, channels: Any) -> None:
+        """Message records framed by :func:`replays.columns.splice_kernel` into the chunk:
+        ``data`` (uint8), and per channel of ``channels`` (in order of first message)
+        its ``counts[channel]`` (log time, chunk offset) pairs ``index[channel]``."""
+        self._chunk.record_writer._buffer.write(data)
+        flats = self._flats
+        for channel_id in channels.tolist():
+            flat = flats.get(channel_id)
+            if flat is None:
+                flat = flats[channel_id] = array("Q")
+            pairs = index[channel_id, :counts[channel_id]]
+            if _LITTLE_ENDIAN:
+                flat.frombytes(pairs.tobytes())
+            else:  # pragma: no cover - big-endian machines
+                flat.extend(pairs.ravel().tolist())
+
+    def end_chunk(self) -> None:
+        """Finish the chunk (it is full)."""
+        self._Writer__finalize_chunk()
 
     @property
     def pending(self) -> bool:
@@ -428,11 +471,16 @@ class McapRecorder:
                  flush_interval_s: float = 1.0, decoder: str | None = None,
                  frame_transforms: bool = True, robot: Robot | None = None,
                  scene_rate_hz: float = 30.0, poll_s: float = 0.002,
-                 period_s: float | None = None, idle_margin_s: float = 1e-4) -> None:
+                 period_s: float | None = None, idle_margin_s: float = 1e-4,
+                 block_items: int | None = None) -> None:
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+        if block_items is None:
+            block_items = BLOCK_ITEMS if period_s is None else LIVE_BLOCK_ITEMS
+        if block_items < 0:
+            raise ValueError(f"block_items must be >= 0, got {block_items}")
         if not scene_rate_hz > 0.0:
             raise ValueError(f"scene_rate_hz must be > 0, got {scene_rate_hz}")
         self.path = Path(path)
@@ -491,6 +539,22 @@ class McapRecorder:
         except BaseException:
             self._file.close()
             raise
+        # column-wise blocks (replays.columns): with mcap's internals we know, and only
+        # where every message goes into this file (a subclass's own _add: per message)
+        self.block_items = int(block_items)
+        self._columns_on = (self.block_items > 0 and self._writer.fast
+                            and type(self)._add is McapRecorder._add)
+        self._splicer = Splicer(self._channel, frame_transforms) if self._columns_on else None
+        self._order: list[int] = []  # the block: slot per item (-1: a message in _raw)
+        self._raw: list[tuple[int, int, int, bytes]] = []
+        self._col_ts: list[list[float]] = [[] for _ in _COLUMN_TOPICS]
+        self._col_objs: list[list[Any]] = [[] for _ in _COLUMN_TOPICS]
+        self._seq = np.zeros(16, np.int64)  # next sequence per channel id (column mode)
+        self._topic_of: dict[int, str] = {}
+        self._put = self._pend if self._columns_on else self._add
+        if self._columns_on:
+            self._hot = {TARGET_TOPIC: self._col_target, SETPOINT_TOPIC: self._col_setpoint,
+                         RIG_STATE_TOPIC: self._col_rig_state, TIMING_TOPIC: self._col_timing}
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
         self._thread.start()
 
@@ -547,6 +611,8 @@ class McapRecorder:
                 "overrun_max_us": round(self.overrun_max_s * 1e6, 1),
                 "writer_cpu_s": self.writer_cpu_s,
                 "compress_cpu_s": self._writer.compress_cpu_s,
+                "splice_s": 0.0 if self._splicer is None else self._splicer.splice_s,
+                "blocks": 0 if self._splicer is None else self._splicer.blocks,
                 "failed": None if self.failed is None else repr(self.failed),
                 "last_error": self.last_error}
 
@@ -592,6 +658,9 @@ class McapRecorder:
                 topic=topic, message_encoding="json", schema_id=schema_id, metadata=meta)
             self._channels[topic] = channel_id
             self._sequence[channel_id] = 0
+            self._topic_of[channel_id] = topic
+            if channel_id >= self._seq.shape[0]:
+                self._seq = np.concatenate([self._seq, np.zeros(channel_id + 16, np.int64)])
         return channel_id
 
     def _add(self, topic: str, log_ns: int, publish_ns: int, data: bytes) -> None:
@@ -626,7 +695,7 @@ class McapRecorder:
             t_game = getattr(obj, "t_game", None)
             if t_game is not None and 0.0 <= t_game < 1.8e10:
                 publish_ns = int(t_game * 1e9)
-        self._add(topic, log_ns, publish_ns, data)
+        self._put(topic, log_ns, publish_ns, data)
         self.written += 1
 
     def _encoded(self, topic: str, convert: Any, t: float, obj: object) -> int | None:
@@ -638,7 +707,7 @@ class McapRecorder:
         except Exception as exc:
             self._failed_item(topic, exc)
             return None
-        self._add(topic, log_ns, log_ns, data)
+        self._put(topic, log_ns, log_ns, data)
         self.written += 1
         return log_ns
 
@@ -675,8 +744,199 @@ class McapRecorder:
             self._failed_item(topic, exc)
             return
         if data is not None:
-            self._add(topic, log_ns, log_ns, data)
+            self._put(topic, log_ns, log_ns, data)
             self.transforms += 1
+
+    # ------------------------------------------------------------ column-wise blocks
+
+    def _pend(self, topic: str, log_ns: int, publish_ns: int, data: bytes) -> None:
+        """Column mode's :meth:`_add`: a message encoded here, into the block's order."""
+        channel = self._channels.get(topic)
+        if channel is None:  # a new channel: its record where the per-message path has it
+            self._direct(self._add, topic, log_ns, publish_ns, data)
+            return
+        self._raw.append((channel, log_ns, publish_ns, data))
+        order = self._order
+        order.append(-1)
+        if len(order) >= self.block_items:
+            self._splice()
+
+    def _col_target(self, t: float, obj: Any) -> None:
+        channels = self._channels
+        if TARGET_TOPIC not in channels or (self.frame_transforms
+                                            and TF_TOPIC not in channels):
+            self._direct(self._write_target, t, obj)  # until both channels are there
+            return
+        self._col_ts[0].append(t)
+        self._col_objs[0].append(obj)
+        self._target = obj
+        order = self._order
+        order.append(0)
+        if len(order) >= self.block_items:
+            self._splice()
+
+    def _col_setpoint(self, t: float, obj: Any) -> None:
+        if SETPOINT_TOPIC not in self._channels:
+            self._direct(self._write_setpoint, t, obj)
+            return
+        self._col_ts[1].append(t)
+        self._col_objs[1].append(obj)
+        order = self._order
+        order.append(1)
+        if self.robot is not None:
+            try:
+                log_ns = max(int(t * 1e9), 0)
+            except (ValueError, OverflowError, TypeError):
+                log_ns = None  # the block's per-message path counts the error
+            if log_ns is not None:
+                self._setpoint, self._setpoint_ns = obj, log_ns
+                if log_ns >= self._next_scene_ns:
+                    self._scene_due = True
+                    if self.period_s is None or self._closing:
+                        self._scene()
+        if len(order) >= self.block_items:
+            self._splice()
+
+    def _col_rig_state(self, t: float, obj: Any) -> None:
+        channels = self._channels
+        if RIG_STATE_TOPIC not in channels or (self.frame_transforms
+                                               and TF_PLANT_TOPIC not in channels):
+            self._direct(self._write_rig_state, t, obj)
+            return
+        self._col_ts[2].append(t)
+        self._col_objs[2].append(obj)
+        self._rig_state = obj
+        order = self._order
+        order.append(2)
+        if len(order) >= self.block_items:
+            self._splice()
+
+    def _col_timing(self, t: float, obj: Any) -> None:
+        if TIMING_TOPIC not in self._channels:
+            self._direct(self._write_timing, t, obj)
+            return
+        self._col_ts[3].append(t)
+        self._col_objs[3].append(obj)
+        order = self._order
+        order.append(3)
+        if len(order) >= self.block_items:
+            self._splice()
+
+    def _write_timing(self, t: float, obj: Any) -> None:
+        self._encoded(TIMING_TOPIC, CONVERTERS[TIMING_TOPIC], t, obj)
+
+    def _direct(self, write: Any, *args: Any) -> None:
+        """Column mode: the block so far, then one item by the per-message path (the
+        first of a topic: the channel's records come right before its first message,
+        where the per-message path writes them, so the files are the same)."""
+        self._splice()
+        sequence, seq = self._sequence, self._seq
+        for channel, _ in sequence.items():
+            sequence[channel] = int(seq[channel])
+        self._put = self._add
+        try:
+            write(*args)
+        finally:
+            self._put = self._pend
+            if self._seq.shape[0] <= max(self._channels.values(), default=0):
+                self._channel_room()
+            for channel, n in self._sequence.items():
+                self._seq[channel] = n
+
+    def _one_by_one(self, slot: int, t: float, obj: Any) -> list[tuple[int, int, int, bytes]]:
+        """The messages of one object of a column topic by the per-message converters
+        (a block that does not fit one layout): as :meth:`_encoded` and
+        :meth:`_derived` make them, errors counted the same."""
+        topic = _COLUMN_TOPICS[slot]
+        try:
+            log_ns = max(int(t * 1e9), 0)
+            data = dumps(CONVERTERS[topic](obj, None))
+        except Exception as exc:
+            self._failed_item(topic, exc)
+            return []
+        out = [(self._channel(topic), log_ns, log_ns, data)]
+        self.written += 1
+        tf_topic = TF_OF.get(topic)
+        if tf_topic is not None and self.frame_transforms:
+            try:
+                tf = _TF_MAKERS[tf_topic](log_ns, obj)
+            except Exception as exc:
+                self._failed_item(tf_topic, exc)
+                tf = None
+            if tf is not None:
+                out.append((self._channel(tf_topic), log_ns, log_ns, tf))
+                self.transforms += 1
+        return out
+
+    def _splice(self) -> None:
+        """Write the block (:mod:`replays.columns`): gather each topic's columns, then
+        one orjson call and the splice kernel into the chunk; every message in its
+        arrival order."""
+        order_list, raw = self._order, self._raw
+        if not order_list:
+            return
+        self._order, self._raw = [], []
+        splicer = self._splicer
+        assert splicer is not None
+        blocks: list[Any] = []
+        slot_of = [-1] * len(_COLUMN_TOPICS)
+        unfit: list[int] = []
+        for k in range(len(_COLUMN_TOPICS)):
+            objs = self._col_objs[k]
+            if not objs:
+                continue
+            ts = self._col_ts[k]
+            try:
+                block = splicer.gather(_COLUMN_TOPICS[k], ts, objs)
+            except Exception:  # UnfitError, or a conversion numpy refuses
+                unfit.append(k)
+                continue
+            slot_of[k] = len(blocks)
+            blocks.append(block)
+            self.written += len(objs)
+            if len(block[0].programs) > 1:
+                self.transforms += int(block[3][1::2].sum())
+        order = np.array(order_list, np.int64)
+        rows = np.empty(order.shape[0], np.int64)
+        for k in range(-1, len(_COLUMN_TOPICS)):
+            mask = order == k
+            rows[mask] = np.arange(int(mask.sum()))
+        if unfit:  # those topics' objects one by one, at their places in the order
+            raw = list(raw)
+            slots_l, rows_l = [], []
+            for k, r in zip(order.tolist(), rows.tolist(), strict=True):
+                if k >= 0 and k in unfit:
+                    for msg in self._one_by_one(k, self._col_ts[k][r], self._col_objs[k][r]):
+                        slots_l.append(-1)
+                        rows_l.append(len(raw))
+                        raw.append(msg)
+                else:
+                    slots_l.append(k if k < 0 else slot_of[k])
+                    rows_l.append(r)
+            pairs = np.array([slots_l, rows_l], np.int64).T.copy()
+        else:
+            mapped = np.array([*slot_of, -1], np.int64)  # index -1: a raw message
+            pairs = np.stack([mapped[order], rows], axis=1)
+        for k in range(len(_COLUMN_TOPICS)):
+            self._col_ts[k] = []
+            self._col_objs[k] = []
+        if self._seq.shape[0] <= max(self._channels.values(), default=0):
+            self._channel_room()
+        viewer = self.viewer
+        offer = None
+        if viewer is not None and getattr(viewer, "subscriptions", 1):
+            offer = self._offer
+        splicer.splice(blocks, pairs.reshape(-1, 2), raw, self._seq, self._writer, offer)
+
+    def _channel_room(self) -> None:
+        need = max(self._channels.values(), default=0) + 16
+        self._seq = np.concatenate([self._seq, np.zeros(need, np.int64)])
+
+    def _offer(self, out: Any, messages: Any) -> None:
+        """Each record the kernel wrote to the viewer (its data sliced out)."""
+        offer, topic_of = self.viewer.offer, self._topic_of
+        for channel, log_ns, at, n in messages.tolist():
+            offer(topic_of[channel], log_ns, out[at + 31:at + 31 + n].tobytes())
 
     def warm_up(self) -> None:
         """Import the scene module and serialise the static frame entity now, before the
@@ -685,6 +945,8 @@ class McapRecorder:
         first ticks."""
         if self.robot is not None:
             self._frame_fragment(0)
+        if self._splicer is not None:
+            self._splicer.warm_up()
 
     def _frame_fragment(self, log_ns: int) -> Any:
         """The static ``frame`` entity, serialised once; only its timestamp changes."""
@@ -727,7 +989,7 @@ class McapRecorder:
             self.errors += 1
             self.last_error = f"{SCENE_TOPIC}: {type(exc).__name__}: {exc}"
             return
-        self._add(SCENE_TOPIC, log_ns, log_ns, data)
+        self._put(SCENE_TOPIC, log_ns, log_ns, data)
         self.scenes += 1
         cost = time.perf_counter() - started
         self._scene_cost_s = max(0.8 * self._scene_cost_s + 0.2 * cost, 0.5 * cost)
@@ -823,16 +1085,23 @@ class McapRecorder:
                 size = self._file.tell()
                 if size != last_size:  # a chunk was finished
                     last_size, last_chunk = size, now
-                elif (self._writer.pending and self.flush_interval_s > 0 and self.failed is None
-                      and now - last_chunk >= self.flush_interval_s):
+                elif ((self._writer.pending or self._order) and self.flush_interval_s > 0
+                      and self.failed is None and now - last_chunk >= self.flush_interval_s):
+                    self._splice_pending()
                     self._writer.flush()
                     last_size, last_chunk = self._file.tell(), now
         finally:
             self._finish()
 
+    def _splice_pending(self) -> None:
+        """Write the block so far (flush, close)."""
+        if self._order and self.failed is None:
+            self._splice()
+
     def _finish(self) -> None:
         try:
             if self.failed is None:
+                self._splice_pending()
                 self._writer.add_metadata(STATS_METADATA_NAME, {
                     "written": str(self.written), "dropped": str(self.dropped),
                     "errors": str(self.errors), "transforms": str(self.transforms),

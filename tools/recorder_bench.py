@@ -72,7 +72,8 @@ def capture(session: Path, drive: str) -> tuple[str, list[tuple[str, float, obje
 
 
 def write_once(items: list[tuple[str, float, object]], decoder: str, robot_name: str,
-               out: Path, zstd_level: int | None) -> dict[str, float]:
+               out: Path, zstd_level: int | None, block_items: int | None = None
+               ) -> dict[str, float]:
     """All items through one recorder, timed from the first item to the closed file."""
     from replays import recorder as rec_module
 
@@ -80,8 +81,9 @@ def write_once(items: list[tuple[str, float, object]], decoder: str, robot_name:
     if zstd_level is not None:
         rec_module.ZSTD_LEVEL = zstd_level  # type: ignore[attr-defined]
     try:
+        blocks = {} if block_items is None else {"block_items": block_items}
         rec = rec_module.McapRecorder(out, {"robot": robot_name}, queue_size=len(items) + 1,
-                                      decoder=decoder, robot=load(robot_name))
+                                      decoder=decoder, robot=load(robot_name), **blocks)
     finally:
         if level is not None:
             rec_module.ZSTD_LEVEL = level
@@ -95,6 +97,7 @@ def write_once(items: list[tuple[str, float, object]], decoder: str, robot_name:
         raise RuntimeError(f"recorder_bench: the recorder lost items: {stats}")
     return {"wall_s": wall, "cpu_s": cpu, "writer_cpu_s": stats.get("writer_cpu_s", math.nan),
             "compress_cpu_s": stats.get("compress_cpu_s", math.nan),
+            "splice_s": stats.get("splice_s", math.nan),
             "mb": out.stat().st_size / 1e6, "messages": stats["written"]
             + stats["transforms"] + stats["scenes"]}
 
@@ -105,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--drive", default="servo", choices=sorted(ROBOT_OF))
     p.add_argument("--reps", type=int, default=4)
     p.add_argument("--zstd", default="", help="zstd levels to compare, e.g. 1,3")
+    p.add_argument("--blocks", default="",
+                   help="column block sizes to compare (block_items; 0: per message)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     if args.reps < 1:
@@ -117,6 +122,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"recorder_bench: --zstd: not a list of integers: {args.zstd!r}",
               file=sys.stderr)
         return 2
+    try:
+        blocks: list[int | None] = [int(x) for x in args.blocks.split(",")] if args.blocks \
+            else [None]
+    except ValueError:
+        print(f"recorder_bench: --blocks: not a list of integers: {args.blocks!r}",
+              file=sys.stderr)
+        return 2
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         tmp = Path(folder)
@@ -124,20 +136,26 @@ def main(argv: list[str] | None = None) -> int:
         decoder, items = capture(session, args.drive)
         ticks = max(sum(1 for topic, _, _ in items if topic == "/loop/timing"), 1)
         for level in levels:
-            runs = [write_once(items, decoder, ROBOT_OF[args.drive], tmp / "out.mcap", level)
-                    for _ in range(args.reps)]
-            best = min(runs, key=lambda r: r["cpu_s"])
-            row = {"zstd": level, "ticks": ticks, "items": len(items),
-                   "messages": best["messages"], "mb": best["mb"],
-                   **{k.replace("_s", "_us"): 1e6 * best[k] / ticks for k in (
-                       "wall_s", "cpu_s", "writer_cpu_s", "compress_cpu_s")}}
-            rows.append(row)
-            if not args.json:
-                print(f"zstd {'default' if level is None else level}: {ticks} ticks, "
-                      f"{row['messages']} messages: process CPU {row['cpu_us']:.1f} us/tick "
-                      f"(writer thread {row['writer_cpu_us']:.1f}, zstd "
-                      f"{row['compress_cpu_us']:.1f}), wall {row['wall_us']:.1f} us/tick, "
-                      f"{row['mb']:.2f} MB (min CPU of {args.reps})", flush=True)
+            for block in blocks:
+                runs = [write_once(items, decoder, ROBOT_OF[args.drive], tmp / "out.mcap",
+                                   level, block) for _ in range(args.reps)]
+                best = min(runs, key=lambda r: r["cpu_s"])
+                row = {"zstd": level, "block_items": block, "ticks": ticks,
+                       "items": len(items), "messages": best["messages"], "mb": best["mb"],
+                       **{k.replace("_s", "_us"): 1e6 * best[k] / ticks for k in (
+                           "wall_s", "cpu_s", "writer_cpu_s", "compress_cpu_s",
+                           "splice_s")}}
+                row["gil_us"] = row["writer_cpu_us"] - row["splice_us"]
+                rows.append(row)
+                if not args.json:
+                    print(f"zstd {'default' if level is None else level}, block "
+                          f"{'default' if block is None else block}: {ticks} ticks, "
+                          f"{row['messages']} messages: process CPU {row['cpu_us']:.1f} "
+                          f"us/tick (writer thread {row['writer_cpu_us']:.1f}: GIL held "
+                          f"{row['gil_us']:.1f}, splice kernel {row['splice_us']:.1f}; zstd "
+                          f"{row['compress_cpu_us']:.1f}), wall {row['wall_us']:.1f} "
+                          f"us/tick, {row['mb']:.2f} MB (min CPU of {args.reps})",
+                          flush=True)
     if args.json:
         print(json.dumps(rows, indent=1))
     return 0
