@@ -782,11 +782,12 @@ class Splicer:
         value_spans(text, starts, ends)
         kernel_libm_agrees()
         i64, u8 = np.zeros((1, 8), np.int64), np.zeros(64, np.uint8)
+        ro = np.frombuffer(b"\0", np.uint8)  # pieces, tables, raw: read-only, as splice's
         splice_kernel(text, starts, ends, np.zeros((0, 2), np.int64), 0, 0, i64,
                       np.zeros(1, np.int64), np.zeros((1, 3), np.int64),
-                      np.zeros((1, 4), np.int64), u8, np.zeros(2, np.int64),
-                      np.zeros(1, np.int64), u8, np.zeros(2, np.int64), u8,
-                      np.zeros(1, np.int64), u8, np.zeros(2, np.int64),
+                      np.zeros((1, 4), np.int64), ro, np.zeros(2, np.int64),
+                      np.zeros(1, np.int64), ro, np.zeros(2, np.int64), u8,
+                      np.zeros(1, np.int64), ro, np.zeros(2, np.int64),
                       np.zeros((1, 3), np.int64), np.zeros(1, np.int64), u8,
                       np.zeros((1, 4), np.int64), np.zeros((1, 1, 2), np.uint64),
                       np.zeros(1, np.int64), np.zeros(1, np.int64), 0, 1 << 20)
