@@ -32,22 +32,30 @@ Derived in the writer thread (never in the loop):
   time; with ``period_s`` when an idle window has room for it (~0.1-0.2 ms), at the
   latest three scene periods late.
 
-Cost: the loop's per-tick topics (target, setpoint, rig state, timing) have a handler
-each (convert, one orjson call, the derived ``/tf/*`` from a byte template); per message
-one ``struct.pack`` into the chunk (:class:`_FastWriter`, byte-identical to mcap's own
-Writer, which costs several times more in Python calls). A finished chunk is compressed
-(zstd level :data:`ZSTD_LEVEL`) and CRC'd in a compressor thread with the GIL released,
-while the writer thread goes on with the next one. A 1 kHz replay with the plant writes
-~6 messages per tick: ~50 us of the writer thread's CPU per tick and ~10 of zstd's
-(``tools/recorder_bench.py``). In a replay at full speed the writer and the loop take
-turns at the GIL: the writer thread's time is what recording adds to the replay's.
+Cost: the loop's per-tick topics (target, setpoint, rig state, timing) and their
+``/tf/*`` are written column-wise (:mod:`replays.columns`): the writer appends each item
+to a block (``block_items`` items: :data:`BLOCK_ITEMS`, :data:`LIVE_BLOCK_ITEMS` with
+``period_s``), and a full block is gathered into one float array per topic, serialised
+by one orjson call and framed into the chunk as MCAP Message records by a compiled
+kernel that releases the GIL; every other message (``/game/raw``, ``/vehicle/state``,
+``/events``, ``/scene/rig``, objects of a shape the block's layout does not take) is
+encoded here as before and copied in at its place, so the file is byte-identical to the
+per-message path's (``block_items=0``: the converters, one ``struct.pack`` per message
+into the chunk, :class:`_FastWriter`, byte-identical to mcap's own Writer). A finished
+chunk is compressed (zstd level :data:`ZSTD_LEVEL`) and CRC'd in a compressor thread
+with the GIL released, while the writer thread goes on with the next one. In a replay at
+full speed the writer and the loop take turns at the GIL: the writer thread's GIL-held
+time is what recording adds to the replay's (``tools/recorder_bench.py`` reports it and
+the kernel's share: :attr:`as_dict` ``splice_s``).
 
 The file is chunked (zstd, ~1 MiB chunks) and written without a user-space buffer: each
 complete chunk is in the file as soon as it is compressed (the writer thread writes it at
 its next batch of items, or waits for it before any other record), and a chunk is
-finished at the latest ``flush_interval_s`` after its first message. A file whose writer
-died (``kill -9``, power loss) therefore has everything up to its last complete chunk
-(less the one being compressed, ~1.5 ms of work), readable with the non-seeking reader
+finished (its block written first) at the latest ``flush_interval_s`` after its first
+message. A file whose writer died (``kill -9``, power loss) therefore has everything up
+to its last complete chunk (less the one being compressed, ~1.5 ms of work, and the
+block being filled: ~0.25 s of a replay's log time, written in ~10 ms at full speed;
+~8 ticks live), readable with the non-seeking reader
 (:func:`read_session` with ``allow_truncated=True``). The metadata record ``cablesim``
 (robot, washout profile, software version, command line) is written at the start;
 ``close()`` adds ``cablesim.stats`` and the summary/footer.
@@ -455,6 +463,12 @@ class McapRecorder:
         ``spin_s`` (0.2 ms) before its deadline and spins until it: a writer still busy
         when the loop wakes delays only the spin, so the tick starts on time as long as
         the writer's last item ends within ``spin_s - idle_margin_s`` of its stop time.
+    block_items : int, optional
+        Items per column block (:mod:`replays.columns`); 0: every message by the
+        per-message path. None: :data:`BLOCK_ITEMS`, or :data:`LIVE_BLOCK_ITEMS` with
+        ``period_s``. A subclass with its own :meth:`_add` (the viewer's sink) writes
+        per message. An attached :attr:`viewer` gets each message when its block is
+        written (a block's time later).
 
     Attributes
     ----------

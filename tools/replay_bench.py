@@ -20,7 +20,8 @@ speed on an otherwise idle core), the schedule's own x real time (the summary's
 ``speed_up``: the ticks only), main-thread and "writer" CPU us per tick (the process's
 CPU less the main thread's during the ticks: the recorder's threads, and the set-up
 and session load), the recorder's own threads measured in them (writer thread,
-zstd compressor thread: ``writer_cpu_s`` / ``compress_cpu_s`` of its statistics), the
+zstd compressor thread: ``writer_cpu_s`` / ``compress_cpu_s`` of its statistics, and
+the writer thread's time in its compiled splice kernels, GIL released: ``splice_s``), the
 output file's size, and the loop's per-stage main-thread CPU us per tick (decode,
 washout, setpoint, rig = the tick's target and setpoint objects, built before the send
 since the plant lends no message rows, and the plant's send + feedback, record; the
@@ -87,6 +88,7 @@ def bench_drive(session: Path, drive: str, out: Path | None) -> dict[str, Any]:
             "writer_cpu_us": 1e6 * s["cpu_s"]["other_threads"] / ticks,
             "recorder_cpu_us": 1e6 * rec.get("writer_cpu_s", math.nan) / ticks,
             "compress_cpu_us": 1e6 * rec.get("compress_cpu_s", math.nan) / ticks,
+            "splice_us": 1e6 * rec.get("splice_s", math.nan) / ticks,
             "out_mb": out.stat().st_size / 1e6 if out is not None and out.exists() else math.nan,
             "recorder_wait_s": s["recorder_wait_s"],
             "stage_us": s["stage_us"], "washout_us": s.get("washout_us") or {},
@@ -105,7 +107,8 @@ def format_row(r: dict[str, Any]) -> str:
             f"= x{r['x_real_time']:5.1f} real time ({r['us_per_tick']:5.1f} us/tick; process "
             f"CPU {r['cpu_s']:.1f} s = x{r['cpu_x_real_time']:5.1f}; loop x"
             f"{r['loop_x_real_time']:.1f}; CPU us/tick main {r['main_cpu_us']:.0f} writer "
-            f"{r['writer_cpu_us']:.0f}, recorder thread {r['recorder_cpu_us']:.0f} + zstd "
+            f"{r['writer_cpu_us']:.0f}, recorder thread {r['recorder_cpu_us']:.0f} (GIL "
+            f"released in its kernels {r.get('splice_us', math.nan):.0f}) + zstd "
             f"{r['compress_cpu_us']:.0f}; {r['out_mb']:.1f} MB)  per tick us: {stages}  plant "
             f"{r['plant_tension_min_n']:.0f}..{r['plant_tension_max_n']:.0f} N, "
             f"{r['slack_ticks']} slack")
