@@ -11,8 +11,9 @@ full (or on flush / close) it
    object's fields, float64 as :func:`replays.schemas._arr` makes them), its booleans and
    small enums (``feasible``, ``deadline_met``, ``method``, ``limited``) as indexes into
    code tables of their JSON text, and the derived ``/tf/*`` poses (the plant's
-   quaternion in numpy with :func:`replays.schemas.quaternion_from_rpy`'s equation and
-   libm's sin/cos: bit-identical, tests/test_record_encoding.py);
+   quaternion by :func:`plant_pose_kernel`: :func:`replays.schemas.quaternion_from_rpy`'s
+   operations with libm's sin/cos, bit-identical: checked once per process by
+   :func:`kernel_libm_agrees`, and in tests/test_record_encoding.py);
 2. serialises ALL the block's floats with ONE ``orjson.dumps`` (``OPT_SERIALIZE_NUMPY``:
    the same shortest round-trip text as orjson writes for each float in a message, NaN
    and inf as ``null``);
@@ -26,10 +27,19 @@ full (or on flush / close) it
    end where :class:`~replays.recorder._FastWriter` ends them one message at a time.
 
 Every message is byte-identical to the per-message path's, and so is the file (same order,
-sequences and chunk boundaries) given the same flush times. A topic's layout (the fields
-present and each vector's size) is taken from the block's first object; a block whose
-objects do not all fit it (lists of strings, 2-D arrays, mixed None, non-float scalars...)
-goes through the per-message converters for that topic and block.
+sequences and chunk boundaries) given the same flush times: a topic's first object (and
+a target's or rig state's until its transform's channel exists) is written by the
+per-message path after the block so far, so each Channel record lands where that path
+puts it. A topic's layout (the fields present and each vector's size: a real rig's state
+without a true pose is a layout of its own) is taken from the block's first object; a
+block whose objects do not all fit it (lists of strings, 2-D arrays, mixed None, wrong
+sizes, non-float scalars...) goes through the per-message converters for that topic and
+block, each message at its place in the order.
+
+Time: per tick of a 1 kHz replay (four topics, ~110 floats, six messages), the writer
+thread holds the GIL for the appends, the gathering and the one orjson call; the kernels
+(:func:`value_spans`, :func:`splice_kernel`, :func:`plant_pose_kernel`) run with it
+released (:attr:`Splicer.splice_s`).
 """
 
 from __future__ import annotations
@@ -363,7 +373,7 @@ def kernel_libm_agrees() -> bool:
 class Layout:
     """One topic's message template for one shape of its objects.
 
-    A block's floats (one flat array per topic): the scalars segment-major (``rows`` x
+    A block's floats (one flat array per topic): the scalars row-major (``rows`` x
     ``len(scalars)``), then the vectors row-major (each row: the present vectors in field
     order, ``width`` numbers), then (the plant's transform) 7 numbers per row; value j of
     field ``name`` in row r is at ``rows * a + r * b + c + j`` for ``place[name] = (a, b,
@@ -409,7 +419,7 @@ class Splicer:
         self._ops: list[tuple[int, int, int, int]] = []
         self._arrays: tuple[Any, ...] | None = None  # numpy views of the tables (cached)
         self._out = np.zeros(1 << 16, np.uint8)
-        self.splice_s = 0.0  # time in the kernels (GIL released), s
+        self.splice_s = 0.0  # CPU time in the kernels (GIL released), s
         self.blocks = 0
 
     # ------------------------------------------------------------------ tables
@@ -753,7 +763,7 @@ class Splicer:
         first_seen = np.empty(n_ch, np.int64)
         m = p = 0
         n_order = order.shape[0]
-        clock = time.perf_counter
+        clock = time.thread_time  # the kernels' CPU (GIL released), not their wall time
         started = clock()
         value_spans(text, starts, ends)
         kernel_s = clock() - started
