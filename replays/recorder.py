@@ -37,7 +37,8 @@ Cost: the loop's per-tick topics (target, setpoint, rig state, timing) and their
 to a block (``block_items`` items: :data:`BLOCK_ITEMS`, :data:`LIVE_BLOCK_ITEMS` with
 ``period_s``), and a full block is gathered into one float array per topic, serialised
 by one orjson call and framed into the chunk as MCAP Message records by a compiled
-kernel that releases the GIL; every other message (``/game/raw``, ``/vehicle/state``,
+kernel that releases the GIL (replays; live keeps the per-message path: see
+:data:`LIVE_BLOCK_ITEMS`); every other message (``/game/raw``, ``/vehicle/state``,
 ``/events``, ``/scene/rig``, objects of a shape the block's layout does not take) is
 encoded here as before and copied in at its place, so the file is byte-identical to the
 per-message path's (``block_items=0``: the converters, one ``struct.pack`` per message
@@ -53,12 +54,11 @@ complete chunk is in the file as soon as it is compressed (the writer thread wri
 its next batch of items, or waits for it before any other record), and a chunk is
 finished (its block written first) at the latest ``flush_interval_s`` after its first
 message. A file whose writer died (``kill -9``, power loss) therefore has everything up
-to its last complete chunk (less the one being compressed, ~1.5 ms of work, and the
-block being filled: ~0.25 s of a replay's log time, written in ~10 ms at full speed;
-~8 ticks live), readable with the non-seeking reader
-(:func:`read_session` with ``allow_truncated=True``). The metadata record ``cablesim``
-(robot, washout profile, software version, command line) is written at the start;
-``close()`` adds ``cablesim.stats`` and the summary/footer.
+to its last complete chunk (less the one being compressed, ~1.5 ms of work, and in a
+replay the block being filled: ~0.25 s of log time, ~10 ms of work), readable with the
+non-seeking reader (:func:`read_session` with ``allow_truncated=True``). The metadata
+record ``cablesim`` (robot, washout profile, software version, command line) is written
+at the start; ``close()`` adds ``cablesim.stats`` and the summary/footer.
 
 Objects handed to ``record()`` are converted later, in the writer thread: they must not
 be mutated afterwards (the loop's objects are frozen dataclasses of fresh arrays).
@@ -137,10 +137,14 @@ BLOCK_ITEMS = 1024
 per-tick topics): the block's fixed costs (~40 numpy and orjson calls, the kernel calls)
 spread over 1024 items. Measured writer thread, us per tick (tools/recorder_bench.py, 5 s
 of DiRT, one run): per message 53, blocks of 256 47, 1024 29, 2048 34."""
-LIVE_BLOCK_ITEMS = 32
-"""Items per column block with ``period_s`` (``cablesim live``): a block is written in one
-go, GIL held for its gathering and orjson call, so it must fit in the loop's idle window
-(~8 ticks: ~0.1 ms)."""
+LIVE_BLOCK_ITEMS = 0
+"""Items per column block with ``period_s`` (``cablesim live``): none, the per-message
+path. Live, the writer works in the loop's idle windows only and the loop does not wait
+for it; a block's GIL-held gathering and orjson call (~0.1-0.2 ms for 8 ticks) is one
+burst where the loop may want the GIL, and measured ``make demo`` deadline misses (one
+run each, loaded box, ~22k ticks): per message 247 and 254, blocks of 8 items 661, of 32
+385 and 605. With ``block_items`` given, a full block is written at the start of an idle
+window."""
 
 
 class RecordingError(Exception):
@@ -556,6 +560,10 @@ class McapRecorder:
         # column-wise blocks (replays.columns): with mcap's internals we know, and only
         # where every message goes into this file (a subclass's own _add: per message)
         self.block_items = int(block_items)
+        # with period_s a full block waits for the start of the next idle window (its
+        # GIL-held gathering there, not at whatever item fills it late in a window);
+        # items past 4 blocks are written at once (a loop that stopped ticking)
+        self._fill_limit = self.block_items * (1 if period_s is None else 4)
         self._columns_on = (self.block_items > 0 and self._writer.fast
                             and type(self)._add is McapRecorder._add)
         self._splicer = Splicer(self._channel, frame_transforms) if self._columns_on else None
@@ -772,7 +780,7 @@ class McapRecorder:
         self._raw.append((channel, log_ns, publish_ns, data))
         order = self._order
         order.append(-1)
-        if len(order) >= self.block_items:
+        if len(order) >= self._fill_limit:
             self._splice()
 
     def _col_target(self, t: float, obj: Any) -> None:
@@ -786,7 +794,7 @@ class McapRecorder:
         self._target = obj
         order = self._order
         order.append(0)
-        if len(order) >= self.block_items:
+        if len(order) >= self._fill_limit:
             self._splice()
 
     def _col_setpoint(self, t: float, obj: Any) -> None:
@@ -808,7 +816,7 @@ class McapRecorder:
                     self._scene_due = True
                     if self.period_s is None or self._closing:
                         self._scene()
-        if len(order) >= self.block_items:
+        if len(order) >= self._fill_limit:
             self._splice()
 
     def _col_rig_state(self, t: float, obj: Any) -> None:
@@ -822,7 +830,7 @@ class McapRecorder:
         self._rig_state = obj
         order = self._order
         order.append(2)
-        if len(order) >= self.block_items:
+        if len(order) >= self._fill_limit:
             self._splice()
 
     def _col_timing(self, t: float, obj: Any) -> None:
@@ -833,7 +841,7 @@ class McapRecorder:
         self._col_objs[3].append(obj)
         order = self._order
         order.append(3)
-        if len(order) >= self.block_items:
+        if len(order) >= self._fill_limit:
             self._splice()
 
     def _write_timing(self, t: float, obj: Any) -> None:
@@ -1056,6 +1064,12 @@ class McapRecorder:
             deadline = now + 0.25 * period
         if now >= deadline:
             self.late_windows += 1
+        elif self._order and len(self._order) >= self.block_items and self.failed is None:
+            try:
+                self._splice()  # the window's start: the most room for the block
+            except Exception as exc:  # the file failed (disk full...)
+                self.failed = exc
+                self.last_error = f"{type(exc).__name__}: {exc}"
         while clock() < deadline:
             if self._scene_due and (
                     clock() + min(self._scene_cost_s, 0.25 * period) < deadline

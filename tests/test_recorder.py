@@ -437,15 +437,18 @@ def test_fast_writer_writes_the_same_bytes_as_mcap(tmp_path: Path) -> None:
     assert outputs[0] == outputs[1]
 
 
-def test_idle_window_mode_writes_everything_between_ticks(tmp_path: Path) -> None:
+@pytest.mark.parametrize("block_items", [None, 32])
+def test_idle_window_mode_writes_everything_between_ticks(tmp_path: Path,
+                                                          block_items: int | None) -> None:
     """With ``period_s`` the writer works only after each tick's /loop/timing: a 1 kHz
-    stand-in loop of 0.6 s loses nothing, and the scenes still come at 30 Hz."""
+    stand-in loop of 0.6 s loses nothing, and the scenes still come at 30 Hz (per
+    message, live's default, and in column blocks written at the windows' starts)."""
     from cdpr.robot import load
 
     robot = load("vrms8")
     rng = np.random.default_rng(2)
     path = tmp_path / "idle.mcap"
-    rec = McapRecorder(path, META, robot=robot, period_s=1e-3)
+    rec = McapRecorder(path, META, robot=robot, period_s=1e-3, block_items=block_items)
     n, next_t = 600, time.monotonic()
     for _ in range(n):
         while time.monotonic() < next_t:
@@ -462,6 +465,7 @@ def test_idle_window_mode_writes_everything_between_ticks(tmp_path: Path) -> Non
     rec.close()
     assert rec.dropped == 0 and rec.errors == 0, rec.as_dict()
     assert rec.written == 4 * n and rec.transforms == 2 * n
+    assert (rec.as_dict()["blocks"] > 0) == (block_items is not None)
     counts: dict[str, int] = {}
     times = []
     for topic, log_t, _ in read_session(path):
