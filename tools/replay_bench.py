@@ -29,7 +29,10 @@ washout's parts in parentheses: the sanitizer's plan and kernel, the cueing, the
 limiter's tracking, the gate's kinematics and tensions, from the compiled tick's clock).
 The box is
 shared: compare the rows of one run, not runs of different times. ``--profile`` prints
-cProfile's top functions of the first drive's replay. ``--no-out`` replays without
+cProfile's top functions of the first drive's replay. ``--blocks 0,1024 --reps 3``
+alternates the recorder's column block size (:data:`replays.recorder.BLOCK_ITEMS`; 0:
+the per-message path) run by run in one process, for a comparison the box's drifting
+load does not skew. ``--no-out`` replays without
 recording (``cablesim replay --speed max`` without ``--out``: the main thread alone, no
 writer thread taking the GIL).
 """
@@ -121,6 +124,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--session", type=Path, help="an existing session MCAP (vrms8)")
     p.add_argument("--no-out", action="store_true", help="replay without recording")
     p.add_argument("--profile", action="store_true", help="cProfile the first drive")
+    p.add_argument("--blocks", default="",
+                   help="recorder column block sizes to alternate per drive, e.g. 0,1024 "
+                        "(replays.recorder.BLOCK_ITEMS; 0: per message), --reps times")
+    p.add_argument("--reps", type=int, default=1, help="runs per drive (and block size)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     drives = args.drive.split(",")
@@ -129,12 +136,28 @@ def main(argv: list[str] | None = None) -> int:
         print(f"replay_bench: --drive: unknown drive {unknown[0]!r} (expected one of "
               f"{', '.join(ROBOT_OF)})", file=sys.stderr)
         return 2
+    try:
+        blocks: list[int | None] = [int(x) for x in args.blocks.split(",")] if args.blocks \
+            else [None]
+    except ValueError:
+        print(f"replay_bench: --blocks: not a list of integers: {args.blocks!r}",
+              file=sys.stderr)
+        return 2
+    if args.reps < 1:
+        print("replay_bench: --reps: must be >= 1", file=sys.stderr)
+        return 2
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         tmp = Path(folder)
         session = args.session or make_session(tmp / "session.mcap", seconds=args.seconds)
-        for k, drive in enumerate(drives):
+        runs = [(drive, block) for drive in drives for _ in range(args.reps)
+                for block in blocks]  # alternated: the box's load drifts
+        for k, (drive, block) in enumerate(runs):
             out = None if args.no_out else tmp / f"replay-{drive}.mcap"
+            if block is not None:
+                import replays.recorder
+
+                replays.recorder.BLOCK_ITEMS = block  # type: ignore[attr-defined]
             if args.profile and k == 0:
                 import cProfile
                 import pstats
@@ -146,9 +169,11 @@ def main(argv: list[str] | None = None) -> int:
                 pstats.Stats(prof).sort_stats("tottime").print_stats(30)
             else:
                 row = bench_drive(session, drive, out)
+            row["block_items"] = block
             rows.append(row)
             if not args.json:
-                print(format_row(row), flush=True)
+                print(("" if block is None else f"block {block:5d} ") + format_row(row),
+                      flush=True)
     if args.json:
         print(json.dumps(rows, indent=1))
     return 0
