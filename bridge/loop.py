@@ -73,6 +73,16 @@ inside the compiled tick or on the object path's setpoint) keeps every cable wit
 on the shared DiRT stage and a SIGSTOP of 1 s: 32 mm in one tick and 27000 m/s^2 before,
 0.59 mm and 17 m/s^2 after (``tools/stream_check``).
 
+Stage times: each stage's time is the difference of two ``clock`` readings around it.
+With a ``cpu_clock`` (a replay: the main thread's CPU clock, ``time.thread_time``) the
+tick's compute time is read on that clock at its start and end only, and the five
+stages are that CPU time split in the proportions of the (wall) ``clock``'s readings:
+they still sum to the tick's CPU time, and equal each stage's own CPU time while the
+thread runs through the tick undisturbed (a wait inside one stage, e.g. for the GIL, is
+then shared by all in proportion). A thread CPU clock read is a system call (no vDSO):
+~1.6 us each in a replay on the dev box, and the five reads of a tick were ~8 us of a
+replay tick's ~60 us main-thread CPU.
+
 Per-stage times (s) of every tick are kept in bounded ring buffers for the summary:
 :data:`DETAIL_STAGES` (the washout's parts from ``Washout.last_stage_s`` when the
 washout reports it), the loop jitter (tick start - schedule) and the compute time.
@@ -454,6 +464,10 @@ class RealTimeLoop:
         How long before a deadline the loop stops sleeping and spins.
     clock : callable
         Monotonic clock (s).
+    cpu_clock : callable, optional
+        A thread CPU clock (s; a replay's ``time.thread_time``): each tick's compute time
+        is read on it, at the tick's start and end only, and its stages are that time
+        split in the proportions of ``clock``'s readings (module notes, "Stage times").
     wake_on_input : bool
         Tick as soon as a packet arrives (see the module docstring); needs a listener
         with ``wait(timeout)``, ``fileno()`` (UDP) or a ZeroMQ ``socket``.
@@ -483,6 +497,7 @@ class RealTimeLoop:
                  setpoints: SetpointGenerator, rig: RigDriver, supervisor: Supervisor,
                  recorder: Recorder | None = None, rate_hz: float = 1000.0,
                  spin_s: float = 2e-4, clock: Callable[[], float] = time.monotonic, *,
+                 cpu_clock: Callable[[], float] | None = None,
                  wake_on_input: bool = False, wake_min_spacing: float = 0.25,
                  dt_quantum_s: float | None = None, busy_poll_s: float = 0.0,
                  compiled_tick: bool = True, payload: bool = True,
@@ -519,6 +534,7 @@ class RealTimeLoop:
         self.shaper = CableShaper(washout.robot, self.period)
         self.spin_s = spin_s
         self.clock = clock
+        self.cpu_clock = cpu_clock
         self.stats = LoopStats()
         self.wake_on_input = False
         self.wake_min_spacing = 0.0
@@ -628,7 +644,8 @@ class RealTimeLoop:
         setpoint); the recording of the tick's packet and state (``/game/raw``,
         ``/vehicle/state``, with the tick's time ``t`` and in the same order per topic),
         the feedback poll and the accounting come after it."""
-        clock = self.clock
+        clock, cpu = self.clock, self.cpu_clock
+        p0 = 0.0 if cpu is None else cpu()
         c0 = clock()
         packet, decoded = self._decode()
         c1 = clock()
@@ -695,9 +712,16 @@ class RealTimeLoop:
             self._events_seen += 1
         c5 = clock()
         compute = c5 - c0
+        if cpu is None:
+            stages = (c1 - c0, c2 - c1, c3 - c2, c4 - c3, c5 - c4)
+        else:  # the tick's CPU time, split as the wall clock saw it (module notes)
+            wall, compute = compute, cpu() - p0
+            k = compute / wall if wall > 0.0 else 0.0
+            stages = ((c1 - c0) * k, (c2 - c1) * k, (c3 - c2) * k, (c4 - c3) * k,
+                      (c5 - c4) * k)
         age = math.inf if state is None else t - state.t_recv
         timing = _new_timing(t, compute, late_s, late_s + compute <= self.period, age,
-                             (c1 - c0, c2 - c1, c3 - c2, c4 - c3, c5 - c4))
+                             stages)
         record("/loop/timing", t, timing)
         self._account(target, setpoint, timing)
         self.target, self.setpoint = target, setpoint

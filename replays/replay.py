@@ -34,7 +34,10 @@ except ``/loop/timing``, whose compute times are measurements.
 Cost: the loop's stage times of a replay are measured on the main thread's CPU clock
 (``time.thread_time``) by default, so that ``/loop/timing`` and the summary's per-stage
 costs are the pipeline's own work, not the waits of a loaded machine or of the recorder's
-writer thread (whose CPU time is reported apart: ``cpu_s``).
+writer thread (whose CPU time is reported apart: ``cpu_s``). That clock is read twice a
+tick (a system call each), and the tick's CPU time is split among the stages in the
+proportions of ``time.perf_counter`` readings (:class:`bridge.loop.RealTimeLoop`
+``cpu_clock``; module notes of :mod:`bridge.loop`).
 """
 
 from __future__ import annotations
@@ -500,7 +503,7 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
                 metadata: dict[str, str] | None = None, record_raw: bool = True,
                 record_topics: Collection[str] | None = None,
                 drive: str | None = None, progress: ProgressCallback | None = None,
-                clock: Callable[[], float] = time.thread_time, gui: bool = False,
+                clock: Callable[[], float] | None = None, gui: bool = False,
                 preview: Any = None, viewer: Any = None,
                 plant: Robot | None = None) -> dict[str, Any]:
     """The live pipeline on packets, into the pybullet plant, on the simulated clock.
@@ -530,9 +533,10 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
     plant : Robot, optional
         The plant's true platform (``--plant-mass/--plant-com``; default ``robot``): the
         bridge is not told and estimates the payload (:mod:`bridge.payload`).
-    clock : callable
-        The loop's clock for its stage times (default the main thread's CPU time; pass
-        ``time.perf_counter`` for wall time).
+    clock : callable, optional
+        The loop's clock for its stage times (default: the main thread's CPU time, read
+        at each tick's start and end and split among the stages as ``time.perf_counter``
+        saw them; pass ``time.perf_counter`` for wall time).
 
     Returns
     -------
@@ -578,7 +582,9 @@ def run_packets(packets: Sequence[ReplayPacket], robot: Robot, *, decoder: Any,
             washout.cueing.set_preview(preview)  # type: ignore[attr-defined]
         loop = RealTimeLoop(source, decoder, washout,
                             SetpointGenerator(robot, method), rig, Supervisor(),
-                            recorder=sink, rate_hz=rate_hz, clock=clock,
+                            recorder=sink, rate_hz=rate_hz,
+                            clock=time.perf_counter if clock is None else clock,
+                            cpu_clock=time.thread_time if clock is None else None,
                             prepared_steps=1)  # simulated ticks: one period apart
         tension = _TensionWatch(rig, robot, 1.0 / rate_hz)
         if tension.inside is None:  # a rig that cannot feed the watch itself: wrapped

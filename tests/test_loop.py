@@ -479,3 +479,53 @@ def test_wake_guard_keeps_timer_ticks_from_racing_input_at_the_loop_rate(
         assert delay.max() <= 3 * timeline.step, delay.max()
         ticks = np.array(rec.ticks)
         assert np.diff(ticks[ticks > arrivals[-1]]).max() <= 1.1e-3 + 20 * timeline.step
+
+
+class BusyRig:
+    """A rig driver whose send spins the CPU for ``busy_s`` (wall) every tick."""
+
+    url = "busy"
+
+    def __init__(self, busy_s: float) -> None:
+        self.busy_s = busy_s
+
+    def send(self, setpoint: Any) -> None:
+        end = time.perf_counter() + self.busy_s
+        while time.perf_counter() < end:
+            pass
+
+    def feedback(self) -> None:
+        return None
+
+
+def test_cpu_clock_splits_the_ticks_cpu_time_among_the_stages(vrms8: Robot) -> None:
+    """With a ``cpu_clock`` (a replay's thread CPU clock, read twice a tick) the stages sum
+    to the tick's CPU time on that clock and keep the wall clock's proportions: a rig
+    stage that spins 2 ms is ~all of the tick, and a send that sleeps counts (nearly)
+    nothing of its wall time (the five reads of a thread CPU clock per tick cost ~8 us of
+    a replay tick: they are system calls)."""
+    base = build_loop(vrms8, "udp://127.0.0.1:0", "native", "none")
+    base.listener.close()
+
+    class Quiet:
+        def poll(self) -> list[Any]:
+            return []
+
+    for rig, spin in ((BusyRig(2e-3), True), (SlowRig(2e-3, every=1), False)):
+        loop = RealTimeLoop(Quiet(), base.decoder, base.washout, base.setpoints, rig,
+                            base.supervisor, clock=time.perf_counter,
+                            cpu_clock=time.thread_time)
+        for k in range(20):
+            cpu0, wall0 = time.thread_time(), time.perf_counter()
+            timing = loop.tick(100.0 + k * 1e-3)
+            cpu, wall = time.thread_time() - cpu0, time.perf_counter() - wall0
+            assert sum(timing.stages) == pytest.approx(timing.compute_s, rel=1e-9)
+            assert 0.0 <= timing.compute_s <= cpu + 1e-6  # CPU time, inside the call's
+            assert all(x >= 0.0 for x in timing.stages)
+            if k < 3:  # the first ticks' object path builds the cueing's first state
+                continue
+            if spin:  # the spin is CPU time: the rig stage is (nearly) all of the tick
+                assert timing.compute_s >= 0.8 * cpu  # (a loaded box gives it < 2 ms)
+                assert timing.stages[3] >= 0.8 * timing.compute_s
+            else:  # a sleep is no CPU time: the tick's 2 ms of wall are not counted
+                assert wall >= 2e-3 and timing.compute_s < 1e-3
