@@ -96,6 +96,7 @@ from __future__ import annotations
 import gc
 import math
 import select
+import struct
 import time
 from array import array
 from collections import Counter, deque
@@ -212,8 +213,8 @@ class StageTable:
     instead of a Python loop per row: ~1.5 -> ~0.6 us a tick) and when read. A row
     shorter than the names is padded with zeros."""
 
-    __slots__ = ("_buf", "_fold_at", "_folded", "_i", "_k", "_maxima", "_n", "_pad", "_sums",
-                 "names", "size")
+    __slots__ = ("_buf", "_fold_at", "_folded", "_i", "_k", "_maxima", "_n", "_pack", "_pad",
+                 "_sums", "names", "size")
     FOLD_ROWS = 1024
 
     def __init__(self, names: tuple[str, ...], size: int = WINDOW_TICKS) -> None:
@@ -228,6 +229,7 @@ class StageTable:
         self._maxima = [0.0] * len(names)
         self._sums = [0.0] * len(names)
         self._pad = (0.0,) * len(names)
+        self._pack = struct.Struct(f"={len(names)}d").pack_into  # ~0.2 us, array() ~0.37
 
     def append(self, row: tuple[float, ...]) -> None:
         """One tick's values, in :attr:`names` order (a shorter row fills the first ones,
@@ -236,7 +238,7 @@ class StageTable:
         i = self._i
         if len(row) != k:
             row = (*row, *self._pad)[:k]
-        self._buf[i * k:i * k + k] = array("d", row)
+        self._pack(self._buf, 8 * i * k, *row)
         self._i = 0 if i + 1 == self.size else i + 1
         if self._n < self.size:
             self._n += 1
@@ -720,10 +722,10 @@ class RealTimeLoop:
             stages = ((c1 - c0) * k, (c2 - c1) * k, (c3 - c2) * k, (c4 - c3) * k,
                       (c5 - c4) * k)
         age = math.inf if state is None else t - state.t_recv
-        timing = _new_timing(t, compute, late_s, late_s + compute <= self.period, age,
-                             stages)
+        met = late_s + compute <= self.period
+        timing = _new_timing(t, compute, late_s, met, age, stages)
         record("/loop/timing", t, timing)
-        self._account(target, setpoint, timing)
+        self._account(target, setpoint, compute, stages, late_s, met, timing)
         self.target, self.setpoint = target, setpoint
         return timing
 
@@ -753,23 +755,25 @@ class RealTimeLoop:
                     self._message, self._send_message = rows, send  # the kernel's kind
         return self.compiled is not None
 
-    def _account(self, target: PlatformTarget, setpoint: CableSetpoint,
+    def _account(self, target: PlatformTarget, setpoint: CableSetpoint, compute: float,
+                 stages: tuple[float, ...], late_s: float, met: bool,
                  timing: LoopTiming) -> None:
+        """The tick's share of :class:`LoopStats` (``timing``'s fields passed as they are:
+        no attribute reads)."""
         s = self.stats
         s.ticks += 1
-        s.compute_s.append(timing.compute_s)
-        if timing.compute_s > s.compute_max_s:
-            s.compute_max_s = timing.compute_s
-        row = (*timing.stages, timing.late_s)
-        if self._parts:
-            parts = self.washout.last_stage_s  # type: ignore[attr-defined]
-            if parts is not None and len(parts) == len(WASHOUT_PARTS):
-                row = (*row, *parts)
-        s.stages.append(row)
-        if not timing.deadline_met:
+        s.compute_s.append(compute)
+        if compute > s.compute_max_s:
+            s.compute_max_s = compute
+        parts = self.washout.last_stage_s if self._parts else None  # type: ignore[attr-defined]
+        if parts is not None and len(parts) == len(WASHOUT_PARTS):
+            s.stages.append((*stages, late_s, *parts))
+        else:
+            s.stages.append((*stages, late_s))
+        if not met:
             s.deadline_misses += 1
             self._note_miss(timing)
-        if timing.late_s > 0.5 * self.period:
+        if late_s > 0.5 * self.period:
             s.late_ticks += 1
         if not setpoint.feasible:
             s.infeasible_setpoints += 1

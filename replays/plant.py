@@ -439,8 +439,18 @@ class CablePlant:
         if setpoint is not None:
             if self._pid:
                 self._take(setpoint, target)
-            else:
-                first = self._take_and_step(setpoint)
+            else:  # _take_and_step, written out (~0.2 us a call less)
+                try:
+                    answer = pk.take_and_step(code, geo, ws, par, com, quat, vel, omega,
+                                              setpoint.lengths, setpoint.velocities,
+                                              setpoint.tensions, self._ff_tensions,
+                                              self._watch is not None, *self._watch_sp)
+                except TypeError:
+                    self._take_checked(setpoint, None)
+                else:
+                    if not answer[0]:
+                        self.rejected_setpoints += 1
+                    first = answer[1:]
         if self._pid:
             self._control_tensions()
         for _ in range(self.substeps):  # pybullet's arguments positional: ~0.3 us each less
@@ -460,24 +470,6 @@ class CablePlant:
         self._steps += 1
         if self.estimate_every and self._steps % self.estimate_every == 0:
             self.estimated_pose()
-
-    def _take_and_step(self, setpoint: CableSetpoint
-                       ) -> tuple[float, float, float, float, float, float] | None:
-        """A length-following drive's :meth:`_take` and first physics step in one
-        :func:`replays.plant_kernel.take_and_step` call: that step's wrench, or None when
-        the setpoint took the checked way (the step is then the caller's)."""
-        com, quat, vel, omega = self._read
-        try:
-            answer = pk.take_and_step(self._code, self._geo, self._ws, self._par, com, quat,
-                                      vel, omega, setpoint.lengths, setpoint.velocities,
-                                      setpoint.tensions, self._ff_tensions,
-                                      self._watch is not None, *self._watch_sp)
-        except TypeError:
-            self._take_checked(setpoint, None)
-            return None
-        if not answer[0]:
-            self.rejected_setpoints += 1
-        return answer[1:]  # type: ignore[no-any-return]
 
     def _take(self, setpoint: CableSetpoint, target: Target | None) -> None:
         """Take the setpoint's command if complete and finite (robust-pid: with its
@@ -723,9 +715,10 @@ class PybulletRig:
         if self.follow_clock:
             n = self._periods(float(setpoint.t))
             plant.step(setpoint, target)
-            for _ in range(n - 1):
-                plant.step(None)
-            self.catch_up_steps += n - 1
+            if n > 1:
+                for _ in range(n - 1):
+                    plant.step(None)
+                self.catch_up_steps += n - 1
         else:  # one dt per setpoint
             plant.step(setpoint, target)
         self._latest = plant.state()
