@@ -228,7 +228,7 @@ class CompiledTick:
             self._finish_washout()  # its stages' bookkeeping, so that this one follows it
         washout, cueing = self.washout, self._cueing
         dt = washout.dt_to(t)
-        dt_cue = max(dt, 0.0)
+        dt_cue = 0.0 if dt < 0.0 else dt  # max(dt, 0.0), NaN and -0.0 included
         if not cueing.steps_in_kernel(dt_cue):
             return None
         washout.last_dt = dt
@@ -275,7 +275,7 @@ class CompiledTick:
             code = tick_kernel(*(san_out,) * 5, 0, False, False, 1.0, san_out, m_deriv,
                                m_lin, dt_cue, cue_out, gain, n_sub, h, message, shape, dt_f,
                                *self._static, t_sp, *self._tail)
-        if run_sanitizer and step is not None:
+        if run_sanitizer and step is not None and step[0]:
             san.took(step, code >> 28 & 15)
         self._pending = (step, san_out, dt_cue, cue_out, code, flags, n_sub, h, dt_f,
                          message, c1 - c0)
@@ -324,11 +324,14 @@ class CompiledTick:
         cue = self._cueing.finish(dt_cue, cue_out, code >> 20 & 31)
         limiter = washout.limiter
         k0, q0 = limiter.kinematics_s, limiter.tensions_s
-        c0 = perf_counter()
+        rare = code >> 16 & 15 != 3  # not the common path (status 1): timed
+        c0 = perf_counter() if rare else 0.0
         flags = limiter.after_tick(code & 0xFFFFF, tick_s, flags, n_sub, h)
-        target = with_acted(limiter.emit(cue.t, cue.limited, dt_f, flags), acted)
+        target = limiter.emit(cue.t, cue.limited, dt_f, flags)
+        if acted:
+            target = with_acted(target, acted)
         kin, ten = limiter.kinematics_s - k0, limiter.tensions_s - q0
-        rare_s = perf_counter() - c0 if code >> 16 & 15 != 3 else 0.0
+        rare_s = perf_counter() - c0 if rare else 0.0
         washout.last_stage_s = (plan_s + (s1 - s0) * 1e-9, (s2 - s1) * 1e-9,
                                 tick_s + rare_s - kin - ten, kin, ten)
         return target
