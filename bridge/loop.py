@@ -679,7 +679,10 @@ class RealTimeLoop:
                 built = False
             else:
                 target, setpoint = compiled.finish()  # type: ignore[union-attr]
-                self._send(setpoint, target)
+                if self._rig_takes_target:  # _send, written out: one call less a tick
+                    self.rig.send(setpoint, target)  # type: ignore[call-arg]
+                else:
+                    self.rig.send(setpoint)
         else:  # a rare limiter path, finished in Python
             target, setpoint = answer
             c2 = c3 = clock()

@@ -419,10 +419,12 @@ class CablePlant:
                 # strided) raise TypeError and take the checked Python way
                 fn.disable_compile()
 
-    def step(self, setpoint: CableSetpoint | None = None, target: Target | None = None
-             ) -> None:
+    def step(self, setpoint: CableSetpoint | None = None, target: Target | None = None,
+             read: bool = False) -> RigState | None:
         """Advance one control period dt; ``None`` holds the last command. ``target``
-        (desired pose and twist) is used by the robust-pid drive only. A setpoint with
+        (desired pose and twist) is used by the robust-pid drive only. ``read``: return
+        :meth:`state` after the step (the same call written out: a rig's send reads it
+        every step), else None. A setpoint with
         non-finite or missing entries is not applied (the last command holds) and is
         counted in ``rejected_setpoints``: the loop never sees an exception from here.
 
@@ -470,6 +472,14 @@ class CablePlant:
         self._steps += 1
         if self.estimate_every and self._steps % self.estimate_every == 0:
             self.estimated_pose()
+        if not read:
+            return None
+        cables, pose = np.empty((2, self._n)), np.empty(12)  # state(), written out
+        pk.read_feedback(geo, ws, self._com_in, self._qt, com, quat, cables, pose,
+                         self._estimate, self.estimate_every != 0, self._watch is not None,
+                         *self._watch_pl)
+        return _new_rig_state(self.t, cables[0], cables[1], pose[0:3], pose[3:6], pose[6:9],
+                              pose[9:12])
 
     def _take(self, setpoint: CableSetpoint, target: Target | None) -> None:
         """Take the setpoint's command if complete and finite (robust-pid: with its
@@ -712,15 +722,14 @@ class PybulletRig:
         """Step the plant with ``setpoint`` (and the desired platform state ``target``,
         used by the robust-pid drive) for the time it stands for (see the class)."""
         plant = self.plant
-        if self.follow_clock:
-            n = self._periods(float(setpoint.t))
-            plant.step(setpoint, target)
-            if n > 1:
-                for _ in range(n - 1):
-                    plant.step(None)
-                self.catch_up_steps += n - 1
-        else:  # one dt per setpoint
-            plant.step(setpoint, target)
+        n = self._periods(float(setpoint.t)) if self.follow_clock else 1
+        if n == 1:  # one dt per setpoint: the step and the state read in one call
+            self._latest = plant.step(setpoint, target, True)
+            return
+        plant.step(setpoint, target)
+        for _ in range(n - 1):
+            plant.step(None)
+        self.catch_up_steps += n - 1
         self._latest = plant.state()
 
     def feedback(self) -> RigState | None:
