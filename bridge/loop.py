@@ -330,7 +330,8 @@ class LoopStats:
     tension_max: float = -math.inf
     max_abs_pose_offset: float = 0.0
     outside_box: int = 0
-    limits: Counter[str] = field(default_factory=Counter)
+    # ticks per target ``limited`` tuple (one dict update a tick; :attr:`limits` folds it)
+    limited: dict[tuple[str, ...], int] = field(default_factory=dict)
     # the last two minutes at 1 kHz, for percentiles (bounded: sessions run for hours)
     compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=WINDOW_TICKS))
     compute_max_s: float = 0.0
@@ -345,6 +346,17 @@ class LoopStats:
     compiled_ticks: int = 0
     # the last MISSED_KEPT deadline misses: when, how late, and where the time went
     missed: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=MISSED_KEPT))
+
+    @property
+    def limits(self) -> Counter[str]:
+        """Ticks per limit name (a name twice in one tick's ``limited`` counts twice), in
+        the order the names first acted: folded from :attr:`limited` when read (a
+        Counter update per name and tick cost ~0.8 us of a replay tick)."""
+        limits: Counter[str] = Counter()
+        for names, count in self.limited.items():
+            for name in names:
+                limits[name] += count
+        return limits
 
     def _stages_us(self) -> dict[str, dict[str, float]]:
         """The summary's stages (:data:`DETAIL_STAGES`; the washout's parts only when the
@@ -799,10 +811,14 @@ class RealTimeLoop:
         if not inside:
             s.outside_box += 1
         s.max_abs_pose_offset = offset
-        if target.limited:
-            limits = s.limits
-            for name in target.limited:  # Counter.update's checks cost ~0.15 us more
-                limits[name] += 1
+        limited = target.limited
+        if limited:
+            counts = s.limited
+            try:
+                counts[limited] = counts.get(limited, 0) + 1
+            except TypeError:  # not hashable (a list): its names as a tuple
+                key = tuple(limited)
+                counts[key] = counts.get(key, 0) + 1
 
     def _note_miss(self, timing: LoopTiming) -> None:
         """Keep a missed tick's account for the summary's ``missed_ticks``: its time (s,

@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 import zmq
+from hypothesis import given
+from hypothesis import strategies as st
 
 from bridge.decoders.native import encode_native
 from bridge.listeners import open_listener
@@ -488,11 +490,14 @@ class BusyRig:
 
     def __init__(self, busy_s: float) -> None:
         self.busy_s = busy_s
+        self.wall_s = 0.0  # the last send's wall time
 
     def send(self, setpoint: Any) -> None:
-        end = time.perf_counter() + self.busy_s
+        start = time.perf_counter()
+        end = start + self.busy_s
         while time.perf_counter() < end:
             pass
+        self.wall_s = time.perf_counter() - start
 
     def feedback(self) -> None:
         return None
@@ -522,10 +527,34 @@ def test_cpu_clock_splits_the_ticks_cpu_time_among_the_stages(vrms8: Robot) -> N
             assert sum(timing.stages) == pytest.approx(timing.compute_s, rel=1e-9)
             assert 0.0 <= timing.compute_s <= cpu + 1e-6  # CPU time, inside the call's
             assert all(x >= 0.0 for x in timing.stages)
-            if k < 3:  # the first ticks' object path builds the cueing's first state
-                continue
-            if spin:  # the spin is CPU time: the rig stage is (nearly) all of the tick
-                assert timing.compute_s >= 0.8 * cpu  # (a loaded box gives it < 2 ms)
-                assert timing.stages[3] >= 0.8 * timing.compute_s
-            else:  # a sleep is no CPU time: the tick's 2 ms of wall are not counted
+            if spin:  # the rig stage's share of the CPU time is its share of the wall
+                # time: at least the send's share of the whole call's (a loaded box may
+                # give the spin less than 2 ms of CPU; the proportion holds anyway)
+                share = timing.stages[3] / timing.compute_s
+                assert share >= 0.999 * rig.wall_s / wall
+                assert rig.wall_s >= 2e-3
+            elif k >= 3:  # a sleep is no CPU time: the tick's 2 ms of wall are not counted
                 assert wall >= 2e-3 and timing.compute_s < 1e-3
+
+
+@given(st.lists(st.lists(st.sampled_from(["box", "velocity", "cable-rate", "nan", "stale"]),
+                         max_size=4).map(tuple), max_size=60))
+def test_limits_fold_equals_a_counter_of_every_ticks_names(ticks: list[tuple[str, ...]]
+                                                           ) -> None:
+    """LoopStats counts each tick's ``limited`` tuple and folds names when read: the same
+    counts, in the same first-acted order, as a Counter updated name by name per tick
+    (the summary's ``limits``)."""
+    from collections import Counter
+
+    from bridge.loop import STAGES, WASHOUT_PARTS, LoopStats, StageTable
+
+    # a small stage window: the default's 120000 rows (10 MB) per example is slow
+    stats = LoopStats(stages=StageTable((*STAGES, "jitter", *WASHOUT_PARTS), size=8))
+    oracle = Counter[str]()
+    for names in ticks:
+        if names:
+            stats.limited[names] = stats.limited.get(names, 0) + 1
+        for name in names:
+            oracle[name] += 1
+    assert list(stats.limits.items()) == list(oracle.items())
+    assert stats.summary([])["limits"] == dict(oracle)
