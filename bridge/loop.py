@@ -73,6 +73,17 @@ inside the compiled tick or on the object path's setpoint) keeps every cable wit
 on the shared DiRT stage and a SIGSTOP of 1 s: 32 mm in one tick and 27000 m/s^2 before,
 0.59 mm and 17 m/s^2 after (``tools/stream_check``).
 
+Stage times: each stage's time is the difference of two ``clock`` readings around it.
+With a ``cpu_clock`` (a replay: the main thread's CPU clock, ``time.thread_time``) the
+tick's compute time is read on that clock at its start and end only, and the five
+stages are that CPU time split in the proportions of the (wall) ``clock``'s readings:
+they still sum to the tick's CPU time, and equal each stage's own CPU time while the
+thread runs through the tick undisturbed (a wait inside one stage, e.g. for the GIL, is
+then shared by all in proportion). A thread CPU clock read is a system call (no vDSO):
+0.6 us in timeit, ~2.6 us of a replay tick with the cache and TLB misses after it; the
+five reads a tick were ~8 us of its ~60 us main-thread CPU (5 s of the shared DiRT
+stage, servo, one process: 60.1 -> 52.3 us a tick with two reads).
+
 Per-stage times (s) of every tick are kept in bounded ring buffers for the summary:
 :data:`DETAIL_STAGES` (the washout's parts from ``Washout.last_stage_s`` when the
 washout reports it), the loop jitter (tick start - schedule) and the compute time.
@@ -86,6 +97,7 @@ from __future__ import annotations
 import gc
 import math
 import select
+import struct
 import time
 from array import array
 from collections import Counter, deque
@@ -202,8 +214,8 @@ class StageTable:
     instead of a Python loop per row: ~1.5 -> ~0.6 us a tick) and when read. A row
     shorter than the names is padded with zeros."""
 
-    __slots__ = ("_buf", "_fold_at", "_folded", "_i", "_k", "_maxima", "_n", "_pad", "_sums",
-                 "names", "size")
+    __slots__ = ("_buf", "_fold_at", "_folded", "_i", "_k", "_maxima", "_n", "_pack", "_pad",
+                 "_sums", "names", "size")
     FOLD_ROWS = 1024
 
     def __init__(self, names: tuple[str, ...], size: int = WINDOW_TICKS) -> None:
@@ -218,6 +230,7 @@ class StageTable:
         self._maxima = [0.0] * len(names)
         self._sums = [0.0] * len(names)
         self._pad = (0.0,) * len(names)
+        self._pack = struct.Struct(f"={len(names)}d").pack_into  # ~0.2 us, array() ~0.37
 
     def append(self, row: tuple[float, ...]) -> None:
         """One tick's values, in :attr:`names` order (a shorter row fills the first ones,
@@ -226,7 +239,7 @@ class StageTable:
         i = self._i
         if len(row) != k:
             row = (*row, *self._pad)[:k]
-        self._buf[i * k:i * k + k] = array("d", row)
+        self._pack(self._buf, 8 * i * k, *row)
         self._i = 0 if i + 1 == self.size else i + 1
         if self._n < self.size:
             self._n += 1
@@ -318,7 +331,8 @@ class LoopStats:
     tension_max: float = -math.inf
     max_abs_pose_offset: float = 0.0
     outside_box: int = 0
-    limits: Counter[str] = field(default_factory=Counter)
+    # ticks per target ``limited`` tuple (one dict update a tick; :attr:`limits` folds it)
+    limited: dict[tuple[str, ...], int] = field(default_factory=dict)
     # the last two minutes at 1 kHz, for percentiles (bounded: sessions run for hours)
     compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=WINDOW_TICKS))
     compute_max_s: float = 0.0
@@ -333,6 +347,17 @@ class LoopStats:
     compiled_ticks: int = 0
     # the last MISSED_KEPT deadline misses: when, how late, and where the time went
     missed: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=MISSED_KEPT))
+
+    @property
+    def limits(self) -> Counter[str]:
+        """Ticks per limit name (a name twice in one tick's ``limited`` counts twice), in
+        the order the names first acted: folded from :attr:`limited` when read (a
+        Counter update per name and tick cost ~0.8 us of a replay tick)."""
+        limits: Counter[str] = Counter()
+        for names, count in self.limited.items():
+            for name in names:
+                limits[name] += count
+        return limits
 
     def _stages_us(self) -> dict[str, dict[str, float]]:
         """The summary's stages (:data:`DETAIL_STAGES`; the washout's parts only when the
@@ -454,6 +479,10 @@ class RealTimeLoop:
         How long before a deadline the loop stops sleeping and spins.
     clock : callable
         Monotonic clock (s).
+    cpu_clock : callable, optional
+        A thread CPU clock (s; a replay's ``time.thread_time``): each tick's compute time
+        is read on it, at the tick's start and end only, and its stages are that time
+        split in the proportions of ``clock``'s readings (module notes, "Stage times").
     wake_on_input : bool
         Tick as soon as a packet arrives (see the module docstring); needs a listener
         with ``wait(timeout)``, ``fileno()`` (UDP) or a ZeroMQ ``socket``.
@@ -483,6 +512,7 @@ class RealTimeLoop:
                  setpoints: SetpointGenerator, rig: RigDriver, supervisor: Supervisor,
                  recorder: Recorder | None = None, rate_hz: float = 1000.0,
                  spin_s: float = 2e-4, clock: Callable[[], float] = time.monotonic, *,
+                 cpu_clock: Callable[[], float] | None = None,
                  wake_on_input: bool = False, wake_min_spacing: float = 0.25,
                  dt_quantum_s: float | None = None, busy_poll_s: float = 0.0,
                  compiled_tick: bool = True, payload: bool = True,
@@ -519,6 +549,7 @@ class RealTimeLoop:
         self.shaper = CableShaper(washout.robot, self.period)
         self.spin_s = spin_s
         self.clock = clock
+        self.cpu_clock = cpu_clock
         self.stats = LoopStats()
         self.wake_on_input = False
         self.wake_min_spacing = 0.0
@@ -628,7 +659,8 @@ class RealTimeLoop:
         setpoint); the recording of the tick's packet and state (``/game/raw``,
         ``/vehicle/state``, with the tick's time ``t`` and in the same order per topic),
         the feedback poll and the accounting come after it."""
-        clock = self.clock
+        clock, cpu = self.clock, self.cpu_clock
+        p0 = 0.0 if cpu is None else cpu()
         c0 = clock()
         packet, decoded = self._decode()
         c1 = clock()
@@ -660,7 +692,10 @@ class RealTimeLoop:
                 built = False
             else:
                 target, setpoint = compiled.finish()  # type: ignore[union-attr]
-                self._send(setpoint, target)
+                if self._rig_takes_target:  # _send, written out: one call less a tick
+                    self.rig.send(setpoint, target)  # type: ignore[call-arg]
+                else:
+                    self.rig.send(setpoint)
         else:  # a rare limiter path, finished in Python
             target, setpoint = answer
             c2 = c3 = clock()
@@ -695,11 +730,18 @@ class RealTimeLoop:
             self._events_seen += 1
         c5 = clock()
         compute = c5 - c0
+        if cpu is None:
+            stages = (c1 - c0, c2 - c1, c3 - c2, c4 - c3, c5 - c4)
+        else:  # the tick's CPU time, split as the wall clock saw it (module notes)
+            wall, compute = compute, cpu() - p0
+            k = compute / wall if wall > 0.0 else 0.0
+            stages = ((c1 - c0) * k, (c2 - c1) * k, (c3 - c2) * k, (c4 - c3) * k,
+                      (c5 - c4) * k)
         age = math.inf if state is None else t - state.t_recv
-        timing = _new_timing(t, compute, late_s, late_s + compute <= self.period, age,
-                             (c1 - c0, c2 - c1, c3 - c2, c4 - c3, c5 - c4))
+        met = late_s + compute <= self.period
+        timing = _new_timing(t, compute, late_s, met, age, stages)
         record("/loop/timing", t, timing)
-        self._account(target, setpoint, timing)
+        self._account(target, setpoint, compute, stages, late_s, met, timing)
         self.target, self.setpoint = target, setpoint
         return timing
 
@@ -729,23 +771,25 @@ class RealTimeLoop:
                     self._message, self._send_message = rows, send  # the kernel's kind
         return self.compiled is not None
 
-    def _account(self, target: PlatformTarget, setpoint: CableSetpoint,
+    def _account(self, target: PlatformTarget, setpoint: CableSetpoint, compute: float,
+                 stages: tuple[float, ...], late_s: float, met: bool,
                  timing: LoopTiming) -> None:
+        """The tick's share of :class:`LoopStats` (``timing``'s fields passed as they are:
+        no attribute reads)."""
         s = self.stats
         s.ticks += 1
-        s.compute_s.append(timing.compute_s)
-        if timing.compute_s > s.compute_max_s:
-            s.compute_max_s = timing.compute_s
-        row = (*timing.stages, timing.late_s)
-        if self._parts:
-            parts = self.washout.last_stage_s  # type: ignore[attr-defined]
-            if parts is not None and len(parts) == len(WASHOUT_PARTS):
-                row = (*row, *parts)
-        s.stages.append(row)
-        if not timing.deadline_met:
+        s.compute_s.append(compute)
+        if compute > s.compute_max_s:
+            s.compute_max_s = compute
+        parts = self.washout.last_stage_s if self._parts else None  # type: ignore[attr-defined]
+        if parts is not None and len(parts) == len(WASHOUT_PARTS):
+            s.stages.append((*stages, late_s, *parts))
+        else:
+            s.stages.append((*stages, late_s))
+        if not met:
             s.deadline_misses += 1
             self._note_miss(timing)
-        if timing.late_s > 0.5 * self.period:
+        if late_s > 0.5 * self.period:
             s.late_ticks += 1
         if not setpoint.feasible:
             s.infeasible_setpoints += 1
@@ -768,10 +812,14 @@ class RealTimeLoop:
         if not inside:
             s.outside_box += 1
         s.max_abs_pose_offset = offset
-        if target.limited:
-            limits = s.limits
-            for name in target.limited:  # Counter.update's checks cost ~0.15 us more
-                limits[name] += 1
+        limited = target.limited
+        if limited:
+            counts = s.limited
+            try:
+                counts[limited] = counts.get(limited, 0) + 1
+            except TypeError:  # not hashable (a list): its names as a tuple
+                key = tuple(limited)
+                counts[key] = counts.get(key, 0) + 1
 
     def _note_miss(self, timing: LoopTiming) -> None:
         """Keep a missed tick's account for the summary's ``missed_ticks``: its time (s,

@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 import zmq
+from hypothesis import given
+from hypothesis import strategies as st
 
 from bridge.decoders.native import encode_native
 from bridge.listeners import open_listener
@@ -479,3 +481,80 @@ def test_wake_guard_keeps_timer_ticks_from_racing_input_at_the_loop_rate(
         assert delay.max() <= 3 * timeline.step, delay.max()
         ticks = np.array(rec.ticks)
         assert np.diff(ticks[ticks > arrivals[-1]]).max() <= 1.1e-3 + 20 * timeline.step
+
+
+class BusyRig:
+    """A rig driver whose send spins the CPU for ``busy_s`` (wall) every tick."""
+
+    url = "busy"
+
+    def __init__(self, busy_s: float) -> None:
+        self.busy_s = busy_s
+        self.wall_s = 0.0  # the last send's wall time
+
+    def send(self, setpoint: Any) -> None:
+        start = time.perf_counter()
+        end = start + self.busy_s
+        while time.perf_counter() < end:
+            pass
+        self.wall_s = time.perf_counter() - start
+
+    def feedback(self) -> None:
+        return None
+
+
+def test_cpu_clock_splits_the_ticks_cpu_time_among_the_stages(vrms8: Robot) -> None:
+    """With a ``cpu_clock`` (a replay's thread CPU clock, read twice a tick) the stages sum
+    to the tick's CPU time on that clock and keep the wall clock's proportions: a rig
+    stage that spins 2 ms is ~all of the tick, and a send that sleeps counts (nearly)
+    nothing of its wall time (the five reads of a thread CPU clock per tick cost ~8 us of
+    a replay tick: they are system calls)."""
+    base = build_loop(vrms8, "udp://127.0.0.1:0", "native", "none")
+    base.listener.close()
+
+    class Quiet:
+        def poll(self) -> list[Any]:
+            return []
+
+    for rig, spin in ((BusyRig(2e-3), True), (SlowRig(2e-3, every=1), False)):
+        loop = RealTimeLoop(Quiet(), base.decoder, base.washout, base.setpoints, rig,
+                            base.supervisor, clock=time.perf_counter,
+                            cpu_clock=time.thread_time)
+        for k in range(20):
+            cpu0, wall0 = time.thread_time(), time.perf_counter()
+            timing = loop.tick(100.0 + k * 1e-3)
+            cpu, wall = time.thread_time() - cpu0, time.perf_counter() - wall0
+            assert sum(timing.stages) == pytest.approx(timing.compute_s, rel=1e-9)
+            assert 0.0 <= timing.compute_s <= cpu + 1e-6  # CPU time, inside the call's
+            assert all(x >= 0.0 for x in timing.stages)
+            if spin:  # the rig stage's share of the CPU time is its share of the wall
+                # time: at least the send's share of the whole call's (a loaded box may
+                # give the spin less than 2 ms of CPU; the proportion holds anyway)
+                share = timing.stages[3] / timing.compute_s
+                assert share >= 0.999 * rig.wall_s / wall
+                assert rig.wall_s >= 2e-3
+            elif k >= 3:  # a sleep is no CPU time: the tick's 2 ms of wall are not counted
+                assert wall >= 2e-3 and timing.compute_s < 1e-3
+
+
+@given(st.lists(st.lists(st.sampled_from(["box", "velocity", "cable-rate", "nan", "stale"]),
+                         max_size=4).map(tuple), max_size=60))
+def test_limits_fold_equals_a_counter_of_every_ticks_names(ticks: list[tuple[str, ...]]
+                                                           ) -> None:
+    """LoopStats counts each tick's ``limited`` tuple and folds names when read: the same
+    counts, in the same first-acted order, as a Counter updated name by name per tick
+    (the summary's ``limits``)."""
+    from collections import Counter
+
+    from bridge.loop import STAGES, WASHOUT_PARTS, LoopStats, StageTable
+
+    # a small stage window: the default's 120000 rows (10 MB) per example is slow
+    stats = LoopStats(stages=StageTable((*STAGES, "jitter", *WASHOUT_PARTS), size=8))
+    oracle = Counter[str]()
+    for names in ticks:
+        if names:
+            stats.limited[names] = stats.limited.get(names, 0) + 1
+        for name in names:
+            oracle[name] += 1
+    assert list(stats.limits.items()) == list(oracle.items())
+    assert stats.summary([])["limits"] == dict(oracle)
