@@ -788,22 +788,14 @@ class McapRecorder:
                                             and TF_TOPIC not in channels):
             self._direct(self._write_target, t, obj)  # until both channels are there
             return
-        self._col_ts[0].append(t)
-        self._col_objs[0].append(obj)
         self._target = obj
-        order = self._order
-        order.append(0)
-        if len(order) >= self._fill_limit:
-            self._splice()
+        self._col_add(0, t, obj)
 
     def _col_setpoint(self, t: float, obj: Any) -> None:
         if SETPOINT_TOPIC not in self._channels:
             self._direct(self._write_setpoint, t, obj)
             return
-        self._col_ts[1].append(t)
-        self._col_objs[1].append(obj)
-        order = self._order
-        order.append(1)
+        self._col_add(1, t, obj)
         if self.robot is not None:
             try:
                 log_ns = max(int(t * 1e9), 0)
@@ -815,8 +807,6 @@ class McapRecorder:
                     self._scene_due = True
                     if self.period_s is None or self._closing:
                         self._scene()
-        if len(order) >= self._fill_limit:
-            self._splice()
 
     def _col_rig_state(self, t: float, obj: Any) -> None:
         channels = self._channels
@@ -824,22 +814,22 @@ class McapRecorder:
                                                and TF_PLANT_TOPIC not in channels):
             self._direct(self._write_rig_state, t, obj)
             return
-        self._col_ts[2].append(t)
-        self._col_objs[2].append(obj)
         self._rig_state = obj
-        order = self._order
-        order.append(2)
-        if len(order) >= self._fill_limit:
-            self._splice()
+        self._col_add(2, t, obj)
 
     def _col_timing(self, t: float, obj: Any) -> None:
         if TIMING_TOPIC not in self._channels:
             self._direct(self._write_timing, t, obj)
             return
-        self._col_ts[3].append(t)
-        self._col_objs[3].append(obj)
+        self._col_add(3, t, obj)
+
+    def _col_add(self, slot: int, t: float, obj: Any) -> None:
+        """Queue one object of a per-tick topic (``slot``) in the block; a full block is
+        spliced."""
+        self._col_ts[slot].append(t)
+        self._col_objs[slot].append(obj)
         order = self._order
-        order.append(3)
+        order.append(slot)
         if len(order) >= self._fill_limit:
             self._splice()
 
