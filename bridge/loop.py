@@ -80,9 +80,7 @@ stages are that CPU time split in the proportions of the (wall) ``clock``'s read
 they still sum to the tick's CPU time, and equal each stage's own CPU time while the
 thread runs through the tick undisturbed (a wait inside one stage, e.g. for the GIL, is
 then shared by all in proportion). A thread CPU clock read is a system call (no vDSO):
-0.6 us in timeit, ~2.6 us of a replay tick with the cache and TLB misses after it; the
-five reads a tick were ~8 us of its ~60 us main-thread CPU (5 s of the shared DiRT
-stage, servo, one process: 60.1 -> 52.3 us a tick with two reads).
+~2.6 us inside a replay tick, so a replay reads it twice a tick, not five times.
 
 Per-stage times (s) of every tick are kept in bounded ring buffers for the summary:
 :data:`DETAIL_STAGES` (the washout's parts from ``Washout.last_stage_s`` when the

@@ -3,7 +3,7 @@ and one compiled splice, instead of a dict, an orjson call and a ``struct.pack``
 
 The recorder's writer thread (:mod:`replays.recorder`) shares the GIL with the 1 kHz loop.
 Per message, converting an object to a dict, serialising it and framing it as an MCAP
-Message record held the GIL ~12 us (six messages a tick: ~70 us). Here the writer only
+Message record holds the GIL. Here the writer only
 appends each item to a pending block (``(slot, row)`` in arrival order); when the block is
 full (or on flush / close) it
 

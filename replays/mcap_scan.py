@@ -2,9 +2,8 @@
 in one compiled walk each.
 
 Why: a replay reads its whole session before the first tick, and mcap's stream reader
-parses every record (the message indexes entry by entry, a Python call per message,
-a CRC update per read): 2.6 s for the 202 s DiRT session (213 MB, 2.0 M messages), a fifth
-of the replay (issue 16). Here
+parses every record (the message indexes entry by entry, a Python call per message, a
+CRC update per read). Here
 
 * the file is memory-mapped and walked record by record (opcode u8, length u64; MCAP spec
   "Records"): Chunk, Channel, Metadata, Message, DataEnd and Footer are read, every other
@@ -17,10 +16,6 @@ of the replay (issue 16). Here
 * the caller's thread parses the chunk's Channel records (a handful per file), checks
   and counts its messages per channel and slices out the wanted ones with a few numpy
   calls per chunk.
-
-Measured on the whole DiRT stage (645 chunks, 676 MB decompressed, 1.25 M messages;
-``tools/load_bench.py``, a loaded 2-core box): the pool's CPU ~0.5 s (zstd ~0.45 of
-it), the caller's ~0.12 s; ``load_session`` ~0.66 s of wall.
 
 The checks are mcap's stream reader's (``validate_crcs=True``): the magic at both ends, a
 record that ends past the end of the file (:class:`~mcap.exceptions.EndOfFile`), a record
