@@ -585,7 +585,7 @@ class RealTimeLoop:
         account_kernel(np.zeros(n), np.zeros(3), np.zeros(3), self._lo, self._hi,
                        self._home_arr, 0.0)  # compiled (or loaded) now, never in a tick
         if getattr(account_kernel, "signatures", None):
-            account_kernel.disable_compile()  # other array kinds: _account_checked
+            account_kernel.disable_compile()  # other array kinds: float64 copies
 
     def enable_wake_on_input(self, min_spacing: float = 0.25,
                              dt_quantum_s: float | None = None,

@@ -423,9 +423,8 @@ class CablePlant:
              read: bool = False) -> RigState | None:
         """Advance one control period dt; ``None`` holds the last command. ``target``
         (desired pose and twist) is used by the robust-pid drive only. ``read``: return
-        :meth:`state` after the step (the same call written out: a rig's send reads it
-        every step), else None. A setpoint with
-        non-finite or missing entries is not applied (the last command holds) and is
+        :meth:`state` after the step (a rig's send reads it every step), else None. A
+        setpoint with non-finite or missing entries is not applied (the last command holds) and is
         counted in ``rejected_setpoints``: the loop never sees an exception from here.
 
         Per physics step one kernel call (:func:`replays.plant_kernel.physics_step`: the
@@ -472,14 +471,7 @@ class CablePlant:
         self._steps += 1
         if self.estimate_every and self._steps % self.estimate_every == 0:
             self.estimated_pose()
-        if not read:
-            return None
-        cables, pose = np.empty((2, self._n)), np.empty(12)  # state(), written out
-        pk.read_feedback(geo, ws, self._com_in, self._qt, com, quat, cables, pose,
-                         self._estimate, self.estimate_every != 0, self._watch is not None,
-                         *self._watch_pl)
-        return _new_rig_state(self.t, cables[0], cables[1], pose[0:3], pose[3:6], pose[6:9],
-                              pose[9:12])
+        return self.state() if read else None
 
     def _take(self, setpoint: CableSetpoint, target: Target | None) -> None:
         """Take the setpoint's command if complete and finite (robust-pid: with its

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from cdpr.robot import load
-from tools.replay_bench import ROBOT_OF, make_session
+from tools.replay_bench import ROBOT_OF, int_list, make_session
 
 
 class _Capture:
@@ -107,28 +107,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=10.0, help="session length, s")
     p.add_argument("--drive", default="servo", choices=sorted(ROBOT_OF))
     p.add_argument("--reps", type=int, default=4)
-    p.add_argument("--zstd", default="", help="zstd levels to compare, e.g. 1,3")
-    p.add_argument("--blocks", default="",
+    p.add_argument("--zstd", type=int_list, default=[None], help="zstd levels to compare, e.g. 1,3")
+    p.add_argument("--blocks", type=int_list, default=[None],
                    help="column block sizes to compare (block_items; 0: per message)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     if args.reps < 1:
         print("recorder_bench: --reps: must be >= 1", file=sys.stderr)
         return 2
-    try:
-        levels: list[int | None] = [int(x) for x in args.zstd.split(",")] if args.zstd \
-            else [None]
-    except ValueError:
-        print(f"recorder_bench: --zstd: not a list of integers: {args.zstd!r}",
-              file=sys.stderr)
-        return 2
-    try:
-        blocks: list[int | None] = [int(x) for x in args.blocks.split(",")] if args.blocks \
-            else [None]
-    except ValueError:
-        print(f"recorder_bench: --blocks: not a list of integers: {args.blocks!r}",
-              file=sys.stderr)
-        return 2
+    levels: list[int | None] = args.zstd
+    blocks: list[int | None] = args.blocks
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         tmp = Path(folder)

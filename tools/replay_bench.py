@@ -117,6 +117,14 @@ def format_row(r: dict[str, Any]) -> str:
             f"{r['slack_ticks']} slack")
 
 
+def int_list(text: str) -> list[int | None]:
+    """An argparse type: comma-separated integers (``--blocks 0,1024``)."""
+    try:
+        return [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of integers: {text!r}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=math.inf, help="session length, s")
@@ -124,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--session", type=Path, help="an existing session MCAP (vrms8)")
     p.add_argument("--no-out", action="store_true", help="replay without recording")
     p.add_argument("--profile", action="store_true", help="cProfile the first drive")
-    p.add_argument("--blocks", default="",
+    p.add_argument("--blocks", type=int_list, default=[None],
                    help="recorder column block sizes to alternate per drive, e.g. 0,1024 "
                         "(replays.recorder.BLOCK_ITEMS; 0: per message), --reps times")
     p.add_argument("--reps", type=int, default=1, help="runs per drive (and block size)")
@@ -136,13 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"replay_bench: --drive: unknown drive {unknown[0]!r} (expected one of "
               f"{', '.join(ROBOT_OF)})", file=sys.stderr)
         return 2
-    try:
-        blocks: list[int | None] = [int(x) for x in args.blocks.split(",")] if args.blocks \
-            else [None]
-    except ValueError:
-        print(f"replay_bench: --blocks: not a list of integers: {args.blocks!r}",
-              file=sys.stderr)
-        return 2
+    blocks: list[int | None] = args.blocks
     if args.reps < 1:
         print("replay_bench: --reps: must be >= 1", file=sys.stderr)
         return 2

@@ -1001,8 +1001,7 @@ class SafetyLimiter:
             self.hard_clamps += 1
         gate_, out = self._gate, self._out
         self.kinematics_s, self.tensions_s = gate_.kinematics_s, gate_.tensions_s
-        # next_t: a finite float is the target's time as it is (one call less)
-        self._t = t if type(t) is float and t - t == 0.0 else self.next_t(t, dt_f)
+        self._t = self.next_t(t, dt_f)
         names = flags & _NAMES_MASK
         if not names and type(incoming) is tuple and _known_names(incoming):
             ordered = incoming  # the cueing's own names, as they are
