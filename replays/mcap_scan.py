@@ -35,12 +35,25 @@ from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from io import BytesIO
 from typing import Any
 
 import numpy as np
 import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded
-from mcap.records import Channel, Metadata
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    ChunkIndex,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.stream_reader import CRCValidationError
 
 from bridge.warmup import warmer
@@ -55,9 +68,11 @@ MAGIC = b"\x89MCAP0\r\n"
 RECORD_LIMIT = 4 * 2**30
 """mcap's stream reader's default ``record_size_limit`` (bytes)."""
 OP_FOOTER, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_METADATA, OP_DATA_END = 2, 4, 5, 6, 12, 15
+OP_MESSAGE_INDEX = 7
 _HEAD = struct.Struct("<BQ")  # opcode, record length
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
 _U64 = struct.Struct("<Q")
+_U32 = struct.Struct("<I")
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 PREFETCH = 4
 """Chunks decompressed ahead of the walk (~1 MiB each)."""
@@ -366,6 +381,8 @@ def _scan(buf: memoryview, size: int, wanted: frozenset[str] | None, stats: Any,
                     chunks += 1
                 elif op in (OP_CHANNEL, OP_METADATA, OP_MESSAGE, OP_DATA_END):
                     ahead.append((None, end, op, body))
+                else:
+                    _check_skipped(buf, op, body, end)
             except StopIteration:
                 done = True
             except ScanError as exc:
@@ -398,6 +415,30 @@ def _scan(buf: memoryview, size: int, wanted: frozenset[str] | None, stats: Any,
         if messages:  # the chunk header's span of its messages' log times
             stats.span(chunk.start_ns, chunk.end_ns)
         yield from got
+
+
+_SKIPPED = {1: Header, 3: Schema, 8: ChunkIndex, 9: Attachment, 10: AttachmentIndex,
+            11: Statistics, 13: MetadataIndex, 14: SummaryOffset}
+"""The known records the scan skips but for a check, by opcode (MessageIndex, 7, apart)."""
+
+
+def _check_skipped(buf: memoryview, op: int, body: int, end: int) -> None:
+    """Refuse a skipped record whose fields do not fit its length, as mcap's reader does
+    (e.g. a Chunk whose opcode byte was flipped into an index's must not silently drop the
+    chunk): a MessageIndex by its entries' byte length (O(1): one per channel and chunk),
+    the rare others parsed by mcap's own record classes."""
+    if op == OP_MESSAGE_INDEX:
+        n = end - body  # mcap reads 16-byte entries up to the array's length, pads the rest
+        if n < 6 or -(-_U32.unpack_from(buf, body + 2)[0] // 16) * 16 > n - 6:
+            raise ValueError("MessageIndex fields do not fit the record's length")
+        return
+    cls = _SKIPPED.get(op)
+    if cls is None:  # an unknown opcode: skipped, as the spec says
+        return
+    try:
+        cls.read(ReadDataStream(BytesIO(bytes(buf[body:end]))))
+    except Exception as exc:
+        raise ValueError(f"{cls.__name__} record does not fit its length ({exc})") from exc
 
 
 def _top_record(buf: memoryview, op: int, body: int, end: int, channel: Any,

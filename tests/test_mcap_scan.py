@@ -241,3 +241,23 @@ def test_data_section_crc_is_checked(files: dict[str, bytes], tmp_path: Path) ->
     data[index + 12] ^= 0x10  # an entry's log time
     path.write_bytes(bytes(data))
     assert _outcome(_reference, path)[0] == "corrupt" == _outcome(_ours, path)[0]
+
+
+def test_chunk_opcode_flipped_into_an_index_is_refused(files: dict[str, bytes],
+                                                       tmp_path: Path) -> None:
+    """A Chunk whose opcode byte reads as a skipped record's (MessageIndex 7, ChunkIndex 8,
+    Schema 3, ...) is refused, as mcap's reader refuses it, not skipped with its messages
+    (hypothesis found 0x06 -> 0x07 read as 'ok' with a chunk's messages missing)."""
+    refused = 0
+    for name, data in files.items():
+        for body, _ in _chunk_spans(data)[:2]:
+            for op in (1, 3, 7, 8, 11, 13, 14):
+                bad = bytearray(data)
+                bad[body - 9] = op
+                path = tmp_path / f"{name}-{body}-{op}.mcap"
+                path.write_bytes(bytes(bad))
+                ref, got = _outcome(_reference, path), _outcome(_ours, path)
+                if ref[0] != "ok":
+                    assert got[0] != "ok", (name, body, op)
+                    refused += 1
+    assert refused > 0
